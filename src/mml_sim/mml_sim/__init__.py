@@ -1,0 +1,1 @@
+"""mml_sim: the magneto-elastic micro-swimmer simulator (physics core + nodes)."""

@@ -1,0 +1,218 @@
+"""Uniform magnetic field waveforms B(t) = (Bx, By), tesla (eqs. 11, 13-15).
+
+A waveform is separate from its effect on the swimmer: the model turns B
+into torques.  Every waveform is a callable ``B(t)`` returning a (2,) array
+(or (K, 2) for an array of times) and may list the times where it jumps
+(``breakpoints(t0, t1)``) so integrators restart there.
+
+The same classes serve the offline tools and the field generator node.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["Waveform", "Constant", "Oscillating", "RotatingAxis", "AbruptTurn",
+           "Steered", "UserField", "SampledHold", "circle_heading", "turn_heading"]
+
+
+def _finite(name: str, v) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not a number ({v!r})") from None
+    if not math.isfinite(f):
+        raise ValueError(f"{name}: must be finite, got {v!r}")
+    return f
+
+
+def _positive(name: str, v) -> float:
+    f = _finite(name, v)
+    if f <= 0:
+        raise ValueError(f"{name}: must be > 0, got {v!r}")
+    return f
+
+
+class Waveform:
+    """Base class: subclasses implement ``value(t)`` for scalar t."""
+
+    def value(self, t: float) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, t):
+        if np.ndim(t) == 0:
+            return self.value(float(t))
+        return np.array([self.value(float(tt)) for tt in np.asarray(t)])
+
+    def breakpoints(self, t0: float, t1: float) -> list[float]:
+        return []
+
+    def rate(self, t: float) -> np.ndarray:
+        """dB/dt (T/s) where the waveform is smooth; default: one-sided difference."""
+        d = 1e-7
+        return (self.value(t + d) - self.value(t)) / d
+
+
+class Constant(Waveform):
+    """B(t) = (Bx, By)."""
+
+    def __init__(self, Bx: float, By: float = 0.0):
+        self.B = np.array([_finite("Bx", Bx), _finite("By", By)])
+
+    def value(self, t):
+        return self.B
+
+    def rate(self, t):
+        return np.zeros(2)
+
+
+class Oscillating(Waveform):
+    """Eq. 11: B(t) = (Bx, By sin(omega t + phase)), omega = 2 pi f."""
+
+    def __init__(self, Bx: float = 0.01, By: float = 0.01, frequency_hz: float = 8.0,
+                 phase: float = 0.0):
+        self.Bx = _finite("Bx", Bx)
+        self.By = _finite("By", By)
+        self.f = _positive("frequency_hz", frequency_hz)
+        self.phase = _finite("phase", phase)
+        self.omega = 2 * math.pi * self.f
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.f
+
+    def value(self, t):
+        return np.array([self.Bx, self.By * math.sin(self.omega * t + self.phase)])
+
+    def rate(self, t):
+        return np.array([0.0, self.By * self.omega * math.cos(self.omega * t + self.phase)])
+
+
+def circle_heading(t: float, T_max: float) -> float:
+    """Eq. 14: theta(t) = 2 pi t / T_max."""
+    return 2 * math.pi * t / T_max
+
+
+def turn_heading(t: float, T_max: float) -> float:
+    """Eq. 15: theta(t) = pi/4 (1 + tanh(30 (t / T_max - 1/2)))."""
+    return math.pi / 4 * (1 + math.tanh(30 * (t / T_max - 0.5)))
+
+
+class Steered(Waveform):
+    """Eq. 13: B = B_par e_theta(t) + B_perp sin(omega t) e_theta(t)^perp.
+
+    ``heading`` is a function theta(t) (rad).
+    """
+
+    def __init__(self, heading: Callable[[float], float], B_par: float = 0.01,
+                 B_perp: float = 0.01, frequency_hz: float = 8.0, phase: float = 0.0):
+        if not callable(heading):
+            raise ValueError("heading: must be callable theta(t)")
+        self.heading = heading
+        self.B_par = _finite("B_par", B_par)
+        self.B_perp = _finite("B_perp", B_perp)
+        self.f = _positive("frequency_hz", frequency_hz)
+        self.omega = 2 * math.pi * self.f
+        self.phase = _finite("phase", phase)
+
+    def value(self, t):
+        th = self.heading(t)
+        c, s = math.cos(th), math.sin(th)
+        osc = self.B_perp * math.sin(self.omega * t + self.phase)
+        return np.array([self.B_par * c - osc * s, self.B_par * s + osc * c])
+
+    def heading_rate(self, t: float) -> float:
+        d = 1e-6
+        return (self.heading(t + d) - self.heading(t - d)) / (2 * d)
+
+    def rate(self, t):
+        th, dth = self.heading(t), self.heading_rate(t)
+        c, s = math.cos(th), math.sin(th)
+        ph = self.omega * t + self.phase
+        osc = self.B_perp * math.sin(ph)
+        dosc = self.B_perp * self.omega * math.cos(ph)
+        # d/dt (B_par e + osc e_perp) = B_par th' e_perp + osc' e_perp - osc th' e
+        return np.array([-self.B_par * dth * s - dosc * s - osc * dth * c,
+                         self.B_par * dth * c + dosc * c - osc * dth * s])
+
+
+class RotatingAxis(Steered):
+    """Eqs. 13-14: the oscillation axis turns at 2 pi / T_max (circles)."""
+
+    def __init__(self, B_par=0.01, B_perp=0.01, frequency_hz=8.0, T_max=40.0):
+        self.T_max = _positive("T_max", T_max)
+        super().__init__(lambda t: circle_heading(t, self.T_max), B_par, B_perp, frequency_hz)
+
+    def heading_rate(self, t):
+        return 2 * math.pi / self.T_max
+
+
+class AbruptTurn(Steered):
+    """Eqs. 13 and 15: the axis jumps from 0 to pi/2 around T_max / 2."""
+
+    def __init__(self, B_par=0.01, B_perp=0.01, frequency_hz=8.0, T_max=10.0):
+        self.T_max = _positive("T_max", T_max)
+        super().__init__(lambda t: turn_heading(t, self.T_max), B_par, B_perp, frequency_hz)
+
+    def heading_rate(self, t):
+        x = 30 * (t / self.T_max - 0.5)
+        return math.pi / 4 * 30 / self.T_max / math.cosh(x) ** 2
+
+
+class UserField(Waveform):
+    """Any user function ``f(t) -> (Bx, By)``."""
+
+    def __init__(self, fn: Callable[[float], Sequence[float]], breakpoints=()):
+        if not callable(fn):
+            raise ValueError("fn: must be callable")
+        self.fn = fn
+        self._bp = sorted(float(b) for b in breakpoints)
+
+    def value(self, t):
+        v = np.asarray(self.fn(t), dtype=float).reshape(-1)
+        if v.shape != (2,):
+            raise ValueError(f"user field returned shape {v.shape}, expected (2,)")
+        return v
+
+    def breakpoints(self, t0, t1):
+        return [b for b in self._bp if t0 < b < t1]
+
+
+class SampledHold(Waveform):
+    """A sampled sequence held between samples (zero-order hold).
+
+    ``times`` (K,) increasing, ``values`` (K, 2).  Before the first sample
+    the field is the first value.  This is what the swimmer node receives.
+    """
+
+    def __init__(self, times, values):
+        t = np.asarray(times, dtype=float).reshape(-1)
+        v = np.asarray(values, dtype=float)
+        if v.shape != (t.size, 2):
+            raise ValueError(f"values: expected shape ({t.size}, 2), got {v.shape}")
+        if t.size == 0:
+            raise ValueError("times: need at least one sample")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("times: must be strictly increasing")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError("times/values: must be finite")
+        self.t, self.v = t, v
+
+    @classmethod
+    def sample(cls, wave: Waveform, t0: float, t1: float, rate_hz: float) -> "SampledHold":
+        n = int(math.floor((t1 - t0) * rate_hz + 1e-9)) + 1
+        times = t0 + np.arange(n) / rate_hz
+        return cls(times, wave(times))
+
+    def value(self, t):
+        i = int(np.searchsorted(self.t, t, side="right")) - 1
+        return self.v[max(i, 0)]
+
+    def rate(self, t):
+        return np.zeros(2)   # piecewise constant between breakpoints
+
+    def breakpoints(self, t0, t1):
+        return [float(x) for x in self.t if t0 < x < t1]

@@ -1,0 +1,506 @@
+"""The swimmer's equations of motion (eqs. 1-9 of the paper), two ways.
+
+``ChainModel`` is the production formulation: reduced coordinates
+``q = (x_1, y_1, theta_1 .. theta_B)`` (head free end and one angle per rigid
+body) and, for every velocity solve, a *banded* Newton-Euler system in which
+each body carries its own force and torque balance and the joint reaction
+forces are unknowns.  That system is equivalent to the paper's eq. 8 (force
+balance plus torque balance of every tail subsystem k..N about x_k: each of
+those is a sum of the per-body balances) but couples only neighbours, so a
+solve costs O(N) (LAPACK gbsv with bandwidth 5).
+
+``LiteralEq10`` assembles the paper's own form, eq. 10: 3N unknowns
+(x_i', y_i', theta_i'), 2 force rows, N subsystem torque rows and the
+2(N-1) differentiated constraints (eq. 9), dense.  It is written from the
+main text, not from Appendix A, whose typos it corrects:
+
+* eq. 5 / App. A: the rotational drag term is ``-eta l^3/3 theta'`` (the drag
+  opposes rotation); App. A's T rows mix both signs.
+* eq. 8: the spring at joint k acts on the subsystem k..N with torque
+  ``-kappa (theta_k - theta_{k-1})``, so the balance reads
+  ``sum(T^h + T^m) - kappa (theta_k - theta_{k-1}) = 0``.
+* App. A's F_1, F_2 use ``Ms`` where ``M l_i`` belongs (eq. 7) and sum from
+  i = 1, taking in the non-magnetic head; here each sum runs over the
+  magnetic segments with their own ``M_i l_i``.
+* eq. 9's second line: d/dt (l sin theta) = l cos theta theta', so
+  ``y_{i+1}' - y_i' - l_i cos(theta_i) theta_i' = 0``.
+* App. A labels F_{x,y'} twice and T_{x'} twice (the second is T_{y'}).
+
+Both work in internal units (length unit = the longest segment, drag unit =
+the largest drag coefficient, time in seconds) so that the matrices are
+O(1); the public API takes and returns SI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv
+
+from .params import SwimmerParams
+
+__all__ = ["ChainModel", "LiteralEq10", "Units"]
+
+KL = KU = 5  # half bandwidths of the Newton-Euler system (see _pattern)
+
+
+@dataclass(frozen=True)
+class Units:
+    """Internal unit system: length ``L`` (m), drag ``Z`` (N s m^-2), time 1 s."""
+
+    L: float
+    Z: float
+
+    @property
+    def torque(self) -> float:
+        """N m s per internal torque-rate unit (torques divide by Z L^3)."""
+        return self.Z * self.L ** 3
+
+
+def _units(p: SwimmerParams) -> Units:
+    return Units(L=float(p.lengths.max()), Z=float(max(p.xi.max(), p.eta.max())))
+
+
+class ChainModel:
+    """Reduced-coordinate model of a head + magnetic tail chain.
+
+    Parameters
+    ----------
+    params : SwimmerParams
+        The swimmer.  Segments joined by a rigid joint (``kappa = inf``) are
+        merged into one rigid body.
+
+    Notes
+    -----
+    State (SI): ``y = (x_1, y_1, theta_1, ..., theta_B)``, shape ``(B + 2,)``,
+    metres and radians, with ``B`` the number of rigid bodies (``B = N`` when
+    no joint is rigid).  ``x_1`` is the head's free end (eq. 1).  Field
+    ``B = (Bx, By)`` in tesla.  ``fun(t, y, field)`` follows
+    ``scipy.integrate`` conventions and returns ``dy/dt`` in m/s and rad/s.
+    """
+
+    def __init__(self, params: SwimmerParams):
+        if not isinstance(params, SwimmerParams):
+            raise ValueError("params: expected a SwimmerParams")
+        self.params = params
+        self.units = u = _units(params)
+        p = params
+        l = p.lengths / u.L
+        xi = p.xi / u.Z
+        eta = p.eta / u.Z
+        # Group segments into rigid bodies.
+        body = np.zeros(p.n_segments, dtype=int)
+        for j, rigid in enumerate(p.rigid_joints):
+            body[j + 1] = body[j] + (0 if rigid else 1)
+        nb = int(body[-1]) + 1
+        offset = np.zeros(p.n_segments)   # segment's first end along its body axis
+        for i in range(1, p.n_segments):
+            if body[i] == body[i - 1]:
+                offset[i] = offset[i - 1] + l[i - 1]
+        a, b = offset, offset + l
+        # Drag moments of each body (eqs. 4-5 integrated piece by piece):
+        # F = -m0x (v.e) e - (m0n (v.n) + m1n w) n ;  T(x_b) = -(m1n (v.n) + m2n w)
+        self.body_of_segment = body
+        self.segment_offset = offset * u.L            # SI, along the body axis
+        self.n_bodies = nb
+        self.m0x = np.bincount(body, xi * l, nb)
+        self.m0n = np.bincount(body, eta * l, nb)
+        self.m1n = np.bincount(body, eta * (b ** 2 - a ** 2) / 2, nb)
+        self.m2n = np.bincount(body, eta * (b ** 3 - a ** 3) / 3, nb)
+        self.Lb = np.bincount(body, l, nb)            # body length (joint to joint)
+        # Magnetic moment of each body, eqs. 6-7: |M_i| = M l_i along e_i.
+        self.mag = np.bincount(body, p.magnetization * p.lengths, nb) / u.torque
+        # Springs between bodies (eq. 2), internal units 1/s.
+        self.kap = p.kappa[~p.rigid_joints] / u.torque
+        self._kap_diag = np.zeros(nb)
+        self._kap_diag[:-1] += self.kap
+        self._kap_diag[1:] += self.kap
+        self.n_state = nb + 2
+        self._pattern()
+        self.nfev = 0      # velocity solves
+        self.nlu = 0       # W factorisations
+
+    # ------------------------------------------------------------------ units
+    def to_internal(self, y: np.ndarray) -> np.ndarray:
+        y = np.array(y, dtype=float, copy=True)
+        y[..., :2] /= self.units.L
+        return y
+
+    def to_si(self, y: np.ndarray) -> np.ndarray:
+        y = np.array(y, copy=True)
+        y[..., :2] *= self.units.L
+        return y
+
+    def straight_state(self, x0: float = 0.0, y0: float = 0.0, theta0: float = 0.0) -> np.ndarray:
+        """SI state of the straight swimmer at rest, head's free end at (x0, y0)."""
+        s = np.full(self.n_state, float(theta0))
+        s[0], s[1] = x0, y0
+        return s
+
+    def check_state(self, y: np.ndarray, name: str = "y") -> np.ndarray:
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.n_state,):
+            raise ValueError(f"{name}: expected shape ({self.n_state},), got {y.shape}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError(f"{name}: contains NaN or inf")
+        return y
+
+    # ------------------------------------------------------------ structure
+    def _pattern(self) -> None:
+        """Index pattern of the banded Newton-Euler matrix.
+
+        Unknowns per body b: [v_bx, v_by, w_b, Lam_x, Lam_y] (block 5b), where
+        v_b is the velocity of the body's first end and Lam the force body b
+        exerts on body b+1 at their joint; the last body has no Lam.  Rows
+        per body: force x, force y, torque about x_b, and the two components
+        of the differentiated joint constraint (eq. 9).
+        """
+        nb = self.n_bodies
+        n = 5 * nb - 2
+        rows, cols, kinds = [], [], []
+
+        def add(r, c, k):
+            rows.append(r), cols.append(c), kinds.append(k)
+
+        for b in range(nb):
+            r = 5 * b
+            last = b == nb - 1
+            add(r, r, 0); add(r, r + 1, 1); add(r, r + 2, 2)
+            add(r + 1, r, 1); add(r + 1, r + 1, 3); add(r + 1, r + 2, 4)
+            add(r + 2, r, 2); add(r + 2, r + 1, 4); add(r + 2, r + 2, 5)
+            if b > 0:
+                add(r, r - 2, 6); add(r + 1, r - 1, 6)          # + joint force from b-1
+                add(r + 2, r - 3, 7)                            # spring coupling to b-1
+            if not last:
+                add(r, r + 3, 8); add(r + 1, r + 4, 8)          # - force on b+1
+                add(r + 2, r + 3, 9); add(r + 2, r + 4, 10)     # its moment about x_b
+                add(r + 2, r + 7, 11)                           # spring coupling to b+1
+                add(r + 3, r, 12); add(r + 3, r + 2, 13); add(r + 3, r + 5, 14)
+                add(r + 4, r + 1, 12); add(r + 4, r + 2, 15); add(r + 4, r + 6, 14)
+        self._n = n
+        self._rows = np.array(rows)
+        self._cols = np.array(cols)
+        self._kinds = np.array(kinds)
+        self._bodyrow = self._rows // 5
+        # storage row in LAPACK's gbtrf layout (2*KL+KU+1 rows)
+        self._ab_r_lu = KL + KU + self._rows - self._cols
+        assert np.all(np.abs(self._rows - self._cols) <= 5)
+        self._w_index = 5 * np.arange(nb) + 2
+        self._build_template()
+
+    def _build_template(self) -> None:
+        """Constant entries in a template; angle-dependent ones by one scatter."""
+        nb = self.n_bodies
+        const = {6: -1.0, 8: 1.0, 12: -1.0, 14: 1.0}
+        tmpl = np.zeros((2 * KL + KU + 1, self._n))
+        k, b = self._kinds, self._bodyrow
+        flat = self._ab_r_lu * self._n + self._cols
+        for kind, v in const.items():
+            tmpl.reshape(-1)[flat[k == kind]] = v
+        m2 = (k == 5)
+        tmpl.reshape(-1)[flat[m2]] = self.m2n[b[m2]]
+        self._tmpl = tmpl
+        # angle-dependent kinds are linear in the basis (cc, ss, cs, s, c)
+        vary = [0, 1, 2, 3, 4, 9, 10, 13, 15]
+        coef = np.zeros((len(vary), 5, nb))
+        m0x, m0n, m1n, L = self.m0x, self.m0n, self.m1n, self.Lb
+        coef[0, 0], coef[0, 1] = m0x, m0n              # m0x c^2 + m0n s^2
+        coef[1, 2] = m0x - m0n                         # (m0x - m0n) c s
+        coef[2, 3] = -m1n                              # -m1n s
+        coef[3, 0], coef[3, 1] = m0n, m0x              # m0x s^2 + m0n c^2
+        coef[4, 4] = m1n                               # m1n c
+        coef[5, 3] = -L                                # -L s   (moment of joint force)
+        coef[6, 4] = L                                 # L c
+        coef[7, 3] = L                                 # L s    (constraint)
+        coef[8, 4] = -L                                # -L c
+        self._coef = coef
+        sel, where = [], []
+        for row, kind in enumerate(vary):
+            m = np.nonzero(k == kind)[0]
+            sel.append(row * nb + b[m])
+            where.append(flat[m])
+        self._sel = np.concatenate(sel)
+        self._flat_vary = np.concatenate(where)
+        # W's spring-coupling entries (kinds 7, 11) and its diagonal (kind 5)
+        self._flat_diag = flat[k == 5]
+        self._body_diag = b[k == 5]
+        self._flat_low = flat[k == 7]
+        self._flat_up = flat[k == 11]
+
+    def _assemble(self, theta, jdiag=None, jlow=None, jup=None):
+        """Banded matrix (LAPACK gbtrf layout) of the Newton-Euler system.
+
+        It is minus the linear map from the unknowns to drag + joint forces
+        (+ h gamma J_f for W), so that ``A u = applied``.
+        """
+        c, s = np.cos(theta), np.sin(theta)
+        basis = np.stack([c * c, s * s, c * s, s, c])
+        table = np.einsum("kjb,jb->kb", self._coef, basis)
+        ab = self._tmpl.astype(table.dtype)
+        flat = ab.reshape(-1)
+        flat[self._flat_vary] = table.reshape(-1)[self._sel]
+        if jdiag is not None:
+            flat[self._flat_diag] = self.m2n[self._body_diag] - jdiag[self._body_diag]
+            flat[self._flat_low] = -jlow
+            flat[self._flat_up] = -jup
+        return ab
+
+    # --------------------------------------------------------------- physics
+    def torques(self, yi: np.ndarray, B) -> np.ndarray:
+        """Generalised forces on the body angles (internal units, 1/s).
+
+        Magnetic torque of eqs. 6-7, e_z . (M l e x B) = M l (cos th By - sin th Bx),
+        and the springs of eq. 2 / eq. 8 (-kappa (th_k - th_{k-1}) on body k,
+        the opposite on body k-1).
+        """
+        th = yi[2:]
+        tau = self.mag * (np.cos(th) * B[1] - np.sin(th) * B[0])
+        if self.n_bodies > 1:
+            m = self.kap * (th[1:] - th[:-1])
+            tau[:-1] += m
+            tau[1:] -= m
+        return tau
+
+    def torques_rate(self, yi: np.ndarray, dB) -> np.ndarray:
+        """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s)."""
+        th = yi[2:]
+        return self.mag * (np.cos(th) * dB[1] - np.sin(th) * dB[0])
+
+    def jf_apply(self, jac, v: np.ndarray) -> np.ndarray:
+        """J_f v for the tridiagonal torque Jacobian ``jac = (diag, low, up)``."""
+        jd, jl, ju = jac
+        out = jd * v
+        if v.size > 1:
+            out[:-1] += ju * v[1:]
+            out[1:] += jl * v[:-1]
+        return out
+
+    def torque_jacobian(self, yi: np.ndarray, B):
+        """d(torques)/d(theta): diagonal, sub- and super-diagonal."""
+        th = yi[2:]
+        diag = -self.mag * (np.sin(th) * B[1] + np.cos(th) * B[0])
+        diag -= self._kap_diag
+        return diag, self.kap, self.kap
+
+    def _solve(self, theta, applied_force, applied_torque):
+        """Solve the Newton-Euler system for generalised velocities (internal)."""
+        rhs = np.zeros(self._n, dtype=np.result_type(theta, applied_torque, float))
+        rhs[0:2] = applied_force
+        rhs[self._w_index] = applied_torque
+        ab = self._assemble(theta)
+        gbsv = zgbsv if np.iscomplexobj(ab) or np.iscomplexobj(rhs) else dgbsv
+        if gbsv is zgbsv:
+            ab, rhs = ab.astype(complex), rhs.astype(complex)
+        _, _, u, info = gbsv(KL, KU, ab, rhs, overwrite_ab=1, overwrite_b=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
+        self.nfev += 1
+        out = np.empty(self.n_state, dtype=u.dtype)
+        out[:2] = u[:2]
+        out[2:] = u[self._w_index]
+        return out
+
+    def velocity_internal(self, yi: np.ndarray, B) -> np.ndarray:
+        """dy/dt in internal units for the internal state ``yi`` and field B."""
+        return self._solve(yi[2:], 0.0, self.torques(yi, B))
+
+    def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """R(q) v: minus the generalised drag force of generalised velocity v.
+
+        Virtual work: a change of theta_b turns body b about x_b and carries
+        the bodies after it along by L_b n_b.
+        """
+        th = yi[2:]
+        c, s = np.cos(th), np.sin(th)
+        w = v[2:]
+        L = self.Lb
+        # velocities of the bodies' first ends (derivative of eq. 1)
+        dv = L * w
+        vx = np.empty_like(dv)
+        vy = np.empty_like(dv)
+        vx[0], vy[0] = 0.0, 0.0
+        np.cumsum(-s[:-1] * dv[:-1], out=vx[1:])
+        np.cumsum(c[:-1] * dv[:-1], out=vy[1:])
+        vx += v[0]
+        vy += v[1]
+        ve = c * vx + s * vy
+        vn = -s * vx + c * vy
+        fn = self.m0n * vn + self.m1n * w       # minus the normal drag force
+        fe = self.m0x * ve
+        Fx = c * fe - s * fn                   # minus the drag force
+        Fy = s * fe + c * fn
+        T = self.m1n * vn + self.m2n * w        # minus the drag torque about x_b
+        Sx = np.cumsum(Fx[::-1])[::-1]
+        Sy = np.cumsum(Fy[::-1])[::-1]
+        out = np.empty_like(v)
+        out[0], out[1] = Sx[0], Sy[0]
+        out[2:] = T
+        out[2:-1] += L[:-1] * (-s[:-1] * Sx[1:] + c[:-1] * Sy[1:])
+        return out
+
+    def factor_w(self, yi: np.ndarray, B, hgamma: float):
+        """LU factors of W = R(q) - h gamma J_f(q) (banded)."""
+        jd, jl, ju = self.torque_jacobian(yi, B)
+        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju)
+        lu, piv, info = dgbtrf(ab, KL, KU, overwrite_ab=1)
+        self.nlu += 1
+        if info != 0:
+            raise np.linalg.LinAlgError(f"W matrix is singular (gbtrf info={info})")
+        return lu, piv
+
+    def solve_w(self, fac, torque: np.ndarray) -> np.ndarray:
+        """Solve W k = (0, 0, torque): a pure generalised torque (internal units)."""
+        lu, piv = fac
+        rhs = np.zeros(self._n)
+        rhs[self._w_index] = torque
+        u, info = dgbtrs(lu, KL, KU, rhs, piv, overwrite_b=1)
+        out = np.empty(self.n_state)
+        out[:2] = u[:2]
+        out[2:] = u[self._w_index]
+        return out
+
+    # ------------------------------------------------------------ public SI
+    def fun(self, t: float, y: np.ndarray, field) -> np.ndarray:
+        """dy/dt (SI) at time t for SI state y; ``field(t) -> (Bx, By)`` in T."""
+        yi = self.to_internal(y)
+        B = np.asarray(field(t), dtype=float)
+        return self.to_si(self.velocity_internal(yi, B))
+
+    def jac(self, t: float, y: np.ndarray, field) -> np.ndarray:
+        """Exact Jacobian d fun / d y (SI), by complex-step differentiation."""
+        y = np.asarray(y, dtype=float)
+        B = np.asarray(field(t), dtype=float)
+        yi = self.to_internal(y)
+        n = self.n_state
+        J = np.empty((n, n))
+        h = 1e-30
+        for j in range(n):
+            yc = yi.astype(complex)
+            yc[j] += 1j * h
+            J[:, j] = self._solve(yc[2:], 0.0, self.torques(yc, B)).imag / h
+        J[:2, :] *= self.units.L
+        J[:, :2] /= self.units.L
+        return J
+
+    # -------------------------------------------------------------- geometry
+    def segment_angles(self, y: np.ndarray) -> np.ndarray:
+        """theta_i of every segment, shape (..., N)."""
+        y = np.asarray(y)
+        return y[..., 2:][..., self.body_of_segment]
+
+    def segment_starts(self, y: np.ndarray) -> np.ndarray:
+        """First ends x_i of every segment (eq. 1), SI, shape (..., N, 2)."""
+        y = np.asarray(y, dtype=float)
+        th = self.segment_angles(y)
+        lengths = self.params.lengths
+        dx = lengths * np.cos(th)
+        dy = lengths * np.sin(th)
+        x = y[..., :1] + np.concatenate([np.zeros_like(dx[..., :1]), np.cumsum(dx, -1)[..., :-1]], -1)
+        yy = y[..., 1:2] + np.concatenate([np.zeros_like(dy[..., :1]), np.cumsum(dy, -1)[..., :-1]], -1)
+        return np.stack([x, yy], -1)
+
+    def head_center(self, y: np.ndarray) -> np.ndarray:
+        """Midpoint of the head segment (what a tracking camera sees), SI."""
+        y = np.asarray(y, dtype=float)
+        th = y[..., 2]
+        l0 = self.params.lengths[0] / 2
+        return np.stack([y[..., 0] + l0 * np.cos(th), y[..., 1] + l0 * np.sin(th)], -1)
+
+
+class LiteralEq10:
+    """The paper's eq. 10, A(X) X' = F0 + F1 Bx + F2 By, with 3N unknowns.
+
+    State (SI): ``Y = (x_1..x_N, y_1..y_N, theta_1..theta_N)``.  Every
+    segment is a straight piece with uniform drag (eq. 4-5); rigid joints
+    are not representable here (use ``ChainModel``).  Dense: a solve costs
+    O(N^3).  Used as an independent cross-check and as the benchmark
+    baseline.
+    """
+
+    def __init__(self, params: SwimmerParams):
+        if np.any(params.rigid_joints):
+            raise ValueError("params: LiteralEq10 has no rigid joints (kappa=inf)")
+        self.params = params
+        self.units = u = _units(params)
+        self.N = params.n_segments
+        self.l = params.lengths / u.L
+        self.xi = params.xi / u.Z
+        self.eta = params.eta / u.Z
+        self.ml = params.magnetization * params.lengths / u.torque
+        self.kap = params.kappa / u.torque
+        self.nfev = 0
+
+    def from_reduced(self, y: np.ndarray) -> np.ndarray:
+        """Full SI state from a reduced one (x_1, y_1, theta_1..theta_N) via eq. 1."""
+        y = np.asarray(y, dtype=float)
+        th = y[2:]
+        l = self.params.lengths
+        x = y[0] + np.r_[0.0, np.cumsum(l * np.cos(th))[:-1]]
+        yy = y[1] + np.r_[0.0, np.cumsum(l * np.sin(th))[:-1]]
+        return np.r_[x, yy, th]
+
+    def system(self, Yi: np.ndarray):
+        """A, F0, F1, F2 of eq. 10 in internal units for internal state Yi."""
+        N = self.N
+        x, y, th = Yi[:N], Yi[N:2 * N], Yi[2 * N:]
+        c, s = np.cos(th), np.sin(th)
+        l, xi, eta = self.l, self.xi, self.eta
+        A = np.zeros((3 * N, 3 * N))
+        ix, iy, it = np.arange(N), N + np.arange(N), 2 * N + np.arange(N)
+        # eq. 4: F_i = a_xx x' + a_xy y' + a_xt th'  (x comp.) etc.
+        fxx = -l * (xi * c * c + eta * s * s)
+        fxy = -l * (xi - eta) * s * c
+        fxt = l * l / 2 * eta * s
+        fyx = fxy
+        fyy = -l * (xi * s * s + eta * c * c)
+        fyt = -l * l / 2 * eta * c
+        # eq. 8, first line: total force = 0
+        A[0, ix], A[0, iy], A[0, it] = fxx, fxy, fxt
+        A[1, ix], A[1, iy], A[1, it] = fyx, fyy, fyt
+        # eq. 5: torque of segment i about x_i, plus the moment of F_i about x_k
+        tx = l * l / 2 * eta * s          # -l^2/2 eta (x'.e_perp), x' part
+        ty = -l * l / 2 * eta * c
+        tt = -l ** 3 / 3 * eta
+        up = np.triu(np.ones((N, N)))     # up[k, i] = 1 for i >= k
+        dx = (x[None, :] - x[:, None]) * up   # x_i - x_k
+        dy = (y[None, :] - y[:, None]) * up
+        # (x_i - x_k) x F_i = dx F_iy - dy F_ix
+        A[2:2 + N, ix] = up * tx + dx * fyx - dy * fxx
+        A[2:2 + N, iy] = up * ty + dx * fyy - dy * fxy
+        A[2:2 + N, it] = up * tt + dx * fyt - dy * fxt
+        # eq. 9, corrected signs
+        r0 = 2 + N
+        k = np.arange(N - 1)
+        A[r0 + k, k] = -1.0
+        A[r0 + k, k + 1] = 1.0
+        A[r0 + k, 2 * N + k] = l[:-1] * s[:-1]
+        r1 = r0 + N - 1
+        A[r1 + k, N + k] = -1.0
+        A[r1 + k, N + k + 1] = 1.0
+        A[r1 + k, 2 * N + k] = -l[:-1] * c[:-1]
+        F0 = np.zeros(3 * N)
+        F1 = np.zeros(3 * N)
+        F2 = np.zeros(3 * N)
+        # subsystem k: sum(T^h + T^m) = kappa (th_k - th_{k-1});  T^m_i = M l_i (c By - s Bx)
+        F0[3:2 + N] = self.kap * (th[1:] - th[:-1])
+        F1[2:2 + N] = np.cumsum((self.ml * s)[::-1])[::-1]
+        F2[2:2 + N] = -np.cumsum((self.ml * c)[::-1])[::-1]
+        return A, F0, F1, F2
+
+    def to_internal(self, Y):
+        Y = np.array(Y, dtype=float, copy=True)
+        Y[:2 * self.N] /= self.units.L
+        return Y
+
+    def fun_internal(self, t, Yi, field):
+        A, F0, F1, F2 = self.system(Yi)
+        Bx, By = field(t)
+        self.nfev += 1
+        return np.linalg.solve(A, F0 + F1 * Bx + F2 * By)
+
+    def fun(self, t, Y, field):
+        """dY/dt (SI)."""
+        d = self.fun_internal(t, self.to_internal(Y), field)
+        d[:2 * self.N] *= self.units.L
+        return d

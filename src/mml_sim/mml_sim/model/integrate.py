@@ -1,0 +1,383 @@
+"""Time integration of the swimmer: adaptive, error-controlled, stiff.
+
+The elastic relaxation of a tail segment takes ~1e-5 s while a field period
+is ~0.1 s, so the problem is stiff.  We use the Rosenbrock-W method
+ROS34PW2 (Rang & Angermann 2005: 4 stages, order 3, embedded order 2,
+L-stable, stiffly accurate).  A W-method keeps its order with *any*
+matrix in place of the Jacobian, which lets us use the cheap, banded
+
+    W = R(q_n) - h gamma J_f(q_n)
+
+where R is the drag (resistance) matrix and J_f the exact Jacobian of the
+magnetic and elastic torques (tridiagonal): the stiff part of the ODE
+R(q) q' = f(q, t) is exactly this.  The neglected terms (the variation of R
+with the shape) are not stiff.  Each step costs 4 banded velocity solves
+and one banded factorisation: O(N) per step.
+
+Jumps of the input (a new field command each ROS tick) are handled by
+restarting at the jump: one-step methods carry no history, steps never
+straddle a breakpoint, and the step size is chosen by the error control
+alone, never by the caller's tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dc_field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .chain import ChainModel
+
+__all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError"]
+
+
+class SolverError(RuntimeError):
+    """The integration could not proceed (step size underflow, NaN state)."""
+
+
+class ROS34PW2:
+    """Coefficients of ROS34PW2 in the (alpha, gamma) form of Hairer-Wanner."""
+
+    gamma = 4.3586652150845900e-01
+    alpha = np.array([
+        [0.0, 0.0, 0.0, 0.0],
+        [8.7173304301691801e-01, 0.0, 0.0, 0.0],
+        [8.4457060015369423e-01, -1.1299064236484185e-01, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+    ])
+    gam = np.array([
+        [0.0, 0.0, 0.0, 0.0],
+        [-8.7173304301691801e-01, 0.0, 0.0, 0.0],
+        [-9.0338057013044082e-01, 5.4180672388095326e-02, 0.0, 0.0],
+        [2.4212380706095346e-01, -1.2232505839045147e+00, 5.4526025533510214e-01, 0.0],
+    ])
+    b = np.array([2.4212380706095346e-01, -1.2232505839045147e+00,
+                  1.5452602553351020e+00, 4.3586652150845900e-01])
+    bhat = np.array([3.7810903145819369e-01, -9.6042292212423178e-02,
+                     5.0000000000000000e-01, 2.1793326075422950e-01])
+    c = alpha.sum(axis=1)
+    gsum = (gam + gamma * np.eye(4)).sum(axis=1)   # gamma_i of the dt term
+    order_embedded = 2
+
+
+def _rate(field, t: float, h: float) -> np.ndarray:
+    """dB/dt at t, inside a step [t, t+h] where the field is smooth."""
+    r = getattr(field, "rate", None)
+    if r is not None:
+        return np.asarray(r(t), dtype=float)
+    d = 1e-3 * h
+    return (np.asarray(field(t + d), dtype=float) - np.asarray(field(t), dtype=float)) / d
+
+
+@dataclass
+class Solution:
+    """Result of :func:`integrate` (SI units).
+
+    Attributes
+    ----------
+    t : (K,) array, s
+    y : (K, n) array, the reduced state (x_1, y_1, theta_1..theta_B) in m, rad
+    B : (K, 2) array, T, the field at ``t``
+    nsteps, nrejected, nfev, nlu : int, solver counters
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    B: np.ndarray
+    nsteps: int = 0
+    nrejected: int = 0
+    nfev: int = 0
+    nlu: int = 0
+    model: ChainModel | None = dc_field(default=None, repr=False)
+
+
+def _field_breakpoints(field, t0: float, t1: float) -> list[float]:
+    bp = getattr(field, "breakpoints", None)
+    if bp is None:
+        return []
+    return [float(t) for t in bp(t0, t1) if t0 < t < t1]
+
+
+class _Core:
+    """One adaptive ROS34PW2 integrator on the internal state."""
+
+    def __init__(self, model: ChainModel, rtol: float, atol: float,
+                 max_step: float, first_step: float | None):
+        if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
+            raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
+        if not (np.isfinite(atol) and atol > 0):
+            raise ValueError(f"atol: must be > 0, got {atol!r}")
+        if not (max_step > 0):
+            raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+        self.m = model
+        self.rtol = rtol
+        # atol is in internal units: positions in units of the segment length
+        self.atol = atol
+        self.max_step = max_step
+        self.h = first_step
+        # Error scale: positions and angles are frame-dependent, so the
+        # tolerance is absolute, rtol * (body length) and rtol * (1 rad).
+        ref = np.ones(model.n_state)
+        ref[:2] = model.params.total_length / model.units.L
+        self.sc = atol + rtol * ref
+        self.nsteps = 0
+        self.nrejected = 0
+
+    def _initial_step(self, t, y, g, field):
+        # velocity scale; the fastest relaxation rate bounds the first step
+        sc = self.atol + self.rtol * np.abs(y)
+        d0 = np.sqrt(np.mean((g / sc) ** 2))
+        h = 1e-4 if d0 < 1e-12 else min(1e-4, 0.01 / d0)
+        return max(h, 1e-9)
+
+    def step_to(self, t: float, y: np.ndarray, t_end: float, field: Callable,
+                g: np.ndarray | None = None, on_step=None):
+        """Advance the internal state y from t to exactly t_end.
+
+        The field must be smooth on (t, t_end); ``on_step(t0, y0, g0, t1, y1, g1)``
+        is called after every accepted step (for dense output).
+        Returns (y, g) at t_end.
+        """
+        m = self.m
+        M = ROS34PW2
+        gam = M.gamma
+        if g is None:
+            g = m.velocity_internal(y, np.asarray(field(t), dtype=float))
+        if self.h is None:
+            self.h = self._initial_step(t, y, g, field)
+        h_min = 1e-14 * max(1.0, abs(t_end))
+        k = np.empty((4, y.size))
+        while t < t_end:
+            h = min(self.h, self.max_step, t_end - t)
+            if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
+                h = t_end - t
+            last = h == t_end - t
+            B0 = np.asarray(field(t), dtype=float)
+            try:
+                fac = m.factor_w(y, B0, h * gam)
+            except np.linalg.LinAlgError as exc:
+                raise SolverError(str(exc)) from None
+            jac = m.torque_jacobian(y, B0)
+            # non-autonomous term: the torques depend on t through B(t)
+            ft = m.torques_rate(y, _rate(field, t, h)) * (h * h)
+            # Stage equation, multiplied by R_n:
+            #   (R_n - h gam J_f) k_i = h R_n g_i + h J_f s_i + gam_i h^2 f_t,
+            # with s_i = sum_j gam_ij k_j.  Writing k_i = h g_i + d_i gives
+            #   W d_i = J_f (h gam h g_i + h s_i) + gam_i h^2 f_t,
+            # a pure torque: no product with R_n is needed.
+            for i in range(4):
+                if i == 0:
+                    gi = g
+                    acc = gam * h * gi[2:]
+                else:
+                    Yi = y + M.alpha[i, :i] @ k[:i]
+                    gi = m.velocity_internal(Yi, np.asarray(field(t + M.c[i] * h), dtype=float))
+                    acc = gam * h * gi[2:] + (M.gam[i, :i] @ k[:i])[2:]
+                tq = h * m.jf_apply(jac, acc)
+                if M.gsum[i] != 0.0:
+                    tq += M.gsum[i] * ft
+                k[i] = h * gi + m.solve_w(fac, tq)
+            y_new = y + M.b @ k
+            err = (M.b - M.bhat) @ k
+            en = float(np.sqrt(np.mean((err / self.sc) ** 2)))
+            if not np.isfinite(en):
+                en = 1e10
+            if en <= 1.0:
+                t_new = t_end if last else t + h
+                g_new = m.velocity_internal(y_new, np.asarray(field(t_new), dtype=float)) \
+                    if not last else None
+                if last:
+                    # evaluate at the end from the left (the field may jump at t_end)
+                    g_new = m.velocity_internal(
+                        y_new, np.asarray(field(np.nextafter(t_end, -np.inf)), dtype=float))
+                if on_step is not None:
+                    on_step(t, y, g, t_new, y_new, g_new)
+                t, y, g = t_new, y_new, g_new
+                self.nsteps += 1
+                fac_h = 0.9 * en ** (-1.0 / 3.0) if en > 0 else 5.0
+                grow = min(5.0, max(0.2, fac_h))
+                if not last or grow < 1.0:
+                    self.h = h * grow
+            else:
+                self.nrejected += 1
+                self.h = h * max(0.1, 0.9 * en ** (-1.0 / 3.0))
+                if self.h < h_min:
+                    raise SolverError(f"step size underflow at t={t:.6g} s")
+        return y, g
+
+
+def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
+              t_eval=None, rtol: float = 1e-6, atol: float = 1e-9,
+              max_step: float = np.inf, breakpoints: Sequence[float] = ()) -> Solution:
+    """Integrate the swimmer from ``t_span[0]`` to ``t_span[1]``.
+
+    Parameters
+    ----------
+    model : ChainModel
+    field : callable ``field(t) -> (Bx, By)`` in tesla (a waveform object)
+    t_span : (t0, t1), s
+    y0 : (n,) SI state, default the straight swimmer at rest at the origin
+    t_eval : times (s) to report; default the accepted steps.  Times that are
+        also in ``breakpoints`` are hit exactly, others are interpolated with
+        cubic Hermite polynomials (third order, like the method).
+    rtol, atol : tolerances (atol in units of the longest segment / rad)
+    max_step : s
+    breakpoints : times where the input jumps or values must be exact
+
+    Returns
+    -------
+    Solution
+    """
+    if not isinstance(model, ChainModel):
+        raise ValueError("model: expected a ChainModel")
+    try:
+        t0, t1 = (float(v) for v in t_span)
+    except (TypeError, ValueError):
+        raise ValueError(f"t_span: expected (t0, t1), got {t_span!r}") from None
+    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+        raise ValueError(f"t_span: need finite t1 > t0, got {t_span!r}")
+    if not callable(field):
+        raise ValueError("field: must be callable field(t) -> (Bx, By)")
+    y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
+    te = None
+    if t_eval is not None:
+        te = np.asarray(t_eval, dtype=float)
+        if te.ndim != 1 or np.any(np.diff(te) < 0) or (te.size and (te[0] < t0 or te[-1] > t1)):
+            raise ValueError("t_eval: must be sorted and within t_span")
+    bps = sorted({float(b) for b in breakpoints if t0 < b < t1} |
+                 set(_field_breakpoints(field, t0, t1)))
+    core = _Core(model, rtol, atol, max_step, None)
+    nfev0, nlu0 = model.nfev, model.nlu
+    ts, ys = [t0], [model.to_internal(y0)]
+    dense: list[tuple] = []
+
+    def on_step(ta, ya, ga, tb, yb, gb):
+        if te is None:
+            ts.append(tb)
+            ys.append(yb)
+        else:
+            dense.append((ta, ya, ga, tb, yb, gb))
+
+    y = model.to_internal(y0)
+    g = None
+    t = t0
+    for tb in bps + [t1]:
+        y, g = core.step_to(t, y, tb, field, g=None, on_step=on_step)
+        t = tb
+        if not np.all(np.isfinite(y)):
+            raise SolverError(f"non-finite state at t={t:.6g} s")
+    if te is not None:
+        out = _hermite(dense, te, t0, model.to_internal(y0))
+        T, Y = te, out
+    else:
+        T, Y = np.array(ts), np.array(ys)
+    Y = model.to_si(Y)
+    Bs = np.array([np.asarray(field(tt), dtype=float) for tt in T]).reshape(-1, 2)
+    return Solution(T, Y, Bs, core.nsteps, core.nrejected, model.nfev - nfev0,
+                    model.nlu - nlu0, model)
+
+
+def _hermite(steps, te, t0, y0):
+    """Cubic Hermite interpolation of the accepted steps at times te."""
+    out = np.empty((te.size, y0.size))
+    if not steps:
+        out[:] = y0
+        return out
+    tb = np.array([s[3] for s in steps])
+    idx = np.searchsorted(tb, te, side="left")
+    idx = np.clip(idx, 0, len(steps) - 1)
+    for n, (tt, i) in enumerate(zip(te, idx)):
+        ta, ya, ga, tB, yB, gB = steps[i]
+        h = tB - ta
+        if tt <= ta:
+            out[n] = ya
+            continue
+        if tt >= tB:
+            out[n] = yB
+            continue
+        s = (tt - ta) / h
+        h00 = 2 * s ** 3 - 3 * s ** 2 + 1
+        h10 = s ** 3 - 2 * s ** 2 + s
+        h01 = -2 * s ** 3 + 3 * s ** 2
+        h11 = s ** 3 - s ** 2
+        out[n] = h00 * ya + h10 * h * ga + h01 * yB + h11 * h * gB
+    return out
+
+
+class _Hold:
+    """The field held constant over one tick."""
+
+    def __init__(self, B):
+        self.B = B
+        self._zero = np.zeros(2)
+
+    def __call__(self, t):
+        return self.B
+
+    def rate(self, t):
+        return self._zero
+
+
+class Stepper:
+    """Tick-by-tick integration for a ROS node (zero-order hold of the field).
+
+    ``advance(dt, B)`` integrates over ``dt`` seconds with the field held at
+    ``B`` and returns the new SI state.  Every call is a restart at a
+    possible jump of the input; inside the call the step is adaptive, so
+    the result does not depend on how the caller slices time (up to the
+    tolerance).
+    """
+
+    def __init__(self, model: ChainModel, y0=None, t0: float = 0.0, *,
+                 rtol: float = 1e-6, atol: float = 1e-9):
+        self.model = model
+        self.rtol, self.atol = rtol, atol
+        self.reset(y0, t0)
+
+    def reset(self, y0=None, t0: float | None = None) -> None:
+        y0 = self.model.straight_state() if y0 is None else self.model.check_state(y0, "y0")
+        self._y = self.model.to_internal(y0)
+        if t0 is not None:
+            self.t = float(t0)
+        self._core = _Core(self.model, self.rtol, self.atol, np.inf, None)
+        self.velocity = np.zeros(self.model.n_state)
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.model.to_si(self._y)
+
+    def advance(self, dt: float, B) -> np.ndarray:
+        """Integrate over ``dt`` seconds with the field held at ``B`` (T)."""
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt >= 0):
+            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        return self.advance_to(self.t + dt, B)
+
+    def advance_to(self, t_end: float, B) -> np.ndarray:
+        """Integrate up to the absolute time ``t_end`` (s) with B held.
+
+        Prefer this with an integer clock (t_end = k * tick) so that time
+        does not drift by accumulated rounding.
+        """
+        t_end = float(t_end)
+        if not (np.isfinite(t_end) and t_end >= self.t):
+            raise ValueError(f"t_end: must be finite and >= t={self.t!r}, got {t_end!r}")
+        dt = t_end - self.t
+        Bv = np.asarray(B, dtype=float).reshape(-1)[:2]
+        if Bv.shape != (2,) or not np.all(np.isfinite(Bv)):
+            raise ValueError(f"B: expected two finite components, got {B!r}")
+        if dt == 0:
+            return self.y
+        const = _Hold(Bv)
+        y, g = self._core.step_to(self.t, self._y, t_end, const)
+        if not np.all(np.isfinite(y)):
+            raise SolverError("non-finite state")
+        self._y = y
+        self.t = t_end
+        self.velocity = self.model.to_si(g)
+        return self.y
+
+    @property
+    def nsteps(self) -> int:
+        return self._core.nsteps

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Idempotent setup: venv, pinned dependencies, the three packages, colcon build.
+# Quick when nothing changed (hashes of requirements.txt and src/ are remembered).
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
+cd "$MML_ROOT"
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+if [ ! -x "$MML_VENV/bin/python" ]; then
+  echo "[setup] creating venv in $MML_VENV ($($PY --version))"
+  "$PY" -m venv "$MML_VENV"
+fi
+stamp() { cat "$@" | sha256sum | cut -c1-16; }
+req_hash=$(stamp requirements.txt)
+if [ "$(cat "$MML_VENV/.mml-req" 2>/dev/null)" != "$req_hash" ]; then
+  echo "[setup] installing pinned dependencies"
+  "$MML_VENV/bin/python" -m pip install -q "setuptools==79.0.1" "wheel==0.45.1"
+  "$MML_VENV/bin/python" -m pip install -q -r requirements.txt
+  echo "$req_hash" > "$MML_VENV/.mml-req"
+fi
+src_hash=$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' | sort | xargs cat | sha256sum | cut -c1-16)
+if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
+  echo "[setup] installing mml_msgs_py, mml_sim, mml_field_controller into the venv"
+  "$MML_VENV/bin/python" -m pip install -q --no-deps --no-build-isolation --force-reinstall \
+      ./src/mml_msgs_py ./src/mml_sim ./src/mml_field_controller
+  echo "$src_hash" > "$MML_VENV/.mml-src"
+  rm -f "$MML_VENV/.mml-colcon"
+fi
+if [ "${MML_SKIP_COLCON:-0}" != "1" ] && [ "$(cat "$MML_VENV/.mml-colcon" 2>/dev/null)" != "$src_hash" ]; then
+  echo "[setup] colcon build in ros2_ws"
+  ( cd ros2_ws && colcon --log-base log build --base-paths ../src > log/last_build.txt 2>&1 ) || {
+    echo "[setup] colcon build failed; see ros2_ws/log/last_build.txt"; tail -30 ros2_ws/log/last_build.txt; exit 1; }
+  echo "$src_hash" > "$MML_VENV/.mml-colcon"
+fi

@@ -1,0 +1,92 @@
+"""numpy <-> message conversions (SI units, planar: z = 0, rotation about z)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Pose, PoseArray, Vector3
+from nav_msgs.msg import Odometry
+
+from . import names
+
+
+def vector3_to_np(msg: Vector3) -> np.ndarray:
+    """(3,) array of a Vector3."""
+    return np.array([msg.x, msg.y, msg.z], dtype=float)
+
+
+def np_to_vector3(v) -> Vector3:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.size not in (2, 3):
+        raise ValueError(f"vector: expected 2 or 3 components, got {a.size}")
+    return Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2]) if a.size == 3 else 0.0)
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` about z."""
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Rotation about z of a quaternion (planar poses)."""
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def make_pose(x: float, y: float, yaw: float) -> Pose:
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = float(x), float(y), 0.0
+    (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) = yaw_to_quaternion(yaw)
+    return p
+
+
+def poses_to_posearray(xy: np.ndarray, yaw: np.ndarray, stamp=None,
+                       frame_id: str = names.WORLD_FRAME) -> PoseArray:
+    """PoseArray from (N, 2) positions and (N,) angles."""
+    xy = np.asarray(xy, dtype=float)
+    yaw = np.asarray(yaw, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2 or yaw.shape != (xy.shape[0],):
+        raise ValueError(f"poses: expected (N, 2) and (N,), got {xy.shape} and {yaw.shape}")
+    msg = PoseArray()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.poses = [make_pose(x, y, a) for (x, y), a in zip(xy, yaw)]
+    return msg
+
+
+def posearray_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 2) positions, (N,) yaw angles) of a PoseArray."""
+    xy = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float).reshape(-1, 2)
+    yaw = np.array([quaternion_to_yaw(p.orientation.x, p.orientation.y, p.orientation.z,
+                                      p.orientation.w) for p in msg.poses], dtype=float)
+    return xy, yaw
+
+
+def make_odometry(xy, yaw: float, v_world, yaw_rate: float, stamp=None,
+                  frame_id: str = names.WORLD_FRAME,
+                  child_frame_id: str = names.HEAD_FRAME) -> Odometry:
+    """Odometry with the pose in ``frame_id`` and the twist in the child frame (REP 105)."""
+    msg = Odometry()
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.pose.pose = make_pose(xy[0], xy[1], yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    vx, vy = float(v_world[0]), float(v_world[1])
+    msg.twist.twist.linear.x = c * vx + s * vy      # world velocity rotated into the head frame
+    msg.twist.twist.linear.y = -s * vx + c * vy
+    msg.twist.twist.angular.z = float(yaw_rate)
+    return msg
+
+
+def odometry_to_np(msg: Odometry) -> dict:
+    """Pose (world) and twist (rotated back to world) of an Odometry."""
+    p = msg.pose.pose
+    yaw = quaternion_to_yaw(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+    c, s = math.cos(yaw), math.sin(yaw)
+    vb = msg.twist.twist.linear
+    return {"xy": np.array([p.position.x, p.position.y]), "yaw": yaw,
+            "v_world": np.array([c * vb.x - s * vb.y, s * vb.x + c * vb.y]),
+            "yaw_rate": msg.twist.twist.angular.z}

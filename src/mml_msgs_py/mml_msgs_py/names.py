@@ -1,0 +1,32 @@
+"""Topic, service and frame names of the public interface (interfaces.md).
+
+Names are relative to the node namespace with a leading ``mml/`` so that
+``--ros-args -r __ns:=/rig2`` moves a whole rig; the defaults resolve to
+``/mml/...`` in the root namespace.
+"""
+
+FIELD = "/mml/field"                 # geometry_msgs/msg/Vector3, tesla, world frame
+SEGMENTS = "/mml/segments"           # geometry_msgs/msg/PoseArray
+HEAD_ODOM = "/mml/head/odom"         # nav_msgs/msg/Odometry
+MARKERS = "/mml/markers"             # visualization_msgs/msg/MarkerArray
+HEADING = "/mml/heading"             # std_msgs/msg/Float64, rad
+WAYPOINTS = "/mml/waypoints"         # nav_msgs/msg/Path
+CLOCK = "/clock"                     # rosgraph_msgs/msg/Clock
+DIAGNOSTICS = "/diagnostics"         # diagnostic_msgs/msg/DiagnosticArray
+
+RESET = "/mml/reset"                 # std_srvs/srv/Trigger
+PAUSE = "/mml/pause"                 # std_srvs/srv/SetBool
+
+WORLD_FRAME = "world"
+HEAD_FRAME = "head"
+
+TOPIC_TYPES = {
+    FIELD: "geometry_msgs/msg/Vector3",
+    SEGMENTS: "geometry_msgs/msg/PoseArray",
+    HEAD_ODOM: "nav_msgs/msg/Odometry",
+    MARKERS: "visualization_msgs/msg/MarkerArray",
+    HEADING: "std_msgs/msg/Float64",
+    WAYPOINTS: "nav_msgs/msg/Path",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+}

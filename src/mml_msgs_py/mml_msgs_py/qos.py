@@ -1,0 +1,52 @@
+"""QoS of every topic, chosen on purpose, in one place.
+
+* Commands (field, heading): reliable, keep-last 10, volatile.  A dropped
+  field sample is a wrong torque; a late one is replaced by the next.
+* State a controller relies on (odometry, segments): reliable, keep-last 10
+  (turtlesim made its pose reliable after a dropped best-effort message hung
+  a client).
+* Configuration (waypoints): reliable + transient-local, depth 1, so a
+  controller started later still gets the last path (as nav2's map/amcl).
+* Visualisation (markers): reliable, depth 1 (only the newest body matters).
+* /clock: best effort keep-last 1, as ROS 2's own clock publisher.
+* /diagnostics: reliable, depth 10 (diagnostic_updater's default).
+"""
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                   reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.VOLATILE)
+CONFIG = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+VIEW = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                  reliability=ReliabilityPolicy.RELIABLE,
+                  durability=DurabilityPolicy.VOLATILE)
+CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                   reliability=ReliabilityPolicy.BEST_EFFORT,
+                   durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+
+# Field input at up to ~1 kHz: a deeper queue so bursts are not dropped.
+FIELD_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+from . import names as _n  # noqa: E402
+
+BY_TOPIC = {
+    _n.FIELD: COMMAND,
+    _n.HEADING: COMMAND,
+    _n.SEGMENTS: STATE,
+    _n.HEAD_ODOM: STATE,
+    _n.MARKERS: VIEW,
+    _n.WAYPOINTS: CONFIG,
+    _n.CLOCK: CLOCK,
+    _n.DIAGNOSTICS: DIAGNOSTICS,
+}

@@ -113,6 +113,14 @@ class ChainModel:
         self.mag = np.bincount(body, p.magnetization * p.lengths, nb) / u.torque
         # Springs between bodies (eq. 2), internal units 1/s.
         self.kap = p.kappa[~p.rigid_joints] / u.torque
+        # spring torques as one matrix: tau_el = K th (tridiagonal, eq. 2 / 8)
+        self._kmat = np.zeros((nb, nb))
+        for j, k in enumerate(self.kap):
+            self._kmat[j, j] -= k
+            self._kmat[j + 1, j + 1] -= k
+            self._kmat[j, j + 1] += k
+            self._kmat[j + 1, j] += k
+        self._mag = self.mag.copy()
         self._kap_diag = np.zeros(nb)
         self._kap_diag[:-1] += self.kap
         self._kap_diag[1:] += self.kap
@@ -187,19 +195,23 @@ class ChainModel:
         self._ab_r_lu = KL + KU + self._rows - self._cols
         assert np.all(np.abs(self._rows - self._cols) <= 5)
         self._w_index = 5 * np.arange(nb) + 2
+        self._q_index = np.r_[0, 1, self._w_index]   # generalised velocity in the solution
         self._build_template()
 
     def _build_template(self) -> None:
         """Constant entries in a template; angle-dependent ones by one scatter."""
         nb = self.n_bodies
         const = {6: -1.0, 8: 1.0, 12: -1.0, 14: 1.0}
-        tmpl = np.zeros((2 * KL + KU + 1, self._n))
+        # Fortran order, as LAPACK wants it (f2py would copy a C array each call)
+        nrow = 2 * KL + KU + 1
+        tmpl = np.zeros((nrow, self._n), order="F")
         k, b = self._kinds, self._bodyrow
-        flat = self._ab_r_lu * self._n + self._cols
+        flat = self._ab_r_lu + self._cols * nrow
+        tview = tmpl.reshape(-1, order="F")
         for kind, v in const.items():
-            tmpl.reshape(-1)[flat[k == kind]] = v
+            tview[flat[k == kind]] = v
         m2 = (k == 5)
-        tmpl.reshape(-1)[flat[m2]] = self.m2n[b[m2]]
+        tview[flat[m2]] = self.m2n[b[m2]]
         self._tmpl = tmpl
         # angle-dependent kinds are linear in the basis (cc, ss, cs, s, c)
         vary = [0, 1, 2, 3, 4, 9, 10, 13, 15]
@@ -222,24 +234,32 @@ class ChainModel:
             where.append(flat[m])
         self._sel = np.concatenate(sel)
         self._flat_vary = np.concatenate(where)
+        # the varying entries as one linear map of basis = [cc, ss, cs, s, c] (5 nb,)
+        table = coef.reshape(len(vary), 5, nb)
+        vm = np.zeros((self._sel.size, 5 * nb))
+        for r, idx in enumerate(self._sel):
+            row, body = divmod(int(idx), nb)
+            for j in range(5):
+                vm[r, j * nb + body] = table[row, j, body]
+        self._vmat = vm
         # W's spring-coupling entries (kinds 7, 11) and its diagonal (kind 5)
         self._flat_diag = flat[k == 5]
         self._body_diag = b[k == 5]
         self._flat_low = flat[k == 7]
         self._flat_up = flat[k == 11]
 
-    def _assemble(self, theta, jdiag=None, jlow=None, jup=None):
+    def _assemble(self, theta, jdiag=None, jlow=None, jup=None, cs=None):
         """Banded matrix (LAPACK gbtrf layout) of the Newton-Euler system.
 
         It is minus the linear map from the unknowns to drag + joint forces
-        (+ h gamma J_f for W), so that ``A u = applied``.
+        (+ h gamma J_f for W), so that ``A u = applied``.  ``cs = (cos, sin)``
+        of the body angles may be passed to save recomputing them.
         """
-        c, s = np.cos(theta), np.sin(theta)
-        basis = np.stack([c * c, s * s, c * s, s, c])
-        table = np.einsum("kjb,jb->kb", self._coef, basis)
-        ab = self._tmpl.astype(table.dtype)
-        flat = ab.reshape(-1)
-        flat[self._flat_vary] = table.reshape(-1)[self._sel]
+        c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
+        basis = np.concatenate([c * c, s * s, c * s, s, c])
+        ab = self._tmpl.astype(basis.dtype, order="F")
+        flat = ab.reshape(-1, order="F")
+        flat[self._flat_vary] = self._vmat @ basis
         if jdiag is not None:
             flat[self._flat_diag] = self.m2n[self._body_diag] - jdiag[self._body_diag]
             flat[self._flat_low] = -jlow
@@ -247,7 +267,7 @@ class ChainModel:
         return ab
 
     # --------------------------------------------------------------- physics
-    def torques(self, yi: np.ndarray, B) -> np.ndarray:
+    def torques(self, yi: np.ndarray, B, cs=None) -> np.ndarray:
         """Generalised forces on the body angles (internal units, 1/s).
 
         Magnetic torque of eqs. 6-7, e_z . (M l e x B) = M l (cos th By - sin th Bx),
@@ -255,17 +275,15 @@ class ChainModel:
         the opposite on body k-1).
         """
         th = yi[2:]
-        tau = self.mag * (np.cos(th) * B[1] - np.sin(th) * B[0])
-        if self.n_bodies > 1:
-            m = self.kap * (th[1:] - th[:-1])
-            tau[:-1] += m
-            tau[1:] -= m
-        return tau
+        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
+        Bx, By = float(B[0]), float(B[1])
+        return self._mag * (c * By - s * Bx) + self._kmat @ th
 
-    def torques_rate(self, yi: np.ndarray, dB) -> np.ndarray:
+    def torques_rate(self, yi: np.ndarray, dB, cs=None) -> np.ndarray:
         """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s)."""
         th = yi[2:]
-        return self.mag * (np.cos(th) * dB[1] - np.sin(th) * dB[0])
+        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
+        return self.mag * (c * dB[1] - s * dB[0])
 
     def jf_apply(self, jac, v: np.ndarray) -> np.ndarray:
         """J_f v for the tridiagonal torque Jacobian ``jac = (diag, low, up)``."""
@@ -276,43 +294,46 @@ class ChainModel:
             out[1:] += jl * v[:-1]
         return out
 
-    def torque_jacobian(self, yi: np.ndarray, B):
+    def torque_jacobian(self, yi: np.ndarray, B, cs=None):
         """d(torques)/d(theta): diagonal, sub- and super-diagonal."""
         th = yi[2:]
-        diag = -self.mag * (np.sin(th) * B[1] + np.cos(th) * B[0])
+        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
+        diag = -self.mag * (s * B[1] + c * B[0])
         diag -= self._kap_diag
         return diag, self.kap, self.kap
 
-    def _solve(self, theta, applied_force, applied_torque):
+    def _solve(self, theta, applied_force, applied_torque, cs=None):
         """Solve the Newton-Euler system for generalised velocities (internal)."""
-        rhs = np.zeros(self._n, dtype=np.result_type(theta, applied_torque, float))
+        ab = self._assemble(theta, cs=cs)
+        if ab.dtype.kind == "c" or np.iscomplexobj(applied_torque):   # complex step (jac)
+            rhs = np.zeros(self._n, dtype=complex)
+            gbsv = zgbsv
+            ab = ab.astype(complex, order="F")
+        else:
+            rhs = np.zeros(self._n)
+            gbsv = dgbsv
         rhs[0:2] = applied_force
         rhs[self._w_index] = applied_torque
-        ab = self._assemble(theta)
-        gbsv = zgbsv if np.iscomplexobj(ab) or np.iscomplexobj(rhs) else dgbsv
-        if gbsv is zgbsv:
-            ab, rhs = ab.astype(complex), rhs.astype(complex)
         _, _, u, info = gbsv(KL, KU, ab, rhs, overwrite_ab=1, overwrite_b=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
         self.nfev += 1
-        out = np.empty(self.n_state, dtype=u.dtype)
-        out[:2] = u[:2]
-        out[2:] = u[self._w_index]
-        return out
+        return u[self._q_index]
 
     def velocity_internal(self, yi: np.ndarray, B) -> np.ndarray:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
-        return self._solve(yi[2:], 0.0, self.torques(yi, B))
+        th = yi[2:]
+        cs = (np.cos(th), np.sin(th))
+        return self._solve(th, 0.0, self.torques(yi, B, cs), cs)
 
-    def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def resistance_apply(self, yi: np.ndarray, v: np.ndarray, cs=None) -> np.ndarray:
         """R(q) v: minus the generalised drag force of generalised velocity v.
 
         Virtual work: a change of theta_b turns body b about x_b and carries
         the bodies after it along by L_b n_b.
         """
         th = yi[2:]
-        c, s = np.cos(th), np.sin(th)
+        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
         w = v[2:]
         L = self.Lb
         # velocities of the bodies' first ends (derivative of eq. 1)
@@ -339,26 +360,29 @@ class ChainModel:
         out[2:-1] += L[:-1] * (-s[:-1] * Sx[1:] + c[:-1] * Sy[1:])
         return out
 
-    def factor_w(self, yi: np.ndarray, B, hgamma: float):
+    def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
         """LU factors of W = R(q) - h gamma J_f(q) (banded)."""
-        jd, jl, ju = self.torque_jacobian(yi, B)
-        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju)
+        jd, jl, ju = self.torque_jacobian(yi, B, cs) if jac is None else jac
+        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju, cs=cs)
         lu, piv, info = dgbtrf(ab, KL, KU, overwrite_ab=1)
         self.nlu += 1
         if info != 0:
             raise np.linalg.LinAlgError(f"W matrix is singular (gbtrf info={info})")
         return lu, piv
 
-    def solve_w(self, fac, torque: np.ndarray) -> np.ndarray:
-        """Solve W k = (0, 0, torque): a pure generalised torque (internal units)."""
+    def solve_w(self, fac, torque: np.ndarray, force=None) -> np.ndarray:
+        """Solve W k = (force, torque) for a generalised force (internal units).
+
+        ``force`` (2,) acts at x_1 (the generalised force on x_1, y_1); the
+        default is a pure torque.
+        """
         lu, piv = fac
         rhs = np.zeros(self._n)
         rhs[self._w_index] = torque
+        if force is not None:
+            rhs[0:2] = force
         u, info = dgbtrs(lu, KL, KU, rhs, piv, overwrite_b=1)
-        out = np.empty(self.n_state)
-        out[:2] = u[:2]
-        out[2:] = u[self._w_index]
-        return out
+        return u[self._q_index]
 
     # ------------------------------------------------------------ public SI
     def fun(self, t: float, y: np.ndarray, field) -> np.ndarray:

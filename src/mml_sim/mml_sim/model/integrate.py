@@ -154,13 +154,15 @@ class _Core:
                 h = t_end - t
             last = h == t_end - t
             B0 = np.asarray(field(t), dtype=float)
+            th = y[2:]
+            cs = (np.cos(th), np.sin(th))
+            jac = m.torque_jacobian(y, B0, cs)
             try:
-                fac = m.factor_w(y, B0, h * gam)
+                fac = m.factor_w(y, B0, h * gam, cs, jac)
             except np.linalg.LinAlgError as exc:
                 raise SolverError(str(exc)) from None
-            jac = m.torque_jacobian(y, B0)
             # non-autonomous term: the torques depend on t through B(t)
-            ft = m.torques_rate(y, _rate(field, t, h)) * (h * h)
+            ft = m.torques_rate(y, _rate(field, t, h), cs) * (h * h)
             # Stage equation, multiplied by R_n:
             #   (R_n - h gam J_f) k_i = h R_n g_i + h J_f s_i + gam_i h^2 f_t,
             # with s_i = sum_j gam_ij k_j.  Writing k_i = h g_i + d_i gives
@@ -180,6 +182,12 @@ class _Core:
                 k[i] = h * gi + m.solve_w(fac, tq)
             y_new = y + M.b @ k
             err = (M.b - M.bhat) @ k
+            # Stiff-aware estimate (as RADAU5 filters its own): (I - h gam J)^-1 err
+            # = W^-1 R_n err damps the stiff components, which the L-stable
+            # method damps too, so a jump of the input does not force tiny
+            # steps to resolve an elastic transient of no consequence.
+            # Since R_n = W + h gam J_f:  W^-1 R_n err = err + h gam W^-1 J_f err.
+            err = err + m.solve_w(fac, (h * gam) * m.jf_apply(jac, err[2:]))
             en = float(np.sqrt(np.mean((err / self.sc) ** 2)))
             if not np.isfinite(en):
                 en = 1e10

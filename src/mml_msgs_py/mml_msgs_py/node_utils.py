@@ -1,0 +1,145 @@
+"""Helpers every mml node uses: declared parameters with ranges and checks,
+rate-limited warnings, diagnostics and time conversions.
+
+One implementation, so the four nodes validate and report the same way.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+
+
+@dataclass
+class Spec:
+    """A parameter: default, description, optional range / choices / check."""
+
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    read_only: bool = False
+    choices: tuple | None = None
+    check: Callable[[Any], str | None] | None = None   # returns a reason or None
+
+
+class Parameters:
+    """Declares a node's parameters and validates every later change.
+
+    ``on_change`` is called with the dict of accepted new values after a
+    successful set; a rejected set changes nothing and returns the reason.
+    """
+
+    def __init__(self, node, specs: dict[str, Spec], on_change: Callable[[dict], None] | None = None):
+        self.node = node
+        self.specs = specs
+        self.on_change = on_change
+        for name, s in specs.items():
+            desc = ParameterDescriptor(description=s.description, read_only=s.read_only)
+            if s.lo is not None and isinstance(s.default, float):
+                desc.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
+                                                                to_value=float(s.hi), step=0.0)]
+            elif s.lo is not None and isinstance(s.default, int) and not isinstance(s.default, bool):
+                desc.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
+            if s.choices:
+                desc.additional_constraints = "one of: " + ", ".join(map(str, s.choices))
+            node.declare_parameter(name, s.default, desc)
+        # check the values given at start-up (overrides, YAML) too
+        for name in specs:
+            reason = self.reason(name, node.get_parameter(name).value)
+            if reason:
+                raise ValueError(f"parameter {name}: {reason}")
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._applied)
+
+    def value(self, name: str):
+        return self.node.get_parameter(name).value
+
+    def values(self) -> dict:
+        return {n: self.value(n) for n in self.specs}
+
+    def reason(self, name: str, v) -> str | None:
+        s = self.specs[name]
+        if isinstance(s.default, float):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                return f"expected a number, got {v!r}"
+            if not math.isfinite(v):
+                return f"must be finite, got {v!r}"
+        if s.lo is not None and isinstance(v, (int, float)) and not (s.lo <= v <= s.hi):
+            return f"{v!r} is outside [{s.lo}, {s.hi}]"
+        if s.choices and v not in s.choices:
+            return f"{v!r} is not one of {list(s.choices)}"
+        if s.check is not None:
+            return s.check(v)
+        return None
+
+    def _validate(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name not in self.specs:
+                continue
+            r = self.reason(p.name, p.value)
+            if r:
+                self.node.get_logger().warn(f"rejected {p.name}: {r}")
+                return SetParametersResult(successful=False, reason=f"{p.name}: {r}")
+        return SetParametersResult(successful=True)
+
+    def _applied(self, params) -> None:
+        if self.on_change:
+            self.on_change({p.name: p.value for p in params if p.name in self.specs})
+
+
+class RateLimited:
+    """Log at most once per ``period`` s per key, counting what was held back."""
+
+    def __init__(self, logger, period: float = 2.0):
+        self.logger = logger
+        self.period = period
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def warn(self, key: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) >= self.period:
+            held = self._held.pop(key, 0)
+            suffix = f" ({held} more since last report)" if held else ""
+            self.logger.warn(text + suffix)
+            self._last[key] = now
+        else:
+            self._held[key] = self._held.get(key, 0) + 1
+
+
+def diagnostic(name: str, hardware_id: str, level: int, message: str, values: dict,
+               stamp=None) -> DiagnosticArray:
+    """A DiagnosticArray with one status."""
+    arr = DiagnosticArray()
+    if stamp is not None:
+        arr.header.stamp = stamp
+    st = DiagnosticStatus(level=bytes([level]) if isinstance(level, int) else level,
+                          name=name, message=message, hardware_id=hardware_id)
+    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
+    arr.status = [st]
+    return arr
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+def ns_to_time(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def time_to_ns(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)

@@ -1,0 +1,111 @@
+"""Test harness: a private rclpy Context per test, on a DDS domain of its own.
+
+Every test that uses the ``ros`` fixture gets its own ``Context`` (initialised
+with its own domain id, so tests never hear each other), a
+``SingleThreadedExecutor`` on that context, and a clean teardown: nodes
+destroyed, executor shut down, context shut down.  Traffic stays on
+loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, set here if missing).
+At the end of the session we check that the suite left no Fast DDS
+shared-memory files behind.
+"""
+
+from __future__ import annotations
+
+import glob
+import itertools
+import os
+import time
+
+import pytest
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+_BASE = int(os.environ.get("ROS_DOMAIN_ID", "37"))
+_counter = itertools.count(1)
+_SHM_BEFORE: set[str] = set()
+
+
+def next_domain_id() -> int:
+    """A domain id for one test: 1..100, starting after the run's own id."""
+    return (_BASE + next(_counter)) % 100 + 1
+
+
+def pytest_sessionstart(session):
+    _SHM_BEFORE.update(glob.glob("/dev/shm/fastrtps_*"))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    time.sleep(0.2)
+    left = set(glob.glob("/dev/shm/fastrtps_*")) - _SHM_BEFORE
+    # Fast DDS keeps port lock files while any participant of this process
+    # lives; after every context is shut down none of ours may remain.
+    if left:
+        print(f"\nleftover Fast DDS shared-memory files: {sorted(left)}")
+        session.exitstatus = 1
+
+
+class RosHarness:
+    """One test's ROS world: context, executor, the nodes it made."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.domain_id = next_domain_id()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+
+    @property
+    def env(self) -> dict:
+        """Environment for a subprocess that must join this test's domain."""
+        env = dict(os.environ)
+        env["ROS_DOMAIN_ID"] = str(self.domain_id)
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        return env
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str, **kwargs):
+        from rclpy.node import Node
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def spin_until(self, predicate, timeout: float = 10.0, step: float = 0.005) -> bool:
+        """Spin until ``predicate()`` is true or ``timeout`` s (wall) pass."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=step)
+        return bool(predicate())
+
+    def spin_for(self, seconds: float, step: float = 0.005) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=step)
+
+    def close(self):
+        import rclpy
+        for n in self.nodes:
+            try:
+                self.executor.remove_node(n)
+                n.destroy_node()
+            except Exception:  # noqa: BLE001 - teardown must go on
+                pass
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros():
+    h = RosHarness()
+    try:
+        yield h
+    finally:
+        h.close()

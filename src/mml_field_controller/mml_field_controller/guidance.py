@@ -1,0 +1,217 @@
+"""Waypoint guidance for a magneto-elastic swimmer (no rclpy).
+
+What the physics asks of a controller:
+* the swimmer swims tail first along the mean field direction, so the
+  command is a heading theta for the field's mean axis (eq. 13);
+* its net motion (~1 um per cycle) is small next to its oscillation (~5 um),
+  so guidance works on the position averaged over the last field period;
+* it turns by following the field's axis, so the commanded heading turns at
+  a bounded rate.
+
+* when the field axis turns, the swimmer turns about its centre of
+  rotation, which lies ``pivot_offset`` (~40 um for Table 1) from the
+  tracked head point along the body axis: the head swings sideways by
+  offset x turn angle.  Steering on the head would fold that swing into the
+  loop and go unstable; the law steers the pivot, which only swims.
+
+The law is line-of-sight with look-ahead along the current leg (start ->
+waypoint, extended beyond it): the averaged pivot aims at the point
+``lookahead`` ahead of its projection on the leg; the head trails the pivot
+on the same line and arrives when its averaged position is within
+``tolerance`` of the waypoint.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GuidanceSettings:
+    tolerance_m: float = 5e-6
+    lookahead_m: float = 20e-6
+    turn_rate_rad_s: float = 0.5
+    average_s: float = 0.125          # one field period at 8 Hz
+    waypoint_timeout_s: float = 120.0
+    pivot_offset_m: float = 39e-6     # Table 1: m1/m0 - l_head/2 (see pivot_offset)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.pivot_offset_m) and self.pivot_offset_m >= 0):
+            raise ValueError(f"pivot_offset_m: must be finite and >= 0, got {self.pivot_offset_m!r}")
+        for name in ("tolerance_m", "lookahead_m", "turn_rate_rad_s", "average_s",
+                     "waypoint_timeout_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
+
+
+def pivot_offset(params) -> float:
+    """Distance (m) from the head's centre to the straight swimmer's centre of
+    rotation (where a pure torque turns it: m1/m0 from x_1), along the body."""
+    l, eta = params.lengths, params.eta
+    a = np.r_[0.0, np.cumsum(l)[:-1]]
+    m0 = float(np.sum(eta * l))
+    m1 = float(np.sum(eta * ((a + l) ** 2 - a ** 2) / 2))
+    return m1 / m0 - l[0] / 2
+
+
+def check_waypoints(points) -> np.ndarray:
+    """(K, 2) finite array, or ValueError saying what is wrong."""
+    try:
+        w = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("waypoints: not numbers") from None
+    if w.size == 0:
+        raise ValueError("waypoints: the list is empty")
+    w = w.reshape(-1, 2) if w.ndim == 1 and w.size % 2 == 0 else w
+    if w.ndim != 2 or w.shape[1] != 2:
+        raise ValueError(f"waypoints: expected (x, y) pairs, got shape {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError("waypoints: contain NaN or inf")
+    return w
+
+
+class Guidance:
+    """State machine: following -> (arrived at each) -> done."""
+
+    def __init__(self, settings: GuidanceSettings = GuidanceSettings()):
+        self.s = settings
+        self.waypoints = np.zeros((0, 2))
+        self.index = 0
+        self.leg_start = None
+        self.leg_t0 = None
+        self.heading = None
+        self._hist: collections.deque = collections.deque()
+        self.reached: list[tuple[int, float, float]] = []   # (index, time, miss distance)
+        self.skipped: list[int] = []
+        self.last_t = None
+
+    # -------------------------------------------------------------- input
+    def set_waypoints(self, points, t: float | None = None) -> None:
+        self.waypoints = check_waypoints(points)
+        self.index = 0
+        self.leg_start = None
+        self.leg_t0 = t
+        self.reached.clear()
+        self.skipped.clear()
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.waypoints)
+
+    def averaged(self) -> np.ndarray | None:
+        """Cycle-averaged head position (m)."""
+        if not self._hist:
+            return None
+        return np.mean([h for _, h, _ in self._hist], axis=0)
+
+    def averaged_pivot(self) -> np.ndarray | None:
+        if not self._hist:
+            return None
+        return np.mean([q for _, _, q in self._hist], axis=0)
+
+    def update(self, t: float, xy, yaw: float = 0.0) -> float | None:
+        """Feed a measurement (time s, head position m, head angle rad);
+        return the heading command (rad), or None when there is nothing to do."""
+        xy = np.asarray(xy, dtype=float)
+        piv = xy + self.s.pivot_offset_m * np.array([math.cos(yaw), math.sin(yaw)])
+        self._hist.append((t, xy, piv))
+        while self._hist and self._hist[0][0] < t - self.s.average_s:
+            self._hist.popleft()
+        p = self.averaged()
+        q = self.averaged_pivot()
+        dt = 0.0 if self.last_t is None else max(0.0, t - self.last_t)
+        self.last_t = t
+        if self.done or len(self.waypoints) == 0:
+            return None
+        if self.leg_start is None:
+            self.leg_start = q.copy()
+            self.leg_t0 = t
+        w = self.waypoints[self.index]
+        # arrival (on the averaged position) or timeout -> next waypoint
+        d = float(np.hypot(*(w - p)))
+        if d <= self.s.tolerance_m:
+            self.reached.append((self.index, t, d))
+            self._next(t, q)
+        elif t - self.leg_t0 > self.s.waypoint_timeout_s:
+            self.skipped.append(self.index)
+            self._next(t, q)
+        if self.done:
+            return None
+        w = self.waypoints[self.index]
+        target = self._aim(q, w)
+        desired = math.atan2(target[1] - q[1], target[0] - q[0])
+        if self.heading is None:
+            self.heading = desired
+        else:
+            err = math.remainder(desired - self.heading, 2 * math.pi)
+            lim = self.s.turn_rate_rad_s * dt
+            self.heading += max(-lim, min(lim, err))
+        return self.heading
+
+    def _next(self, t, p):
+        self.index += 1
+        self.leg_start = p.copy()
+        self.leg_t0 = t
+
+    def _aim(self, q, w):
+        """Look-ahead point for the pivot q on the leg line (start -> w, extended)."""
+        a = self.leg_start
+        leg = w - a
+        L = float(np.hypot(*leg))
+        if L < 1e-12:
+            return w
+        u = leg / L
+        s = float(np.dot(q - a, u))
+        return a + u * (max(0.0, s) + self.s.lookahead_m)
+
+
+def simulate(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(), *,
+             frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0, dt=2e-3,
+             feedback_rate_hz=100.0, camera=None, rtol=1e-5):
+    """Offline closed loop without ROS: the core, the steer waveform, this law.
+
+    Returns dict(t, xy (head centre), heading, reached, skipped).  ``dt`` is
+    the field sample/hold interval; feedback comes at ``feedback_rate_hz``
+    (ground truth) or from a ``mml_sim.model.tracking.Camera``.
+    """
+    from mml_sim.model import Stepper
+    from .coil import FieldSource, SourceSettings
+
+    src = FieldSource(SourceSettings("steer", b_par, b_perp, frequency_hz))
+    g = Guidance(guidance)
+    g.set_waypoints(waypoints, 0.0)
+    st = Stepper(model, rtol=rtol, atol=rtol * 1e-3)
+    fb_period = 1.0 / feedback_rate_hz
+    next_fb = 0.0
+    T, XY, H = [], [], []
+    n = int(round(t_end / dt))
+    if camera is not None:
+        camera.reset(0.0)
+    for k in range(n):
+        t = k * dt
+        y = st.y
+        head = model.head_center(y)
+        meas = []
+        if camera is not None:
+            if camera.expose_due(t):
+                camera.expose(t, head, float(y[2]))
+            meas = [(m.t, m.xy, m.yaw) for m in camera.deliver(t)]
+        elif t + 1e-12 >= next_fb:
+            meas = [(t, head, float(y[2]))]
+            next_fb += fb_period
+        for tm, xy, yaw in meas:
+            h = g.update(tm, xy, yaw)
+            src.set_heading(math.nan if h is None else h)
+        if g.done:
+            break
+        st.advance_to((k + 1) * dt, src(t))
+        T.append(t)
+        XY.append(head)
+        H.append(src.heading)
+    return {"t": np.array(T), "xy": np.array(XY), "heading": np.array(H),
+            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g}

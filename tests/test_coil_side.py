@@ -1,0 +1,206 @@
+"""Field generator and controller: waveforms, limits, phase, timeouts, bad
+waypoints, and the closed loop end to end (in-process, simulated time)."""
+
+import math
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped, Vector3
+from nav_msgs.msg import Odometry, Path
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
+
+from mml_field_controller.coil import CoilLimits, FieldSource, SourceSettings
+from mml_field_controller.controller_node import ControllerNode
+from mml_field_controller.field_generator_node import FieldGeneratorNode
+from mml_field_controller.guidance import check_waypoints, pivot_offset
+from mml_msgs_py import names, qos
+from mml_msgs_py.convert import make_odometry, odometry_to_np
+from mml_msgs_py.node_utils import ns_to_time, time_to_ns
+from mml_sim import fields
+from mml_sim.model import ChainModel
+from mml_sim.model.analysis import cycle_stats
+from mml_sim.model.params import table1
+from mml_sim.swimmer_node import SwimmerNode
+
+
+@pytest.mark.parametrize("mode,ref", [
+    ("oscillating", fields.Oscillating(0.01, 0.02, 8.0)),
+    ("rotating", fields.RotatingAxis(0.01, 0.02, 8.0, T_max=4.0)),
+    ("turn", fields.AbruptTurn(0.01, 0.02, 8.0, T_max=4.0)),
+    ("constant", fields.Constant(0.01, 0.02)),
+])
+def test_source_modes_are_the_core_waveforms(mode, ref):
+    src = FieldSource(SourceSettings(mode, 0.01, 0.02, 8.0, 4.0))
+    for t in np.linspace(0, 5, 37):
+        assert np.allclose(src(t), ref(t), rtol=0, atol=1e-15)
+
+
+def test_phase_continuous_on_frequency_change():
+    src = FieldSource(SourceSettings("oscillating", 0.01, 0.01, 8.0))
+    t = 0.3
+    before = src(t)
+    src.update(SourceSettings("oscillating", 0.01, 0.01, 20.0), t)
+    assert np.allclose(src(t), before, atol=1e-15)
+    # and runs at the new frequency afterwards
+    assert np.allclose(src(t + 1 / 20.0), before, atol=1e-12)
+
+
+def test_coil_limits():
+    c = CoilLimits(b_max_t=0.01, slew_t_per_s=1.0)
+    B = c.apply([0.03, 0.04], 1e-3)          # clamp to 0.01, then slew 1 mT per ms
+    assert np.hypot(*B) == pytest.approx(1e-3)
+    for _ in range(20):
+        B = c.apply([0.03, 0.04], 1e-3)
+    assert np.allclose(B, [0.006, 0.008])
+    assert c.clamped == 21 and c.slew_limited == 9   # the 10th step is exactly the limit
+
+
+def test_bad_waypoints_refused():
+    for bad, why in [([], "empty"), ([[0, math.nan]], "NaN"), ([[1, 2, 3]], "pairs")]:
+        with pytest.raises(ValueError, match=why):
+            check_waypoints(bad)
+
+
+def test_pivot_offset_of_table1():
+    assert pivot_offset(table1()) == pytest.approx(39.2e-6, rel=0.01)
+
+
+@pytest.mark.parametrize("mode,ref", [
+    ("oscillating", fields.Oscillating(0.01, 0.01, 8.0)),
+    ("rotating", fields.RotatingAxis(0.01, 0.01, 8.0, T_max=0.5)),
+    ("turn", fields.AbruptTurn(0.01, 0.01, 8.0, T_max=0.5)),
+])
+def test_generator_publishes_the_waveform_samples(ros, mode, ref):
+    """In simulated time driven by the test's /clock: every published sample
+    equals the core's formula at one of the published clock times."""
+    from rosgraph_msgs.msg import Clock
+    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter("mode", value=mode), Parameter("t_max_s", value=0.5),
+        Parameter("output_rate_hz", value=500.0), Parameter("use_sim_time", value=True)]))
+    got = []
+    n = ros.node("probe")
+    n.create_subscription(Vector3, names.FIELD, got.append, qos.COMMAND)
+    cp = n.create_publisher(Clock, names.CLOCK, qos.CLOCK)
+    assert ros.spin_until(lambda: cp.get_subscription_count() > 0)
+    times = []
+    for k in range(1, 200):
+        t_ns = k * 3_000_000
+        times.append(t_ns * 1e-9)
+        cp.publish(Clock(clock=ns_to_time(t_ns)))
+        ros.spin_for(0.002)
+    assert len(got) > 50
+    refs = np.array([ref(t) for t in times])
+    for m in got:
+        d = np.min(np.hypot(refs[:, 0] - m.x, refs[:, 1] - m.y))
+        assert d < 1e-12
+    assert np.ptp([m.y for m in got]) > 0.005
+
+
+def test_generator_steer_mode_and_heading_timeout(ros):
+    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter("mode", value="steer"), Parameter("heading_timeout_s", value=0.3)]))
+    got = []
+    n = ros.node("probe")
+    n.create_subscription(Vector3, names.FIELD, got.append, qos.COMMAND)
+    hp = n.create_publisher(Float64, names.HEADING, qos.COMMAND)
+    assert ros.spin_until(lambda: len(got) > 5)
+    assert all(m.x == 0.0 and m.y == 0.0 for m in got)      # no heading yet: off
+    assert ros.spin_until(lambda: hp.get_subscription_count() > 0)
+    hp.publish(Float64(data=math.pi / 2))
+    assert ros.spin_until(lambda: gen.source.heading == math.pi / 2)
+    got.clear()
+    ros.spin_for(0.1)
+    # mean axis now +y: Bx = -B_perp sin(wt), By = B_par = 0.01
+    assert np.allclose([m.y for m in got], 0.01)
+    assert ros.spin_until(lambda: gen.heading_stale, 3)      # controller went quiet
+    got.clear()
+    ros.spin_for(0.05)
+    assert got and all(m.x == 0.0 and m.y == 0.0 for m in got)
+    hp.publish(Float64(data=math.inf))                      # invalid: refused
+    assert ros.spin_until(lambda: gen.rejected_headings == 1)
+
+
+def test_controller_feedback_timeout_and_bad_paths(ros):
+    ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter("waypoints", value=[100e-6, 0.0]), Parameter("feedback_timeout_s", value=0.2)]))
+    n = ros.node("probe")
+    headings = []
+    n.create_subscription(Float64, names.HEADING, lambda m: headings.append(m.data), qos.COMMAND)
+    op = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
+    pp = n.create_publisher(Path, names.WAYPOINTS, qos.CONFIG)
+    assert ros.spin_until(lambda: op.get_subscription_count() > 0)
+    for k in range(5):
+        op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10_000_000)))
+    assert ros.spin_until(lambda: len(headings) >= 5)
+    assert headings[-1] == pytest.approx(0.0, abs=1e-9)      # towards +x
+    assert ros.spin_until(lambda: ctl.stale, 3)              # feedback stopped
+    headings.clear()
+    ros.spin_for(0.2)
+    assert headings and all(math.isnan(h) for h in headings)  # field off
+    op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(60_000_000)))
+    assert ros.spin_until(lambda: not ctl.stale)
+    # bad paths are refused and change nothing
+    before = ctl.guidance.waypoints.copy()
+    assert ros.spin_until(lambda: pp.get_subscription_count() > 0)
+    pp.publish(Path())
+    assert ros.spin_until(lambda: ctl.rejected_paths == 1)   # (depth-1 config QoS)
+    bad = Path()
+    ps = PoseStamped()
+    ps.pose.position.x = math.nan
+    bad.poses = [ps]
+    pp.publish(bad)
+    assert ros.spin_until(lambda: ctl.rejected_paths == 2)
+    assert np.array_equal(ctl.guidance.waypoints, before)
+    r = ctl.set_parameters([Parameter("waypoints", value=[1.0, math.nan])])[0]
+    assert not r.successful and "NaN" in r.reason
+
+
+SQUARE_UM = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float)
+
+
+def run_square(ros, **swimmer_params):
+    """Swimmer + generator (steer) + controller on one executor, simulated time."""
+    rtf = 2.0
+    sim_time = [Parameter("use_sim_time", value=True)]
+    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=[
+        Parameter("real_time_factor", value=rtf), Parameter("marker_rate_hz", value=0.0),
+        Parameter("publish_rate_hz", value=50.0), Parameter("tick_hz", value=250.0),
+        *[Parameter(k, value=v) for k, v in swimmer_params.items()]]))
+    ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter("mode", value="steer"), Parameter("output_rate_hz", value=500.0), *sim_time]))
+    ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
+        Parameter("waypoints", value=list((SQUARE_UM * 1e-6).reshape(-1))), *sim_time]))
+    odom = []
+    ros.node("probe").create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
+    assert ros.spin_until(lambda: ctl.state == "done", 300), \
+        f"stopped at waypoint {ctl.guidance.index}, sim t={sw.sim_ns * 1e-9:.1f}s"
+    return sw, ctl, odom
+
+
+def check_square(ctl, odom):
+    g = ctl.guidance
+    assert not g.skipped and len(g.reached) == 4
+    speed = cycle_stats(ChainModel(table1()), fields.Oscillating(0.01, 0.01, 8.0)).speed
+    t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
+    xy = np.array([odometry_to_np(m)["xy"] for m in odom])
+    prev_t = 0.0
+    for (i, t_reach, miss), w in zip(g.reached, SQUARE_UM * 1e-6):
+        # the averaged head position came within 10 um of the waypoint
+        assert miss <= 10e-6
+        near = xy[(t > t_reach - 0.125) & (t <= t_reach)]
+        assert np.hypot(*(near.mean(0) - w)) <= 10e-6
+        # each leg within twice its straight-line distance / steady speed
+        assert t_reach - prev_t <= 2 * 100e-6 / speed
+        prev_t = t_reach
+
+
+def test_closed_loop_square_ground_truth(ros):
+    sw, ctl, odom = run_square(ros)
+    check_square(ctl, odom)
+
+
+def test_closed_loop_square_camera_feedback(ros):
+    sw, ctl, odom = run_square(ros, camera_rate_hz=30.0, camera_latency_s=0.05,
+                               camera_noise_m=1e-6)
+    check_square(ctl, odom)

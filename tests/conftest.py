@@ -31,18 +31,70 @@ def next_domain_id() -> int:
     return (_BASE + next(_counter)) % 100 + 1
 
 
+def _all_shm() -> set[str]:
+    return set(glob.glob("/dev/shm/fastrtps_*")) | set(glob.glob("/dev/shm/sem.fastrtps_*"))
+
+
 def pytest_sessionstart(session):
-    _SHM_BEFORE.update(glob.glob("/dev/shm/fastrtps_*"))
+    _SHM_BEFORE.update(_all_shm())
 
 
 def pytest_sessionfinish(session, exitstatus):
     time.sleep(0.2)
-    left = set(glob.glob("/dev/shm/fastrtps_*")) - _SHM_BEFORE
+    left = _all_shm() - _SHM_BEFORE
     # Fast DDS keeps port lock files while any participant of this process
     # lives; after every context is shut down none of ours may remain.
     if left:
         print(f"\nleftover Fast DDS shared-memory files: {sorted(left)}")
         session.exitstatus = 1
+
+
+def shm_files() -> set[str]:
+    return set(glob.glob("/dev/shm/fastrtps_*"))
+
+
+def mapped_shm(pid: int) -> set[str]:
+    """Fast DDS shared-memory files a process has mapped."""
+    out = set()
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            for line in f:
+                if "/dev/shm/fastrtps_" in line:
+                    out.add(line.split()[-1])
+    except OSError:
+        pass
+    extra = {m + "_el" for m in out if os.path.exists(m + "_el")}
+    for m in out:   # port segments come with a named semaphore
+        name = os.path.basename(m)
+        if name.startswith("fastrtps_port") and not name.endswith("_el"):
+            extra.add(f"/dev/shm/sem.{name}_mutex")
+    return out | extra
+
+
+def remove_orphaned_shm(candidates) -> list[str]:
+    """Delete Fast DDS shared-memory files that no live process maps (what a
+    SIGKILLed participant leaves behind).  Returns what was removed."""
+    mapped = set()
+    for maps in glob.glob("/proc/[0-9]*/maps"):
+        try:
+            with open(maps) as f:
+                for line in f:
+                    if "/dev/shm/fastrtps_" in line:
+                        mapped.add(line.split()[-1])
+        except OSError:
+            continue
+    removed = []
+    for c in candidates:
+        base = c[:-3] if c.endswith("_el") else c
+        if "/sem." in c:
+            base = c.replace("/sem.", "/").replace("_mutex", "")
+        if base not in mapped and c not in mapped:
+            try:
+                os.unlink(c)
+                removed.append(c)
+            except FileNotFoundError:
+                pass
+    return removed
 
 
 class RosHarness:
@@ -100,6 +152,7 @@ class RosHarness:
                 pass
         self.executor.shutdown()
         rclpy.try_shutdown(context=self.context)
+
 
 
 @pytest.fixture

@@ -25,6 +25,29 @@ from mml_msgs_py.convert import make_odometry, poses_to_posearray
 from mml_sim import bag, mcap_io
 from mml_sim.recorder import RecorderNode
 
+from conftest import mapped_shm, remove_orphaned_shm
+
+TALKER = """
+import sys, time, rclpy
+from geometry_msgs.msg import Vector3
+from mml_msgs_py import names, qos
+rclpy.init()
+n = rclpy.create_node("talker")
+pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+t0 = time.monotonic()
+while pub.get_subscription_count() == 0 and time.monotonic() - t0 < 20:
+    rclpy.spin_once(n, timeout_sec=0.01)
+k, t0 = 0, time.monotonic()
+while time.monotonic() - t0 < float(sys.argv[1]):
+    while time.monotonic() < t0 + k / float(sys.argv[2]):
+        time.sleep(0.0005)
+    pub.publish(Vector3(x=float(k), y=0.0, z=0.0))
+    k += 1
+print(k, flush=True)
+n.destroy_node()
+rclpy.try_shutdown()
+"""
+
 
 def wait_matched(ros, pubs, n=1, timeout=10.0):
     assert ros.spin_until(lambda: all(p.get_subscription_count() >= n for p in pubs), timeout)
@@ -143,24 +166,29 @@ def test_1khz_for_10s_nothing_lost(ros, tmp_path):
 
 
 def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
+    """Recorder and publisher both in subprocesses (so this process never maps
+    the killed recorder's shared memory, which is then cleaned up)."""
     out = tmp_path / "crash.mcap"
     p = start_recorder(ros, out, "-p", "flush_period_s:=0.5")
+    talker = subprocess.Popen([sys.executable, "-c", TALKER, "3.0", "200"], env=ros.env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        pub = ros.node("talker").create_publisher(Vector3, names.FIELD, qos.COMMAND)
-        wait_matched(ros, [pub], timeout=20)
-        n = publish_for(ros, pub, 3.0, 200)
-        ros.spin_for(0.1)
-        p.send_signal(signal.SIGKILL)
+        t_out, t_err = talker.communicate(timeout=60)
+        n = int(t_out.split()[-1])
+        leftovers = mapped_shm(p.pid)
+        p.send_signal(signal.SIGKILL)        # right after the last message
         p.communicate(timeout=10)
     finally:
         p.kill()
+        talker.kill()
+    remove_orphaned_shm(leftovers)          # what a SIGKILLed participant leaves
     with pytest.raises(Exception):
         list(read_ros2_messages(str(out)))          # torn: no summary, open chunk lost
     fixed, kept = mcap_io.recover(out)
     xs = [m.ros_msg.x for m in read_ros2_messages(str(fixed))]   # a valid, indexed file
     assert xs == [float(k) for k in range(len(xs))]
     # at most 1 s of data (200 messages) lost: the 0.5 s flush period + slack
-    assert kept >= n - 200
+    assert n >= 500 and kept >= n - 200
     bi = mcap_io.info(fixed)
     assert bi.indexed and bi.topics[names.FIELD]["count"] == kept
 

@@ -14,13 +14,12 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
-from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic
+from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node
 
 from .guidance import Guidance, GuidanceSettings, check_waypoints
 
@@ -148,17 +147,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -12,12 +12,11 @@ import math
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic
+from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node
 
 from .coil import MODES, CoilLimits, FieldSource, SourceSettings
 
@@ -112,17 +111,7 @@ class FieldGeneratorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FieldGeneratorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(FieldGeneratorNode, args)
 
 
 if __name__ == "__main__":

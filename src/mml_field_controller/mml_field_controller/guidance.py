@@ -14,8 +14,8 @@ What the physics asks of a controller:
   offset x turn angle.  Steering on the head would fold that swing into the
   loop and go unstable; the law steers the pivot, which only swims.
 
-The law is line-of-sight with look-ahead along the current leg (start ->
-waypoint, extended beyond it): the averaged pivot aims at the point
+The law is line-of-sight with look-ahead along the current leg (previous
+waypoint, or the start, -> waypoint, extended beyond it): the averaged pivot aims at the point
 ``lookahead`` ahead of its projection on the leg; the head trails the pivot
 on the same line and arrives when its averaged position is within
 ``tolerance`` of the waypoint.
@@ -154,8 +154,9 @@ class Guidance:
         return self.heading
 
     def _next(self, t, p):
+        # the next leg runs from the waypoint just reached to the next one
+        self.leg_start = self.waypoints[self.index].copy()
         self.index += 1
-        self.leg_start = p.copy()
         self.leg_t0 = t
 
     def _aim(self, q, w):

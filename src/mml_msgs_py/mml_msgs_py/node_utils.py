@@ -143,3 +143,35 @@ def ns_to_time(ns: int) -> Time:
 
 def time_to_ns(t: Time) -> int:
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def run_node(factory, args=None, on_exit=None) -> int:
+    """The one ``main`` of every mml node (the pattern of ros2/demos' talker).
+
+    init, spin until Ctrl-C / SIGTERM / external shutdown, destroy, shut down.
+    A callback caught by the shutdown half-way (its publisher's context just
+    became invalid) is part of a normal stop, not a crash.
+    """
+    import signal
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # noqa: BLE001
+        if rclpy.ok():
+            raise           # a real failure: let it show
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                code = on_exit(node) or 0
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -10,18 +10,16 @@ with its summary and index; a crash loses at most ``flush_period_s``.
 from __future__ import annotations
 
 import re
-import signal
 import sys
 import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import ERROR, OK, Parameters, Spec, diagnostic
+from mml_msgs_py.node_utils import ERROR, OK, Parameters, Spec, diagnostic, run_node
 
 from .mcap_io import BagWriter, default_path, get_message_class
 
@@ -164,28 +162,18 @@ class RecorderNode(Node):
         self.bag.close()
 
 
+def _finish(node) -> int:
+    node.close()
+    print(node.summary(), flush=True)
+    return 1 if node.failed else 0
+
+
 def main(args=None):
-    rclpy.init(args=args)
-    # SIGTERM closes the file cleanly, as SIGINT does
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    node = None
-    code = 0
     try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except OSError as exc:
+        code = run_node(RecorderNode, args, on_exit=_finish)
+    except OSError as exc:   # unwritable path, existing file, full disk at open
         print(f"recorder: cannot record: {exc}", file=sys.stderr)
         code = 2
-    finally:
-        if node is not None:
-            node.close()
-            print(node.summary(), flush=True)
-            if node.failed:
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
     sys.exit(code)
 
 

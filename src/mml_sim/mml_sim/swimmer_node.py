@@ -19,7 +19,6 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import Point, PoseArray, Vector3
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA
@@ -30,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, make_pose, poses_to_posearray
 from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic,
-                                    ns_to_time)
+                                    ns_to_time, run_node)
 
 from .model import ChainModel, SolverError, Stepper, load_params, preset
 from .model.params import PRESETS
@@ -270,20 +269,24 @@ class SwimmerNode(Node):
             for m in self._camera.deliver(t):
                 self.pub_odom.publish(make_odometry(m.xy, m.yaw, m.v, m.yaw_rate,
                                                     stamp=ns_to_time(int(round(m.t * 1e9)))))
-        if not force and ns < self._next_pub_ns:
+        pub_due = force or ns >= self._next_pub_ns
+        mark_due = bool(self.marker_period_ns) and (force or ns >= self._next_marker_ns)
+        if not (pub_due or mark_due):
             return
-        self._next_pub_ns = ns + self.pub_period_ns
         stamp = ns_to_time(ns)
         starts = self.model.segment_starts(y)
         angles = self.model.segment_angles(y)
-        self.pub_seg.publish(poses_to_posearray(starts, angles, stamp=stamp))
-        if self._camera is None:
-            v = self.stepper.velocity
-            th, w = float(y[2]), float(v[2])
-            l2 = self.model.params.lengths[0] / 2
-            vc = v[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
-            self.pub_odom.publish(make_odometry(self.model.head_center(y), th, vc, w, stamp=stamp))
-        if self.marker_period_ns and (force or ns >= self._next_marker_ns):
+        if pub_due:
+            self._next_pub_ns = ns + self.pub_period_ns
+            self.pub_seg.publish(poses_to_posearray(starts, angles, stamp=stamp))
+            if self._camera is None:
+                v = self.stepper.velocity
+                th, w = float(y[2]), float(v[2])
+                l2 = self.model.params.lengths[0] / 2
+                vc = v[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
+                self.pub_odom.publish(make_odometry(self.model.head_center(y), th, vc, w,
+                                                    stamp=stamp))
+        if mark_due:
             self._next_marker_ns = ns + self.marker_period_ns
             self.pub_mark.publish(self._markers(starts, angles, stamp))
 
@@ -330,17 +333,7 @@ class SwimmerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SwimmerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SwimmerNode, args)
 
 
 if __name__ == "__main__":

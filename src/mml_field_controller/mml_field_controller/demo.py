@@ -1,0 +1,175 @@
+"""The main demo: the whole rig, closed loop, as separate processes.
+
+    mml-demo [--sim-time 90] [--rtf 3] [--out out/] [--waypoints x0 y0 x1 y1 ...]
+
+Starts the four executables the way ``ros2 run`` finds them
+(<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
+(steer mode), controller (a 100 um square by default) and recorder.  When
+the swimmer's simulated clock reaches ``--sim-time`` it stops them with
+SIGINT (the recorder closes its file), then reads the recording back and
+writes a PNG of the head path against the waypoints and a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
+
+
+def executable(pkg: str, exe: str) -> str:
+    """Resolve an executable as ``ros2 run`` does."""
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(pkg)) / "lib" / pkg / exe
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f"{path} is missing or not executable")
+    return str(path)
+
+
+def start(pkg, exe, params: dict, log: Path, env) -> subprocess.Popen:
+    args = [executable(pkg, exe), "--ros-args"]
+    for k, v in params.items():
+        if isinstance(v, list):
+            v = "[" + ",".join(repr(float(x)) for x in v) + "]"
+        elif isinstance(v, bool):
+            v = str(v).lower()
+        args += ["-p", f"{k}:={v}"]
+    return subprocess.Popen(args, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env,
+                            start_new_session=True)
+
+
+def wait_sim_time(target_s: float, timeout_s: float, procs) -> float:
+    """Listen to /clock until it reaches target; returns the last sim time."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    from mml_msgs_py import names, qos
+    from mml_msgs_py.node_utils import time_to_ns
+    rclpy.init()
+    node = rclpy.create_node("mml_demo_watch")
+    last = {"t": 0.0}
+    node.create_subscription(Clock, names.CLOCK, lambda m: last.__setitem__(
+        "t", time_to_ns(m.clock) * 1e-9), qos.CLOCK)
+    t0 = time.monotonic()
+    shown = -10.0
+    try:
+        while last["t"] < target_s:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if time.monotonic() - t0 > timeout_s:
+                raise TimeoutError(f"simulated time stuck at {last['t']:.1f} s")
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited early with code {p.returncode}")
+            if last["t"] - shown >= 10.0:
+                shown = last["t"]
+                print(f"  simulated {last['t']:6.1f} / {target_s:.0f} s "
+                      f"(wall {time.monotonic() - t0:5.1f} s)", flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return last["t"]
+
+
+def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, sim_s: float):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mml_sim import bag, mcap_io
+    od = bag.to_numpy(bag_path, "/mml/head/odom")
+    x, y = od["pose.pose.position.x"], od["pose.pose.position.y"]
+    t = od["publish_time_ns"] * 1e-9
+    xy = np.stack([x, y], 1)
+    # cycle-averaged path (one 8 Hz period) and the closest approach per waypoint
+    k = max(1, int(round(0.125 / np.median(np.diff(t))))) if len(t) > 2 else 1
+    avg = np.array([xy[i:i + k].mean(0) for i in range(0, len(xy) - k + 1, k)])
+    misses = [float(np.min(np.hypot(*(avg - w).T))) for w in waypoints]
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    ax.plot(x * 1e6, y * 1e6, lw=0.5, color="0.6", label="head (/mml/head/odom)")
+    ax.plot(avg[:, 0] * 1e6, avg[:, 1] * 1e6, lw=1.5, color="C0", label="cycle average")
+    ax.plot(waypoints[:, 0] * 1e6, waypoints[:, 1] * 1e6, "s", ms=9, mfc="none", mec="C3",
+            label="waypoints")
+    for i, w in enumerate(waypoints):
+        ax.annotate(f"{i + 1}", w * 1e6, textcoords="offset points", xytext=(6, 6), color="C3")
+    ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal",
+           title=f"mml rig, closed loop: {sim_s:.0f} s simulated in {wall_s:.0f} s")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=3, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    info = mcap_io.info(bag_path)
+    dist = float(np.sum(np.hypot(*np.diff(avg, axis=0).T))) if len(avg) > 1 else 0.0
+    return {"recording": str(bag_path), "plot": str(png), "simulated_s": sim_s,
+            "wall_s": wall_s, "real_time_factor": sim_s / wall_s,
+            "messages": info.messages, "topics": {k: v["count"] for k, v in info.topics.items()},
+            "closest_approach_um": [round(m * 1e6, 2) for m in misses],
+            "path_length_um": round(dist * 1e6, 1),
+            "mean_speed_um_s": round(dist / max(sim_s, 1e-9) * 1e6, 2)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="mml-demo", description="the whole rig, closed loop")
+    ap.add_argument("--sim-time", type=float, default=90.0, help="simulated seconds")
+    ap.add_argument("--rtf", type=float, default=3.0, help="real-time factor of the swimmer")
+    ap.add_argument("--out", default="out", help="folder for the MCAP, PNG and summary")
+    ap.add_argument("--waypoints", type=float, nargs="*", default=None,
+                    help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square)")
+    a = ap.parse_args(argv)
+    wp_um = a.waypoints if a.waypoints else SQUARE_UM
+    if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
+        ap.error("--waypoints needs finite x y pairs")
+    waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, 2))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    bag_path = out / f"demo_{stamp}.mcap"
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    sim = {"use_sim_time": True}
+    print(f"mml demo: {len(waypoints)} waypoints, {a.sim_time:.0f} s simulated at "
+          f"real-time factor {a.rtf} (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')})", flush=True)
+    procs = {}
+    t0 = time.monotonic()
+    try:
+        procs["recorder"] = start("mml_sim", "recorder", {
+            "output": str(bag_path), "pattern": r"^/mml/.*|^/clock$|^/diagnostics$"},
+            out / "recorder.log", env)
+        procs["controller"] = start("mml_field_controller", "controller", {
+            "waypoints": list(waypoints.reshape(-1)), **sim}, out / "controller.log", env)
+        procs["field_generator"] = start("mml_field_controller", "field_generator", {
+            "mode": "steer", **sim}, out / "field_generator.log", env)
+        procs["swimmer"] = start("mml_sim", "swimmer", {
+            "real_time_factor": a.rtf, "publish_rate_hz": 50.0}, out / "swimmer.log", env)
+        sim_s = wait_sim_time(a.sim_time, timeout_s=60 + 5 * a.sim_time / a.rtf, procs=procs)
+    finally:
+        for name in ("swimmer", "field_generator", "controller", "recorder"):
+            p = procs.get(name)
+            if p is not None and p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+    wall = time.monotonic() - t0
+    s = summarise(bag_path, waypoints, out / "demo_path.png", wall, sim_s)
+    (out / "demo_summary.json").write_text(json.dumps(s, indent=2))
+    print("\nsummary")
+    for k, v in s.items():
+        print(f"  {k:22s} {v}")
+    ok = all(m <= 10.0 for m in s["closest_approach_um"])
+    print(f"\n  waypoints reached within 10 um: {'yes' if ok else 'no'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

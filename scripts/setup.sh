@@ -21,8 +21,10 @@ fi
 src_hash=$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' | sort | xargs cat | sha256sum | cut -c1-16)
 if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
   echo "[setup] installing mml_msgs_py, mml_sim, mml_field_controller into the venv"
+  # (setuptools warns that tests_require is unknown: colcon test needs it, pip does not)
   "$MML_VENV/bin/python" -m pip install -q --no-deps --no-build-isolation --force-reinstall \
-      ./src/mml_msgs_py ./src/mml_sim ./src/mml_field_controller
+      ./src/mml_msgs_py ./src/mml_sim ./src/mml_field_controller 2>&1 \
+      | { grep -v -e "tests_require" -e "warnings.warn" || true; }
   echo "$src_hash" > "$MML_VENV/.mml-src"
   rm -f "$MML_VENV/.mml-colcon"
 fi

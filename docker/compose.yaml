@@ -1,0 +1,41 @@
+# The four nodes of the rig as separate services on one ROS domain, the
+# recordings on a volume.  Host networking + ipc keep DDS on this machine
+# (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and allow shared memory.
+#   docker compose -f docker/compose.yaml up --build
+x-rig: &rig
+  image: mml-rig:latest
+  network_mode: host
+  ipc: host
+  environment:
+    ROS_DOMAIN_ID: "${ROS_DOMAIN_ID:-42}"
+    ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
+
+services:
+  swimmer:
+    <<: *rig
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    command: ["ros2", "run", "mml_sim", "swimmer", "--ros-args", "-p", "real_time_factor:=1.0"]
+  field_generator:
+    <<: *rig
+    depends_on: [swimmer]
+    command: ["ros2", "run", "mml_field_controller", "field_generator", "--ros-args",
+              "-p", "mode:=steer", "-p", "use_sim_time:=true"]
+  controller:
+    <<: *rig
+    depends_on: [swimmer]
+    command: ["ros2", "run", "mml_field_controller", "controller", "--ros-args",
+              "-p", "use_sim_time:=true",
+              "-p", "waypoints:=[105.0e-6,0.0,105.0e-6,100.0e-6,5.0e-6,100.0e-6,5.0e-6,0.0]"]
+  recorder:
+    <<: *rig
+    depends_on: [swimmer]
+    working_dir: /recordings
+    volumes:
+      - recordings:/recordings
+    command: ["ros2", "run", "mml_sim", "recorder"]
+    stop_signal: SIGINT
+
+volumes:
+  recordings:

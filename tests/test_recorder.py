@@ -240,3 +240,35 @@ def test_info_export_plot_and_play(ros, tmp_path):
     assert got == [1e-3 * k for k in range(50)]
     rec_t = bag.to_numpy(out, names.FIELD)["t"]
     assert (t_got[-1] - t_got[0]) == pytest.approx(rec_t[-1] - rec_t[0], abs=0.1)
+
+
+def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
+    """A write that fails (here the file is swapped for /dev/full: ENOSPC) stops
+    the recording with an error in the log and diagnostics; the node lives on."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    out = tmp_path / "full.mcap"
+    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+        Parameter("output", value=str(out)), Parameter("discovery_period_s", value=0.05),
+        Parameter("flush_period_s", value=0.05)]))
+    diags = []
+    n = ros.node("talker")
+    n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, qos.DIAGNOSTICS)
+    pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    wait_matched(ros, [pf])
+    pf.publish(Vector3(x=1.0, y=0.0, z=0.0))
+    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].written == 1)
+    rec.bag._f.flush()
+    full = open("/dev/full", "wb", buffering=0)
+    rec.bag._f = full                      # the recorder's file object ...
+    rec.bag._w._Writer__stream = full      # ... and the mcap writer's (name-mangled) one
+    for k in range(20):
+        pf.publish(Vector3(x=float(k), y=0.0, z=0.0))
+        ros.spin_for(0.01)
+    assert ros.spin_until(lambda: bool(rec.failed), 5)
+    assert "No space left" in rec.failed or "28" in rec.failed
+    assert ros.spin_until(lambda: any(d.status[0].level == b"\x02" and
+                                      d.status[0].name == "mml: recorder" for d in diags), 3)
+    received = rec.bag.counts[names.FIELD].received
+    pf.publish(Vector3(x=99.0, y=0.0, z=0.0))                     # still alive and counting
+    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].received == received + 1)
+    rec.bag.closed = True                                          # nothing more to finish

@@ -175,3 +175,23 @@ def run_node(factory, args=None, on_exit=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def drain(subscription, callback, limit: int = 100000) -> int:
+    """Take every message waiting on ``subscription`` and pass each to
+    ``callback`` in arrival order; returns how many were taken.
+
+    rclpy's executor takes one message per subscription per wait; a node
+    whose timer keeps it busy (the swimmer's physics) would let a fast
+    command stream overflow the queue.  Draining at the start of each tick
+    keeps every command.
+    """
+    n = 0
+    with subscription.handle:
+        while n < limit:
+            got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if got is None:
+                break
+            callback(got[0])
+            n += 1
+    return n

@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, make_pose, poses_to_posearray
 from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic,
-                                    ns_to_time, run_node)
+                                    drain, ns_to_time, run_node)
 
 from .model import ChainModel, SolverError, Stepper, load_params, preset
 from .model.params import PRESETS
@@ -212,6 +212,7 @@ class SwimmerNode(Node):
 
     # -------------------------------------------------------------- physics
     def _tick(self) -> None:
+        drain(self.sub, self._on_field)     # every command since the last tick, in order
         now = time.monotonic()
         if self.last_cmd_wall is not None and not self.watchdog and \
                 now - self.last_cmd_wall > self.timeout:

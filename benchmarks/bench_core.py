@@ -1,0 +1,103 @@
+"""Benchmark of the physics core (prints figures; not a test).
+
+1. Table 1 at 8 Hz, 10 periods from the straight start: wall time per
+   simulated period of the production path (banded reduced model +
+   ROS34PW2) against the literal eq. 10 (dense 3N system) with scipy's
+   Radau and a finite-difference Jacobian, each at the loosest tolerance
+   whose steady displacement per cycle is within 1e-4 (relative) of a
+   tight-tolerance reference.
+2. Cost per simulated period against N = 11, 21, 41, 81, 161 (same total
+   length), at the production tolerance.
+
+    python benchmarks/bench_core.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from mml_sim.fields import Oscillating
+from mml_sim.model import ChainModel, LiteralEq10, integrate
+from mml_sim.model.params import table1
+
+W = Oscillating(0.01, 0.01, 8.0)
+T = W.period
+NP = 10
+
+
+def steady(x):
+    return (x[NP] - x[NP - 4]) / 4
+
+
+def ours(p, rtol):
+    m = ChainModel(p)
+    t0 = time.perf_counter()
+    sol = integrate(m, W, (0, NP * T), t_eval=np.arange(NP + 1) * T,
+                    breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2)
+    return steady(sol.y[:, 0]), (time.perf_counter() - t0) / NP, sol.nsteps / NP
+
+
+def baseline(p, rtol):
+    lit = LiteralEq10(p)
+    m = ChainModel(p)
+    Y0 = lit.to_internal(lit.from_reduced(m.straight_state()))
+    t0 = time.perf_counter()
+    sol = solve_ivp(lit.fun_internal, (0, NP * T), Y0, method="Radau", rtol=rtol,
+                    atol=rtol * 1e-2, t_eval=np.arange(NP + 1) * T, args=(W,))
+    return steady(sol.y[0] * lit.units.L), (time.perf_counter() - t0) / NP, None
+
+
+def loosest(fn, p, ref, rtols):
+    """The loosest rtol meeting 1e-4; returns (rtol, value, s/period, steps/period)."""
+    best = None
+    for r in rtols:                       # from loose to tight
+        d, w, n = fn(p, r)
+        err = abs(d - ref) / abs(ref)
+        print(f"    rtol {r:.0e}: {d * 1e6:.6f} um  err {err:.1e}  {w * 1e3:8.2f} ms/period"
+              + (f"  {n:.0f} steps/period" if n else ""), flush=True)
+        if err <= 1e-4:
+            best = (r, d, w, n)
+            break
+    return best
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="skip the largest N")
+    a = ap.parse_args()
+    p = table1()
+    print("reference (ours, rtol 1e-11) ...", flush=True)
+    ref, _, _ = ours(p, 1e-11)
+    print(f"  steady displacement per cycle at 8 Hz: {ref * 1e6:.7f} um\n")
+    print("production path (banded reduced model, ROS34PW2):")
+    o = loosest(ours, p, ref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9])
+    print("baseline (literal eq. 10, scipy Radau, finite-difference Jacobian):")
+    b = loosest(baseline, p, ref, [1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+    print()
+    print(f"at 1e-4 accuracy: ours {o[2] * 1e3:.2f} ms/period (rtol {o[0]:.0e}), "
+          f"baseline {b[2] * 1e3:.1f} ms/period (rtol {b[0]:.0e})")
+    print(f"  speed-up x{b[2] / o[2]:.1f}; real-time factor at 8 Hz: ours {T / o[2]:.1f}, "
+          f"baseline {T / b[2]:.2f}")
+    d6, w6, n6 = ours(p, 1e-6)
+    print(f"  at rtol 1e-6 (error {abs(d6 - ref) / ref:.1e}): {w6 * 1e3:.2f} ms/period, "
+          f"real-time factor {T / w6:.1f}\n")
+    print("cost per simulated period against N (Table 1 geometry refined, rtol 1e-6):")
+    print(f"{'N':>5} {'ms/period':>10} {'steps/period':>13} {'ms/step':>8} {'disp (um)':>10}")
+    rows = []
+    for n_tail in (10, 20, 40, 80) + (() if a.quick else (160,)):
+        d, w, n = ours(table1(n_tail), 1e-6)
+        rows.append((n_tail + 1, w))
+        print(f"{n_tail + 1:5d} {w * 1e3:10.2f} {n:13.0f} {w / n * 1e3:8.3f} {d * 1e6:10.4f}",
+              flush=True)
+    N0, w0 = rows[0]
+    N1, w1 = rows[-1]
+    print(f"  N x{N1 / N0:.1f} -> cost x{w1 / w0:.2f} "
+          f"(growth exponent {np.log(w1 / w0) / np.log(N1 / N0):.2f}; linear = 1)")
+
+
+if __name__ == "__main__":
+    main()

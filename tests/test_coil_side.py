@@ -204,3 +204,18 @@ def test_closed_loop_square_camera_feedback(ros):
     sw, ctl, odom = run_square(ros, camera_rate_hz=30.0, camera_latency_s=0.05,
                                camera_noise_m=1e-6)
     check_square(ctl, odom)
+
+
+def test_offline_guidance_study_without_ros(tmp_path):
+    """The pure guidance law with the core: two legs reached within tolerance,
+    each within twice distance / steady speed, and the plot is written."""
+    from mml_field_controller.guidance import GuidanceSettings, plot, simulate
+    wp = SQUARE_UM[:2] * 1e-6                      # two 100 um legs with a 90 degree turn
+    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=45.0, dt=4e-3, rtol=3e-5)
+    assert [i for i, _, _ in r["reached"]] == [0, 1] and not r["skipped"]
+    speed = cycle_stats(ChainModel(table1()), fields.Oscillating(0.01, 0.01, 8.0)).speed
+    t1, t2 = r["reached"][0][1], r["reached"][1][1]
+    assert t1 <= 2 * 100e-6 / speed and t2 - t1 <= 2 * 100e-6 / speed
+    assert all(miss <= 5e-6 for _, _, miss in r["reached"])
+    png = plot(r, wp, tmp_path / "g.png")
+    assert png.stat().st_size > 10_000

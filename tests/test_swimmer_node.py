@@ -134,13 +134,16 @@ def test_reset_and_pause(ros):
     ros.spin_until(lambda: sw.sim_ns > t_paused + 0.05e9)
     assert sw.sim_ns > t_paused
     reset = n.create_client(Trigger, names.RESET)
+    assert call(ros, pause, SetBool.Request(data=True)).success   # so the field cannot act
     t_before = sw.sim_ns
     r = call(ros, reset, Trigger.Request())
     assert r.success
-    assert sw.sim_ns >= t_before                  # time keeps going forwards
+    assert sw.sim_ns >= t_before                  # time is never set back
     y = sw.stepper.y
     assert y[0] == 0.0 and y[1] == 0.0 and np.all(y[2:] == 0.0)
     assert sw.stats["resets"] == 1
+    assert call(ros, pause, SetBool.Request(data=False)).success
+    assert ros.spin_until(lambda: sw.sim_ns > t_before)
 
 
 def test_bad_field_commands_change_nothing(ros):

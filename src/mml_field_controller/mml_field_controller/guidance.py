@@ -15,10 +15,11 @@ What the physics asks of a controller:
   loop and go unstable; the law steers the pivot, which only swims.
 
 The law is line-of-sight with look-ahead along the current leg (previous
-waypoint, or the start, -> waypoint, extended beyond it): the averaged pivot aims at the point
-``lookahead`` ahead of its projection on the leg; the head trails the pivot
-on the same line and arrives when its averaged position is within
-``tolerance`` of the waypoint.
+waypoint, or the start, -> waypoint): the averaged pivot aims at the point
+``lookahead`` ahead of its projection on the leg, up to the leg's end for
+the pivot (the waypoint + the pivot offset); the head trails the pivot on the
+same line and arrives when its averaged position is within ``tolerance`` of
+the waypoint.
 """
 
 from __future__ import annotations
@@ -160,7 +161,13 @@ class Guidance:
         self.leg_t0 = t
 
     def _aim(self, q, w):
-        """Look-ahead point for the pivot q on the leg line (start -> w, extended)."""
+        """Look-ahead point for the pivot q on the leg (start -> w).
+
+        The pivot leads the head by ``pivot_offset`` along the body, so the
+        leg's end for the pivot is w + offset along the leg: the look-ahead
+        point runs along the leg and stops there, and close to it the law
+        homes on that fixed point -- an overshoot turns the swimmer back.
+        """
         a = self.leg_start
         leg = w - a
         L = float(np.hypot(*leg))
@@ -168,7 +175,7 @@ class Guidance:
             return w
         u = leg / L
         s = float(np.dot(q - a, u))
-        return a + u * (max(0.0, s) + self.s.lookahead_m)
+        return a + u * min(max(0.0, s) + self.s.lookahead_m, L + self.s.pivot_offset_m)
 
 
 def simulate(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(), *,
@@ -216,3 +223,46 @@ def simulate(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(), 
         H.append(src.heading)
     return {"t": np.array(T), "xy": np.array(XY), "heading": np.array(H),
             "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g}
+
+
+def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):
+    """PNG of the head path (and its cycle average) against the waypoints."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    w = check_waypoints(waypoints)
+    xy = result["xy"]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(xy[:, 0] * 1e6, xy[:, 1] * 1e6, lw=0.5, color="0.6", label="head")
+    ax.plot(w[:, 0] * 1e6, w[:, 1] * 1e6, "s", ms=9, mfc="none", mec="C3", label="waypoints")
+    for i, t, miss in result["reached"]:
+        ax.annotate(f"{i + 1}: {t:.0f} s", w[i] * 1e6, textcoords="offset points",
+                    xytext=(6, 6), color="C3", fontsize=8)
+    ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal", title=title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    """python -m mml_field_controller.guidance [--out guidance.png]: the square, offline."""
+    import argparse
+    from mml_sim.model import ChainModel
+    from mml_sim.model.params import table1
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--out", default="guidance.png")
+    ap.add_argument("--t-end", type=float, default=120.0)
+    a = ap.parse_args(argv)
+    wp = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
+    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end, dt=4e-3, rtol=3e-5)
+    for i, t, miss in r["reached"]:
+        print(f"waypoint {i + 1}: reached at {t:.1f} s, {miss * 1e6:.2f} um")
+    print(plot(r, wp, a.out))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -234,14 +234,7 @@ class ChainModel:
             where.append(flat[m])
         self._sel = np.concatenate(sel)
         self._flat_vary = np.concatenate(where)
-        # the varying entries as one linear map of basis = [cc, ss, cs, s, c] (5 nb,)
-        table = coef.reshape(len(vary), 5, nb)
-        vm = np.zeros((self._sel.size, 5 * nb))
-        for r, idx in enumerate(self._sel):
-            row, body = divmod(int(idx), nb)
-            for j in range(5):
-                vm[r, j * nb + body] = table[row, j, body]
-        self._vmat = vm
+        # entries = take(einsum(coef, basis)): O(N) (a dense map would cost O(N^2))
         # W's spring-coupling entries (kinds 7, 11) and its diagonal (kind 5)
         self._flat_diag = flat[k == 5]
         self._body_diag = b[k == 5]
@@ -256,10 +249,11 @@ class ChainModel:
         of the body angles may be passed to save recomputing them.
         """
         c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
-        basis = np.concatenate([c * c, s * s, c * s, s, c])
+        basis = np.stack([c * c, s * s, c * s, s, c])
+        table = np.einsum("kjb,jb->kb", self._coef, basis)
         ab = self._tmpl.astype(basis.dtype, order="F")
         flat = ab.reshape(-1, order="F")
-        flat[self._flat_vary] = self._vmat @ basis
+        flat[self._flat_vary] = table.reshape(-1)[self._sel]
         if jdiag is not None:
             flat[self._flat_diag] = self.m2n[self._body_diag] - jdiag[self._body_diag]
             flat[self._flat_low] = -jlow

@@ -30,6 +30,7 @@ if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
 fi
 if [ "${MML_SKIP_COLCON:-0}" != "1" ] && [ "$(cat "$MML_VENV/.mml-colcon" 2>/dev/null)" != "$src_hash" ]; then
   echo "[setup] colcon build in ros2_ws"
+  mkdir -p ros2_ws/log
   ( cd ros2_ws && colcon --log-base log build --base-paths ../src > log/last_build.txt 2>&1 ) || {
     echo "[setup] colcon build failed; see ros2_ws/log/last_build.txt"; tail -30 ros2_ws/log/last_build.txt; exit 1; }
   echo "$src_hash" > "$MML_VENV/.mml-colcon"

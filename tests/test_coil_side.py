@@ -219,3 +219,20 @@ def test_offline_guidance_study_without_ros(tmp_path):
     assert all(miss <= 5e-6 for _, _, miss in r["reached"])
     png = plot(r, wp, tmp_path / "g.png")
     assert png.stat().st_size > 10_000
+
+
+def test_generator_parameters_change_at_run_time_with_continuous_phase(ros):
+    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter("mode", value="oscillating")]))
+    t = gen._now()
+    before = gen.source(t)
+    r = gen.set_parameters([Parameter("frequency_hz", value=20.0)])[0]
+    assert r.successful and gen.source.s.frequency_hz == 20.0
+    assert np.allclose(gen.source(gen._now()), before, atol=2e-4)   # within the ms since t
+    assert not gen.set_parameters([Parameter("mode", value="spin")])[0].successful
+    assert not gen.set_parameters([Parameter("frequency_hz", value=-1.0)])[0].successful
+    assert gen.set_parameters([Parameter("mode", value="constant"),
+                               Parameter("b_perp_t", value=0.0)])[0].successful
+    assert np.allclose(gen.source(gen._now()), [0.01, 0.0])
+    assert gen.set_parameters([Parameter("b_max_t", value=0.005)])[0].successful
+    assert np.allclose(gen.coils.apply([0.01, 0.0], 1.0), [0.005, 0.0])

@@ -272,3 +272,33 @@ def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
     pf.publish(Vector3(x=99.0, y=0.0, z=0.0))                     # still alive and counting
     assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].received == received + 1)
     rec.bag.closed = True                                          # nothing more to finish
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_compression_topic_list_and_times(ros, tmp_path, compression):
+    out = tmp_path / f"{compression}.mcap"
+    t_start = time.time_ns()
+    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+        Parameter("output", value=str(out)), Parameter("compression", value=compression),
+        Parameter("chunk_size", value=4096), Parameter("topics", value=[names.FIELD]),
+        Parameter("discovery_period_s", value=0.05)]))
+    n = ros.node("talker")
+    pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    po = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
+    wait_matched(ros, [pf])
+    for k in range(300):
+        pf.publish(Vector3(x=float(k), y=0.0, z=0.0))
+        po.publish(make_odometry([0.0, 0.0], 0.0, [0, 0], 0.0))
+        ros.spin_for(0.001)
+    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].written == 300)
+    rec.close()
+    assert set(rec.bag.counts) == {names.FIELD}              # only the listed topic
+    msgs = list(read_ros2_messages(str(out)))
+    assert [m.ros_msg.x for m in msgs] == [float(k) for k in range(300)]
+    t_end = time.time_ns()
+    for m in msgs:   # publish time = the sender's send time, log time = receive time
+        assert t_start <= m.publish_time_ns <= m.log_time_ns <= t_end
+    with open(out, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) > 1                                     # chunk_size honoured
+    assert {c.compression for c in chunks} == {"" if compression == "none" else "lz4"}

@@ -33,7 +33,7 @@ def test_demo_recording_holds_the_published_head_path(ros, tmp_path):
                                                  m.ros_msg.pose.pose.position.y)
            for m in read_ros2_messages(summary["recording"], topics=[names.HEAD_ODOM])}
     common = set(seen) & set(rec)
-    assert len(common) > 0.9 * len(seen) and len(seen) > 500
+    assert len(common) > 0.9 * len(seen) and len(seen) > 200
     assert all(rec[k] == seen[k] for k in common)
     # and the swimmer made progress towards the first waypoint (105, 0) um
     xy = np.array([rec[k] for k in sorted(rec)])

@@ -230,9 +230,10 @@ def test_info_export_plot_and_play(ros, tmp_path):
     assert png.stat().st_size > 10_000
     # play it back into a subscriber: same messages, same order, similar timing
     got, t_got = [], []
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     ros.node("listener").create_subscription(
-        Vector3, names.FIELD, lambda m: (got.append(m.x), t_got.append(time.monotonic())),
-        qos.COMMAND)
+        Vector3, names.FIELD, lambda m: (got.append(m.x), t_got.append(time.monotonic())), deep)
     count = bag.play(out, rate=1.0, topics=[names.FIELD], context=ros.context,
                      executor_spin=lambda dt: ros.executor.spin_once(timeout_sec=dt))
     assert count == 50

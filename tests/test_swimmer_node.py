@@ -87,30 +87,39 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
 
 
 def test_fidelity_against_the_offline_core(ros):
-    """Eq. 11 at 8 Hz sampled on each /clock tick and held between samples:
-    displacement per cycle within 3% of the core's.  At real-time factor
-    0.25 the node's ticks (500 Hz wall, ~200 Hz when this one process also
-    runs the test's publisher) hold each sample for <= ~2 ms of simulated
-    time, i.e. sampling at >= 500 Hz in simulated time."""
-    sw = make(ros, real_time_factor=0.25, tick_hz=500.0, publish_rate_hz=200.0, marker_rate_hz=0.0)
+    """A test publisher samples eq. 11 (8 Hz) at 500 Hz of simulated time --
+    B(k * 2 ms), sent as soon as /clock passes k * 2 ms -- and the node holds
+    each sample: displacement per cycle within 3% of the offline core's.
+    At real-time factor 0.1 a node tick covers well under 1 ms of simulated
+    time, so every sample takes effect within that of its instant."""
+    sw = make(ros, real_time_factor=0.1, tick_hz=500.0, publish_rate_hz=200.0, marker_rate_hz=0.0)
     wave = Oscillating(0.01, 0.01, 8.0)
     n = ros.node("generator_under_test")
     pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     odom = []
+    state = {"k": 0}
+    dt_ns = 2_000_000
 
     def on_clock(msg):
-        Bx, By = wave(time_to_ns(msg.clock) * 1e-9)
-        pub.publish(Vector3(x=float(Bx), y=float(By), z=0.0))
+        t_ns = time_to_ns(msg.clock)
+        due = None
+        while state["k"] * dt_ns <= t_ns:        # the newest sample instant passed
+            due = state["k"] * dt_ns * 1e-9
+            state["k"] += 1
+        if due is not None:
+            Bx, By = wave(due)
+            pub.publish(Vector3(x=float(Bx), y=float(By), z=0.0))
 
     n.create_subscription(Clock, names.CLOCK, on_clock, qos.CLOCK)
     n.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
-    assert ros.spin_until(lambda: sw.sim_ns >= 12 * wave.period * 1e9, 60)
+    assert ros.spin_until(lambda: sw.sim_ns >= 12 * wave.period * 1e9, 90)
     t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
     x = np.array([m.pose.pose.position.x for m in odom])
     T = wave.period
     means = [x[(t >= k * T) & (t < (k + 1) * T)].mean() for k in range(4, 12)]
     d_node = (means[-1] - means[0]) / (len(means) - 1)
     d_core = cycle_stats(ChainModel(table1()), wave).steady
+    assert sw.stats["commands"] > 0.5 * 12 * 62.5      # most 2 ms samples sent (not merged)
     assert d_node == pytest.approx(d_core, rel=0.03)
 
 

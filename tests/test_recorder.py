@@ -191,6 +191,9 @@ def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
     assert n >= 500 and kept >= n - 200
     bi = mcap_io.info(fixed)
     assert bi.indexed and bi.topics[names.FIELD]["count"] == kept
+    with open(fixed, "rb") as f:                    # the channel's QoS metadata survives
+        ch = next(iter(make_reader(f).get_summary().channels.values()))
+    assert "reliability: 1" in ch.metadata["offered_qos_profiles"]
 
 
 def test_bad_paths_give_a_clear_error(ros, tmp_path):

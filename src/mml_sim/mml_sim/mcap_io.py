@@ -91,7 +91,9 @@ class BagWriter:
         self._seq: dict[int, int] = {}
         self.closed = False
 
-    def add_topic(self, topic: str, type_name: str, offered_qos: list[dict] | None = None) -> int:
+    def add_topic(self, topic: str, type_name: str, offered_qos: list[dict] | None = None,
+                  qos_metadata: str | None = None) -> int:
+        """Register a channel; ``qos_metadata`` (YAML text) overrides ``offered_qos``."""
         if topic in self.channels:
             return self.channels[topic]
         if type_name not in self._schemas:
@@ -99,7 +101,8 @@ class BagWriter:
                 name=type_name, encoding="ros2msg", data=schema_text(type_name).encode())
         cid = self._w.register_channel(topic=topic, message_encoding="cdr",
                                        schema_id=self._schemas[type_name],
-                                       metadata={"offered_qos_profiles": qos_yaml(offered_qos or [])})
+                                       metadata={"offered_qos_profiles": qos_metadata if qos_metadata
+                                                 is not None else qos_yaml(offered_qos or [])})
         self.channels[topic] = cid
         self.counts[topic] = TopicCount(type_name)
         return cid
@@ -221,11 +224,10 @@ def recover(src: str | Path, dst: str | Path | None = None, compression: str = "
     w = BagWriter(dst, compression=compression, flush_period_s=1e9)
     n = 0
     try:
-        qmeta: dict[str, str] = {}
         for sch, ch, msg in iter_messages(src, tolerate_torn=True):
-            if ch.topic not in w.channels:
-                cid = w.add_topic(ch.topic, sch.name)
-                qmeta[ch.topic] = ch.metadata.get("offered_qos_profiles", "[]")
+            if ch.topic not in w.channels:      # keep the channel's QoS metadata
+                w.add_topic(ch.topic, sch.name,
+                            qos_metadata=ch.metadata.get("offered_qos_profiles", "[]"))
             w.write(ch.topic, msg.data, msg.log_time, msg.publish_time)
             n += 1
     finally:

@@ -140,7 +140,6 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
             f"value at 50 Hz is {peak(sweeps['table1']['Table 1'], 'speed_m_s')[0] / 50 * 1e6:.3f} um.",
             ""]
     # which M reading fits the multilayer numbers under candidate A
-    ml = {l: (a, b) for k, l, a, b in twopi if k != "table1" for _ in [0]}
     rep += ["For the multilayer designs, the reading of M that brings 2 pi x ours closest to "
             "the paper's numbers:", ""]
     for key in ("multilayer", "central_joint"):

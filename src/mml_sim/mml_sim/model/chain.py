@@ -120,7 +120,6 @@ class ChainModel:
             self._kmat[j + 1, j + 1] -= k
             self._kmat[j, j + 1] += k
             self._kmat[j + 1, j] += k
-        self._mag = self.mag.copy()
         self._kap_diag = np.zeros(nb)
         self._kap_diag[:-1] += self.kap
         self._kap_diag[1:] += self.kap
@@ -271,7 +270,7 @@ class ChainModel:
         th = yi[2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
         Bx, By = float(B[0]), float(B[1])
-        return self._mag * (c * By - s * Bx) + self._kmat @ th
+        return self.mag * (c * By - s * Bx) + self._kmat @ th
 
     def torques_rate(self, yi: np.ndarray, dB, cs=None) -> np.ndarray:
         """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s)."""

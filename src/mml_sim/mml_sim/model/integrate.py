@@ -124,8 +124,8 @@ class _Core:
         self.nsteps = 0
         self.nrejected = 0
 
-    def _initial_step(self, t, y, g, field):
-        # velocity scale; the fastest relaxation rate bounds the first step
+    def _initial_step(self, y, g):
+        """First step from the velocity scale (at most 0.1 ms)."""
         sc = self.atol + self.rtol * np.abs(y)
         d0 = np.sqrt(np.mean((g / sc) ** 2))
         h = 1e-4 if d0 < 1e-12 else min(1e-4, 0.01 / d0)
@@ -145,7 +145,7 @@ class _Core:
         if g is None:
             g = m.velocity_internal(y, np.asarray(field(t), dtype=float))
         if self.h is None:
-            self.h = self._initial_step(t, y, g, field)
+            self.h = self._initial_step(y, g)
         h_min = 1e-14 * max(1.0, abs(t_end))
         k = np.empty((4, y.size))
         while t < t_end:
@@ -193,12 +193,9 @@ class _Core:
                 en = 1e10
             if en <= 1.0:
                 t_new = t_end if last else t + h
-                g_new = m.velocity_internal(y_new, np.asarray(field(t_new), dtype=float)) \
-                    if not last else None
-                if last:
-                    # evaluate at the end from the left (the field may jump at t_end)
-                    g_new = m.velocity_internal(
-                        y_new, np.asarray(field(np.nextafter(t_end, -np.inf)), dtype=float))
+                # at the end of an interval the field may jump: evaluate from the left
+                t_g = np.nextafter(t_end, -np.inf) if last else t_new
+                g_new = m.velocity_internal(y_new, np.asarray(field(t_g), dtype=float))
                 if on_step is not None:
                     on_step(t, y, g, t_new, y_new, g_new)
                 t, y, g = t_new, y_new, g_new

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
 
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = [("mml_sim", "swimmer", "swimmer"), ("mml_sim", "recorder", "recorder"),
@@ -30,14 +31,20 @@ def test_ros2_run_resolves_and_starts(ros, tmp_path, pkg, exe, node):
         args += ["-p", f"output:={tmp_path / 'r.mcap'}"]
     p = subprocess.Popen(args, env=ros.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
+    out = err = ""
     try:
         probe = ros.node("probe")
-        assert ros.spin_until(lambda: node in probe.get_node_names(), 20), p.stderr
+        up = []
+        probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: up.extend(
+            s.name for s in m.status), 10)
+        # fully constructed and spinning: its first diagnostics (1 Hz) arrived
+        assert ros.spin_until(lambda: any(s == f"mml: {node}" for s in up), 30), \
+            p.poll() if p.poll() is not None else "no diagnostics"
         p.send_signal(signal.SIGINT)
-        p.communicate(timeout=20)
+        out, err = p.communicate(timeout=20)
     finally:
         p.kill()
-    assert p.returncode == 0
+    assert p.returncode == 0, err[-2000:]
 
 
 def test_colcon_install_layout():

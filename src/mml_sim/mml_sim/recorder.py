@@ -153,13 +153,20 @@ class RecorderNode(Node):
                                          lvl, msg, vals))
 
     def close(self):
-        """Finish the file (summary, index); later messages are counted, not written."""
-        for sub in self.subs.values():
-            if sub is not None:
-                self.destroy_subscription(sub)
-        self.subs.clear()
-        self.disc_timer.cancel()
+        """Finish the file (summary, index) first; later messages are counted, not
+        written.  Tolerates a context already shut down (SIGINT during a callback)."""
         self.bag.close()
+        for sub in list(self.subs.values()):
+            if sub is not None:
+                try:
+                    self.destroy_subscription(sub)
+                except Exception:  # noqa: BLE001 - handle already gone at shutdown
+                    pass
+        self.subs.clear()
+        try:
+            self.disc_timer.cancel()
+        except Exception:  # noqa: BLE001
+            pass
 
 
 def _finish(node) -> int:

@@ -18,7 +18,9 @@ if [ "$(cat "$MML_VENV/.mml-req" 2>/dev/null)" != "$req_hash" ]; then
   "$MML_VENV/bin/python" -m pip install -q -r requirements.txt
   echo "$req_hash" > "$MML_VENV/.mml-req"
 fi
-src_hash=$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' | sort | xargs cat | sha256sum | cut -c1-16)
+# (pip leaves build/ and *.egg-info in src/: not sources, not hashed)
+src_hash=$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' \
+             -not -path 'src/*/build/*' -not -path '*.egg-info/*' | sort | xargs cat | sha256sum | cut -c1-16)
 if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
   echo "[setup] installing mml_msgs_py, mml_sim, mml_field_controller into the venv"
   # (setuptools warns that tests_require is unknown: colcon test needs it, pip does not)

@@ -36,6 +36,7 @@ def executable(pkg: str, exe: str) -> str:
 
 
 def start(pkg, exe, params: dict, log: Path, env) -> subprocess.Popen:
+    """Start one executable with ROS parameters; its output goes to ``log``."""
     args = [executable(pkg, exe), "--ros-args"]
     for k, v in params.items():
         if isinstance(v, list):
@@ -43,8 +44,9 @@ def start(pkg, exe, params: dict, log: Path, env) -> subprocess.Popen:
         elif isinstance(v, bool):
             v = str(v).lower()
         args += ["-p", f"{k}:={v}"]
-    return subprocess.Popen(args, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env,
-                            start_new_session=True)
+    with open(log, "w") as f:      # the child keeps its own descriptor
+        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
 
 
 def wait_sim_time(target_s: float, timeout_s: float, procs) -> float:

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -167,7 +166,7 @@ def info(path: str | Path) -> BagInfo:
     with open(path, "rb") as f:
         try:
             summary = make_reader(f).get_summary()
-        except (McapError, Exception):  # noqa: BLE001 - torn file: scan instead
+        except Exception:  # noqa: BLE001 - torn file (no summary): scan instead
             summary = None
         if summary is not None and summary.statistics is not None:
             st = summary.statistics

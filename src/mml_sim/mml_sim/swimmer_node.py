@@ -107,7 +107,6 @@ class SwimmerNode(Node):
         self._sync_clock()
         self._rtf_window = [(time.monotonic(), 0)]
         self.rtf_achieved = 0.0
-        self.behind = False
         self.last_error = ""
 
         self.sub = self.create_subscription(Vector3, names.FIELD, self._on_field, qos.FIELD_IN)
@@ -225,7 +224,6 @@ class SwimmerNode(Node):
             return
         target = self._sim0_ns + int(self.rtf * (now - self._wall0) * 1e9)
         if target - self.sim_ns > self.max_advance_ns:
-            self.behind = True
             target = self.sim_ns + self.max_advance_ns
             self._wall0, self._sim0_ns = now, target
         # The field is constant until the next command: integrate straight to

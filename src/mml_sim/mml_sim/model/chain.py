@@ -120,9 +120,7 @@ class ChainModel:
             self._kmat[j + 1, j + 1] -= k
             self._kmat[j, j + 1] += k
             self._kmat[j + 1, j] += k
-        self._kap_diag = np.zeros(nb)
-        self._kap_diag[:-1] += self.kap
-        self._kap_diag[1:] += self.kap
+        self._kmat_diag = np.diag(self._kmat).copy()
         self.n_state = nb + 2
         self._pattern()
         self.nfev = 0      # velocity solves
@@ -292,7 +290,7 @@ class ChainModel:
         th = yi[2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
         diag = -self.mag * (s * B[1] + c * B[0])
-        diag -= self._kap_diag
+        diag += self._kmat_diag
         return diag, self.kap, self.kap
 
     def _solve(self, theta, applied_force, applied_torque, cs=None):

@@ -59,6 +59,7 @@ class ROS34PW2:
     c = alpha.sum(axis=1)
     gsum = (gam + gamma * np.eye(4)).sum(axis=1)   # gamma_i of the dt term
     order_embedded = 2
+    err_exponent = -1.0 / (order_embedded + 1)   # local error of the estimate ~ h^3
 
 
 def _rate(field, t: float, h: float) -> np.ndarray:
@@ -200,13 +201,13 @@ class _Core:
                     on_step(t, y, g, t_new, y_new, g_new)
                 t, y, g = t_new, y_new, g_new
                 self.nsteps += 1
-                fac_h = 0.9 * en ** (-1.0 / 3.0) if en > 0 else 5.0
+                fac_h = 0.9 * en ** M.err_exponent if en > 0 else 5.0
                 grow = min(5.0, max(0.2, fac_h))
                 if not last or grow < 1.0:
                     self.h = h * grow
             else:
                 self.nrejected += 1
-                self.h = h * max(0.1, 0.9 * en ** (-1.0 / 3.0))
+                self.h = h * max(0.1, 0.9 * en ** M.err_exponent)
                 if self.h < h_min:
                     raise SolverError(f"step size underflow at t={t:.6g} s")
         return y, g

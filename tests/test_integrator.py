@@ -19,9 +19,10 @@ def test_ros34pw2_is_third_order_on_the_swimmer():
     T = F8.period
 
     def run(n, rtol=0.9):
-        return integrate(m, F8, (T, 2 * T), y0, rtol=rtol, atol=1.0, max_step=T / n).y[-1]
+        return integrate(m, F8, (T, 2 * T), y0, rtol=rtol, atol=1.0, max_step=T / n,
+                         method="ros34pw2").y[-1]
 
-    ref = integrate(m, F8, (T, 2 * T), y0, rtol=1e-11, atol=1e-13).y[-1]
+    ref = integrate(m, F8, (T, 2 * T), y0, rtol=1e-11, atol=1e-13, method="ros34pw2").y[-1]
     errs = [np.abs(run(n) - ref)[2:].max() for n in (200, 400, 800)]
     assert errs[0] / errs[1] > 6 and errs[1] / errs[2] > 6
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv
+from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv, zgbtrf, zgbtrs
 
 from .params import SwimmerParams
 
@@ -121,6 +121,11 @@ class ChainModel:
             self._kmat[j, j + 1] += k
             self._kmat[j + 1, j] += k
         self._kmat_diag = np.diag(self._kmat).copy()
+        # constants of the complex-number residual (see _residual)
+        self._iL = 1j * self.Lb
+        self._al = (self.m0x + self.m0n) / 2
+        self._be = (self.m0x - self.m0n) / 2
+        self._im1n = 1j * self.m1n
         self.n_state = nb + 2
         self._pattern()
         self.nfev = 0      # velocity solves
@@ -224,13 +229,22 @@ class ChainModel:
         coef[7, 3] = L                                 # L s    (constraint)
         coef[8, 4] = -L                                # -L c
         self._coef = coef
-        sel, where = [], []
+        sel, where, idx = [], [], []
         for row, kind in enumerate(vary):
             m = np.nonzero(k == kind)[0]
             sel.append(row * nb + b[m])
             where.append(flat[m])
+            idx.append(m)
         self._sel = np.concatenate(sel)
         self._flat_vary = np.concatenate(where)
+        idx = np.concatenate(idx)
+        self._rows_vary = self._rows[idx]
+        self._cols_vary = self._cols[idx]
+        # every angle-dependent entry of row r depends on the angle of the body
+        # that owns r; d(A u)/d theta_b therefore lands in column w_b of r
+        r_all = np.arange(self._n)
+        c_w = 5 * (r_all // 5) + 2
+        self._flat_dcol = (KL + KU + r_all - c_w) + c_w * nrow
         # entries = take(einsum(coef, basis)): O(N) (a dense map would cost O(N^2))
         # W's spring-coupling entries (kinds 7, 11) and its diagonal (kind 5)
         self._flat_diag = flat[k == 5]
@@ -311,6 +325,73 @@ class ChainModel:
         self.nfev += 1
         return u[self._q_index]
 
+    def solve_full(self, yi: np.ndarray, B):
+        """Velocity (internal) and the whole Newton-Euler solution u (joint
+        forces included) at state yi and field B."""
+        th = yi[2:]
+        cs = (np.cos(th), np.sin(th))
+        ab = self._assemble(th, cs=cs)
+        rhs = np.zeros(self._n)
+        rhs[self._w_index] = self.torques(yi, B, cs)
+        _, _, u, info = dgbsv(KL, KU, ab, rhs, overwrite_ab=1, overwrite_b=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
+        self.nfev += 1
+        return u[self._q_index], u
+
+    def newton_parts(self, yi: np.ndarray, B, u: np.ndarray):
+        """Banded (A0, C0) with R(q) + z C(q) = the reduced form of A0 + z C0.
+
+        A0 is the Newton-Euler matrix at yi; C0 is the exact derivative of
+        the residual R(q) v - f(q) with respect to q at (yi, v), v being the
+        velocity in the Newton-Euler solution ``u`` (from :meth:`solve_full`):
+        the shape derivative of the drag, d(A(theta) u)/d theta, plus minus the
+        torque Jacobian.  Both carry the sparsity of A, so any
+        A0 + z C0 (z real or complex) factors in O(N).  Exactness: A(th) U*(th, v)
+        equals the generalised drag R(th) v placed in the force/torque rows for
+        every th, and U* keeps its velocity part v, so eliminating the joint
+        forces turns d(A U)/d th into d(R v)/d q.
+        """
+        th = yi[2:]
+        c, s = np.cos(th), np.sin(th)
+        A0 = self._assemble(th, cs=(c, s))
+        dbasis = np.stack([-2 * c * s, 2 * c * s, c * c - s * s, c, -s])
+        dtable = np.einsum("kjb,jb->kb", self._coef, dbasis)
+        dvals = dtable.reshape(-1)[self._sel]
+        g = np.bincount(self._rows_vary, dvals * u[self._cols_vary], minlength=self._n)
+        C0 = np.zeros_like(A0, order="F")
+        flat = C0.reshape(-1, order="F")
+        flat[self._flat_dcol] = g
+        jd, jl, ju = self.torque_jacobian(yi, B, (c, s))
+        flat[self._flat_diag] -= jd[self._body_diag]
+        flat[self._flat_low] -= jl
+        flat[self._flat_up] -= ju
+        return A0, C0
+
+    def factor_shifted(self, A0: np.ndarray, C0: np.ndarray, shifts):
+        """LU factors of diag(A0 + z_k C0) for the shifts z_k, as one banded
+        complex matrix (the blocks do not couple, so one LAPACK call factors
+        them all and one call later solves them all)."""
+        n = self._n
+        k = len(shifts)
+        ab = np.empty((A0.shape[0], k * n), dtype=complex, order="F")
+        for i, z in enumerate(shifts):
+            ab[:, i * n:(i + 1) * n] = A0 + z * C0
+        lu, piv, info = zgbtrf(ab, KL, KU, overwrite_ab=1)
+        self.nlu += 1
+        if info != 0:
+            raise np.linalg.LinAlgError(f"Newton matrix is singular (gbtrf info={info})")
+        return lu, piv, k
+
+    def solve_shifted(self, fac, r: np.ndarray) -> np.ndarray:
+        """Solve (A0 + z_k C0) x_k = r_k for generalised forces r (k, n): (k, n)."""
+        lu, piv, k = fac
+        rhs = np.zeros((k, self._n), dtype=complex)
+        rhs[:, 0:2] = r[:, 0:2]
+        rhs[:, self._w_index] = r[:, 2:]
+        u, info = zgbtrs(lu, KL, KU, rhs.reshape(-1), piv, overwrite_b=1)
+        return u.reshape(k, self._n)[:, self._q_index]
+
     def velocity_internal(self, yi: np.ndarray, B) -> np.ndarray:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
         th = yi[2:]
@@ -321,35 +402,76 @@ class ChainModel:
         """R(q) v: minus the generalised drag force of generalised velocity v.
 
         Virtual work: a change of theta_b turns body b about x_b and carries
-        the bodies after it along by L_b n_b.
+        the bodies after it along by L_b n_b.  ``yi`` and ``v`` may carry
+        leading batch dimensions (one state per row); O(N) per state.
         """
-        th = yi[2:]
+        th = yi[..., 2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        w = v[2:]
+        w = v[..., 2:]
         L = self.Lb
-        # velocities of the bodies' first ends (derivative of eq. 1)
-        dv = L * w
-        vx = np.empty_like(dv)
-        vy = np.empty_like(dv)
-        vx[0], vy[0] = 0.0, 0.0
-        np.cumsum(-s[:-1] * dv[:-1], out=vx[1:])
-        np.cumsum(c[:-1] * dv[:-1], out=vy[1:])
-        vx += v[0]
-        vy += v[1]
+        # velocities of the bodies' first ends (derivative of eq. 1): v_1
+        # plus the exclusive prefix sums of L_b w_b n_b
+        px = -s * (L * w)
+        py = c * (L * w)
+        vx = np.cumsum(px, axis=-1)
+        vy = np.cumsum(py, axis=-1)
+        vx += v[..., :1] - px
+        vy += v[..., 1:2] - py
         ve = c * vx + s * vy
-        vn = -s * vx + c * vy
+        vn = c * vy - s * vx
         fn = self.m0n * vn + self.m1n * w       # minus the normal drag force
         fe = self.m0x * ve
-        Fx = c * fe - s * fn                   # minus the drag force
-        Fy = s * fe + c * fn
-        T = self.m1n * vn + self.m2n * w        # minus the drag torque about x_b
-        Sx = np.cumsum(Fx[::-1])[::-1]
-        Sy = np.cumsum(Fy[::-1])[::-1]
+        Cx = np.cumsum(c * fe - s * fn, axis=-1)   # prefix sums of minus the drag force
+        Cy = np.cumsum(s * fe + c * fn, axis=-1)
+        tx, ty = Cx[..., -1:], Cy[..., -1:]
         out = np.empty_like(v)
-        out[0], out[1] = Sx[0], Sy[0]
-        out[2:] = T
-        out[2:-1] += L[:-1] * (-s[:-1] * Sx[1:] + c[:-1] * Sy[1:])
+        out[..., 0], out[..., 1] = tx[..., 0], ty[..., 0]
+        out[..., 2:] = self.m1n * vn + self.m2n * w   # minus the drag torque about x_b
+        # the moment about x_b of the drag on the bodies after b (suffix sums)
+        out[..., 2:-1] += L[:-1] * (c[..., :-1] * (ty - Cy[..., :-1])
+                                    - s[..., :-1] * (tx - Cx[..., :-1]))
         return out
+
+    def residual(self, Q: np.ndarray, K: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """R(Q) K - f(Q, B): how far K is from the velocity at state Q (eq. 8).
+
+        Batched: ``Q``, ``K`` of shape (s, n), ``B`` of shape (s, 2), internal
+        units.  Zero exactly when K = dQ/dt.  The rows are the generalised
+        forces: the total force on the chain (2) and the torque on each
+        body's angle, i.e. :meth:`resistance_apply` minus the magnetic
+        (eqs. 6-7) and spring (eq. 2) torques.  O(N) per row, never a solve.
+        """
+        B = np.asarray(B, dtype=float)
+        return self._residual(Q, K, (B[:, 0] + 1j * B[:, 1])[:, None])
+
+    def _residual(self, Q, K, Bc):
+        """:meth:`residual` with the field as complex numbers Bx + i By (s, 1).
+
+        Planar vectors are complex numbers here (e_b = exp(i theta_b),
+        n_b = i e_b): the same physics as :meth:`resistance_apply` in about
+        half the array operations, which is what a step costs at small N.
+        """
+        th = Q[:, 2:]
+        w = K[:, 2:]
+        e = np.exp(1j * th)
+        ec = e.conj()
+        a = self._iL * w * e                    # L_b w_b n_b
+        v = np.cumsum(a, axis=1)                # first-end velocities (eq. 1)
+        v -= a
+        v += (K[:, 0] + 1j * K[:, 1])[:, None]
+        vl = v * ec                             # body frame: (v.e) + i (v.n)
+        # minus the drag force (eq. 4) in the body frame is
+        # m0x (v.e) + i (m0n (v.n) + m1n w) = al vl + be conj(vl) + i m1n w
+        C = np.cumsum((self._al * vl + self._be * vl.conj() + self._im1n * w) * e, axis=1)
+        tot = C[:, -1:]
+        # minus the drag torque about x_b (eq. 5), minus e_z.(M l e x B) (eq. 7)
+        tq = self.m1n * vl.imag + self.m2n * w
+        tq -= self.mag * (ec * Bc).imag
+        kd = self.kap * np.diff(th, axis=1)     # springs (eq. 2)
+        # plus the moment about x_b of the drag on the bodies after b
+        tq[:, :-1] += self.Lb[:-1] * ((tot - C[:, :-1]) * ec[:, :-1]).imag - kd
+        tq[:, 1:] += kd
+        return np.concatenate((tot.real, tot.imag, tq), axis=1)
 
     def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
         """LU factors of W = R(q) - h gamma J_f(q) (banded)."""

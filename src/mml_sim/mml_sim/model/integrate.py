@@ -29,7 +29,7 @@ import numpy as np
 
 from .chain import ChainModel
 
-__all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError"]
+__all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError", "METHODS"]
 
 
 class SolverError(RuntimeError):
@@ -213,9 +213,14 @@ class _Core:
         return y, g
 
 
+METHODS = ("radau", "ros34pw2")
+
+
 def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
               t_eval=None, rtol: float = 1e-6, atol: float = 1e-9,
-              max_step: float = np.inf, breakpoints: Sequence[float] = ()) -> Solution:
+              max_step: float = np.inf, breakpoints: Sequence[float] = (),
+              method: str = "radau", stages: int = 5,
+              fixed_step: float | None = None) -> Solution:
     """Integrate the swimmer from ``t_span[0]`` to ``t_span[1]``.
 
     Parameters
@@ -226,10 +231,17 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     y0 : (n,) SI state, default the straight swimmer at rest at the origin
     t_eval : times (s) to report; default the accepted steps.  Times that are
         also in ``breakpoints`` are hit exactly, others are interpolated with
-        cubic Hermite polynomials (third order, like the method).
+        the method's own dense output (the collocation polynomial for
+        Radau IIA, cubic Hermite for ROS34PW2).
     rtol, atol : tolerances (atol in units of the longest segment / rad)
     max_step : s
     breakpoints : times where the input jumps or values must be exact
+    method : "radau" (Radau IIA, order 2 stages - 1; the default) or
+        "ros34pw2" (the Rosenbrock-W method the node's Stepper uses)
+    stages : Radau IIA stages, odd (3: order 5, 5: order 9, 7: order 13)
+    fixed_step : Radau IIA only: steps of exactly this size (s), no error
+        control (the Newton iteration still converges to rtol); for
+        convergence studies
 
     Returns
     -------
@@ -245,37 +257,53 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
         raise ValueError(f"t_span: need finite t1 > t0, got {t_span!r}")
     if not callable(field):
         raise ValueError("field: must be callable field(t) -> (Bx, By)")
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
     te = None
     if t_eval is not None:
         te = np.asarray(t_eval, dtype=float)
         if te.ndim != 1 or np.any(np.diff(te) < 0) or (te.size and (te[0] < t0 or te[-1] > t1)):
             raise ValueError("t_eval: must be sorted and within t_span")
-    bps = sorted({float(b) for b in breakpoints if t0 < b < t1} |
-                 set(_field_breakpoints(field, t0, t1)))
-    core = _Core(model, rtol, atol, max_step, None)
+    # breakpoints closer than rounding to an end would make empty intervals
+    tiny = 1e-12 * max(1.0, abs(t0), abs(t1))
+    bps = sorted(b for b in {float(b) for b in breakpoints if t0 < b < t1} |
+                 set(_field_breakpoints(field, t0, t1)) if t0 + tiny < b < t1 - tiny)
+    if method == "radau":
+        from .radau import RadauCore
+        if not (isinstance(stages, (int, np.integer)) and stages >= 1 and stages % 2 == 1):
+            raise ValueError(f"stages: must be an odd integer >= 1, got {stages!r}")
+        core = RadauCore(model, rtol, atol, max_step, None, int(stages), fixed_step)
+    else:
+        if fixed_step is not None:
+            raise ValueError("fixed_step: only with method='radau'")
+        core = _Core(model, rtol, atol, max_step, None)
     nfev0, nlu0 = model.nfev, model.nlu
     ts, ys = [t0], [model.to_internal(y0)]
     dense: list[tuple] = []
 
-    def on_step(ta, ya, ga, tb, yb, gb):
+    def on_step(ta, tb, poly):
         if te is None:
             ts.append(tb)
-            ys.append(yb)
+            ys.append(poly(1.0)[0])
         else:
-            dense.append((ta, ya, ga, tb, yb, gb))
+            dense.append((ta, tb, poly))
 
+    if method == "ros34pw2":
+        def on_step_ros(ta, ya, ga, tb, yb, gb):
+            on_step(ta, tb, _HermiteStep(ya, ga, yb, gb, tb - ta))
+        cb = on_step_ros
+    else:
+        cb = on_step
     y = model.to_internal(y0)
-    g = None
     t = t0
     for tb in bps + [t1]:
-        y, g = core.step_to(t, y, tb, field, g=None, on_step=on_step)
+        y, _ = core.step_to(t, y, tb, field, g=None, on_step=cb)
         t = tb
         if not np.all(np.isfinite(y)):
             raise SolverError(f"non-finite state at t={t:.6g} s")
     if te is not None:
-        out = _hermite(dense, te, t0, model.to_internal(y0))
-        T, Y = te, out
+        T, Y = te, _dense_eval(dense, te, model.to_internal(y0))
     else:
         T, Y = np.array(ts), np.array(ys)
     Y = model.to_si(Y)
@@ -284,30 +312,40 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
                     model.nlu - nlu0, model)
 
 
-def _hermite(steps, te, t0, y0):
-    """Cubic Hermite interpolation of the accepted steps at times te."""
-    out = np.empty((te.size, y0.size))
-    if not steps:
-        out[:] = y0
-        return out
-    tb = np.array([s[3] for s in steps])
-    idx = np.searchsorted(tb, te, side="left")
-    idx = np.clip(idx, 0, len(steps) - 1)
-    for n, (tt, i) in enumerate(zip(te, idx)):
-        ta, ya, ga, tB, yB, gB = steps[i]
-        h = tB - ta
-        if tt <= ta:
-            out[n] = ya
-            continue
-        if tt >= tB:
-            out[n] = yB
-            continue
-        s = (tt - ta) / h
+class _HermiteStep:
+    """Cubic Hermite interpolant of one ROS34PW2 step (third order)."""
+
+    __slots__ = ("ya", "ga", "yb", "gb", "h")
+
+    def __init__(self, ya, ga, yb, gb, h):
+        self.ya, self.ga, self.yb, self.gb, self.h = ya, ga, yb, gb, h
+
+    def __call__(self, tau):
+        s = np.atleast_1d(np.asarray(tau, dtype=float))[:, None]
         h00 = 2 * s ** 3 - 3 * s ** 2 + 1
         h10 = s ** 3 - 2 * s ** 2 + s
         h01 = -2 * s ** 3 + 3 * s ** 2
         h11 = s ** 3 - s ** 2
-        out[n] = h00 * ya + h10 * h * ga + h01 * yB + h11 * h * gB
+        return h00 * self.ya + h10 * self.h * self.ga + h01 * self.yb + h11 * self.h * self.gb
+
+
+def _dense_eval(steps, te, y0):
+    """Evaluate the accepted steps' interpolants at the times te."""
+    out = np.empty((te.size, y0.size))
+    if not steps:
+        out[:] = y0
+        return out
+    tb = np.array([s[1] for s in steps])
+    idx = np.clip(np.searchsorted(tb, te, side="left"), 0, len(steps) - 1)
+    for n, (tt, i) in enumerate(zip(te, idx)):
+        ta, tB, poly = steps[i]
+        if tt <= ta:
+            tau = 0.0
+        elif tt >= tB:
+            tau = 1.0
+        else:
+            tau = (tt - ta) / (tB - ta)
+        out[n] = poly(tau)[0]
     return out
 
 

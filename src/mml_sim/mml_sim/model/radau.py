@@ -1,0 +1,356 @@
+"""Radau IIA collocation on the banded swimmer: high order at O(N) per step.
+
+Why: the drift per cycle is a small second-order effect of the stroke, so
+a 1e-4 accuracy on it asks for ~1e-5 on the trajectory.  A third-order
+method needs ~450 steps per period for that; the s-stage Radau IIA method
+(order 2s - 1, L-stable, stiffly accurate) needs a few tens, so the cost is
+in the number of Python-level operations per step, which this module keeps
+small and independent of N.
+
+The method (Hairer & Wanner, Solving ODEs II, IV.5 and IV.8), written for
+the swimmer's implicit form R(q) q' = f(q, t) (eq. 8) instead of q' = F(q):
+
+* unknowns: the stage velocities K_i, i = 1..s, with stage states
+  Q_i = q_0 + h sum_j a_ij K_j;
+* equations: the residual R(Q_i) K_i - f(Q_i, t_0 + c_i h) = 0, evaluated for
+  all stages in one vectorised O(N) call, never a solve
+  (``ChainModel.residual``);
+* simplified Newton with the exact matrix at the step start:
+  I (x) R_0 + h A (x) C_0, where C_0 = d(R v - f)/dq.  Diagonalising
+  A = T Lambda T^-1 splits it into one real and (s-1)/2 complex systems
+  R_0 + h lambda_k C_0, each banded in the Newton-Euler form
+  (``ChainModel.newton_parts``): O(N) to factor and to solve;
+* error estimate: the embedded order-s formula with the extra node 0
+  (weight gamma_0 = the real eigenvalue of A), filtered by
+  (R_0 + h gamma_0 C_0)^-1 R_0 = (I - h gamma_0 J)^-1 as in RADAU5, so that
+  stiff components do not shrink the step;
+* dense output: the collocation polynomial through (0, q_0), (c_i, Q_i),
+  which also predicts the next step's stages (Newton starting guess).
+
+Each step therefore costs one velocity solve (for the Newton matrix), one
+real and (s-1)/2 complex banded factorisations, and per Newton iteration one
+batched residual plus (s+1)/2 banded solves.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.polynomial import Polynomial
+
+from .chain import ChainModel
+
+__all__ = ["RadauIIA", "radau_iia", "RadauCore"]
+
+
+class RadauIIA:
+    """Coefficients of the s-stage Radau IIA method (s odd), computed exactly
+    enough from their definition: the nodes are the zeros of
+    d^{s-1}/dx^{s-1} [x^{s-1} (x - 1)^s] (right Radau points, c_s = 1) and
+    a_ij = int_0^{c_i} l_j, with l_j the Lagrange basis on the nodes."""
+
+    def __init__(self, s: int):
+        if s < 1 or s % 2 == 0:
+            raise ValueError(f"stages: must be odd and >= 1, got {s!r}")
+        self.s = s
+        self.order = 2 * s - 1
+        P = Polynomial([0.0, 1.0]) ** (s - 1) * Polynomial([-1.0, 1.0]) ** s
+        dP = P.deriv(s - 1)
+        c = np.sort(dP.roots().real)
+        for _ in range(3):                     # polish the roots (Newton)
+            c = c - dP(c) / dP.deriv()(c)
+        c[-1] = 1.0
+        self.c = c
+        k = np.arange(1, s + 1)
+        V = c[:, None] ** (k - 1)              # V[i, k] = c_i^(k-1)
+        L = np.linalg.inv(V)                   # l_j(x) = sum_k L[k, j] x^(k-1)
+        self.A = (c[:, None] ** k / k) @ L
+        self.b = self.A[-1].copy()             # stiffly accurate
+        self.Ainv = np.linalg.inv(self.A)
+        lam, T = np.linalg.eig(self.A)
+        real = np.nonzero(np.abs(lam.imag) < 1e-12)[0]
+        assert real.size == 1
+        self.i_real = int(real[0])
+        self.gamma0 = float(lam[self.i_real].real)
+        self.pairs = [(int(i), int(j)) for i in np.nonzero(lam.imag > 1e-12)[0]
+                      for j in [np.argmin(np.abs(lam - np.conj(lam[i])))]]
+        self.lam = lam
+        self.T = T
+        self.Tinv = np.linalg.inv(T)
+        # the decoupled systems: the real eigenvalue first, then one of each
+        # complex pair (its conjugate's solution is the conjugate); with
+        # dK = T dZ, a pair contributes 2 Re(T_i dz_i)
+        sel = [self.i_real] + [i for i, _ in self.pairs]
+        self.shifts = lam[sel].astype(complex)
+        T_sel = T[:, sel] * np.r_[1.0, 2.0 * np.ones(len(self.pairs))]
+        self.Tinv_re, self.Tinv_im = -self.Tinv[sel].real.copy(), -self.Tinv[sel].imag.copy()
+        self.T_re, self.T_im = T_sel.real.copy(), T_sel.imag.copy()
+        # embedded order-s solution with the extra node 0 (weight gamma0):
+        # sum_i e_i c_i^(k-1) = -gamma0 [k == 1], k = 1..s
+        rhs = np.zeros(s)
+        rhs[0] = -self.gamma0
+        self.e = np.linalg.solve(V.T, rhs)
+        self.err_exponent = -1.0 / (s + 1)
+        # dense output: Lagrange basis on (0, c_1..c_s), monomial coefficients
+        nodes = np.r_[0.0, c]
+        self.dense_coef = np.linalg.inv(nodes[:, None] ** np.arange(s + 1))
+
+    def basis(self, tau) -> np.ndarray:
+        """Lagrange weights (len(tau), s+1) of the nodes (0, c) at tau (in steps)."""
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        return (tau[:, None] ** np.arange(self.s + 1)) @ self.dense_coef
+
+
+@lru_cache(maxsize=None)
+def radau_iia(s: int) -> RadauIIA:
+    return RadauIIA(s)
+
+
+class RadauCore:
+    """Adaptive Radau IIA integrator on the internal state of a ChainModel.
+
+    Same contract as the ROS34PW2 core: ``step_to(t, y, t_end, field, g,
+    on_step)`` advances to exactly ``t_end`` (the field must be smooth on
+    the open interval) and calls ``on_step(t0, t1, dense)`` after each
+    accepted step, ``dense(tau)`` giving states at t0 + tau (t1 - t0).
+    """
+
+    KAPPA = 0.03       # Newton stops when the predicted remaining error is < KAPPA
+    MAX_NEWTON = 7
+    # largest step-size factor after a step that took k Newton iterations
+    NEWTON_GROWTH = (4.0, 4.0, 4.0, 1.25, 1.0, 0.85, 0.7)
+
+    def __init__(self, model: ChainModel, rtol: float, atol: float,
+                 max_step: float, first_step: float | None, stages: int = 5,
+                 fixed_step: float | None = None):
+        if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
+            raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
+        if not (np.isfinite(atol) and atol > 0):
+            raise ValueError(f"atol: must be > 0, got {atol!r}")
+        if not (max_step > 0):
+            raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+        if fixed_step is not None and not (np.isfinite(fixed_step) and fixed_step > 0):
+            raise ValueError(f"fixed_step: must be > 0, got {fixed_step!r}")
+        self.fixed = fixed_step
+        # a fixed step has no step-size fallback: give Newton more room
+        self.max_newton = self.MAX_NEWTON if fixed_step is None else 4 * self.MAX_NEWTON
+        self.m = model
+        self.M = radau_iia(stages)
+        self.rtol, self.atol, self.max_step = rtol, atol, max_step
+        self.h = first_step
+        ref = np.ones(model.n_state)
+        ref[:2] = model.params.total_length / model.units.L
+        self.sc = atol + rtol * ref
+        self.nsteps = 0
+        self.nrejected = 0
+        self.nnewton = 0
+        self._eta = 1.0
+        self._nit = 0          # Newton iterations of the last attempt
+        self._hacc = self._eacc = None   # last accepted step and its error
+        self._prev = None      # (t0, t1, h, dense) of the last accepted step
+
+    def _norm(self, x) -> float:
+        z = (x / self.sc).ravel()
+        return float(np.sqrt(z @ z / z.size))
+
+    def _first_step(self, g0) -> float:
+        """A first step from the velocity scale: 1% of the tolerance moved in
+        one step, between 1e-8 s and 0.1 ms."""
+        d0 = self._norm(g0)
+        return 1e-4 if d0 < 1e-12 else min(1e-4, max(1e-8, 0.01 / d0))
+
+    def _grow(self, h: float, en: float, accepted: bool) -> float:
+        """Step-size factor: the error's own prediction, and on accepted steps
+        Gustafsson's predictive controller (as RADAU5), which looks at the
+        last two accepted errors and keeps the step from oscillating around
+        the tolerance."""
+        x = self.M.err_exponent
+        en = max(en, 1e-10)
+        grow = min(4.0, max(0.2, 0.9 * en ** x))
+        if accepted:
+            if self._hacc is not None:
+                gus = 0.9 * (h / self._hacc) * (en * en / self._eacc) ** x
+                grow = min(grow, min(4.0, max(0.2, gus)))
+            self._hacc, self._eacc = h, max(1e-2, en)
+            # On this problem the step is mostly limited by the Newton
+            # iteration (the frozen matrix drifts from the stages' own as h
+            # grows), not by the error: steer towards ~4 iterations rather
+            # than grow into a failed iteration (which costs a whole step).
+            grow = min(grow, self.NEWTON_GROWTH[min(self._nit, len(self.NEWTON_GROWTH) - 1)])
+        return grow
+
+    def _poly(self, t):
+        """The previous step's collocation polynomial if it ends at t, else None."""
+        p = self._prev
+        return p[3] if p is not None and p[1] == t else None
+
+    def step_to(self, t: float, y: np.ndarray, t_end: float, field,
+                g: np.ndarray | None = None, on_step=None):
+        m, M = self.m, self.M
+        s = M.s
+        h_min = 1e-14 * max(1.0, abs(t_end))
+        entry = True
+        if self.h is None:
+            g0 = m.velocity_internal(y, np.asarray(field(t), dtype=float))
+            self.h = self._first_step(g0)
+        if self._poly(t) is not None:
+            # the input jumps here: extrapolating across it predicts nothing
+            # (a smooth field changes by ~1e-17 T over one ulp of t)
+            before = np.asarray(field(np.nextafter(t, -np.inf)), dtype=float)
+            after = np.asarray(field(t), dtype=float)
+            if np.abs(after - before).max() > 1e-9 * np.abs(after).max() + 1e-15:
+                self._prev = None
+                self.h = min(self.h, self._first_step(m.velocity_internal(y, after)))
+        while t < t_end:
+            h = min(self.h if self.fixed is None else self.fixed, self.max_step, t_end - t)
+            if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
+                h = t_end - t
+            last = h == t_end - t
+            ts = t + M.c * h
+            # the last node from the left: the field may jump at the step's end
+            ts[-1] = np.nextafter(t + h, -np.inf)
+            Bs = np.array([np.asarray(field(tt), dtype=float) for tt in ts])
+            Bc = (Bs[:, 0] + 1j * Bs[:, 1])[:, None]
+            poly = self._poly(t)
+            try:
+                if poly is None:
+                    # a restart: the velocity at t from the right, the Newton
+                    # matrix at the step's start, a constant first guess
+                    B0 = np.asarray(field(t), dtype=float)
+                    g0, u = m.solve_full(y, B0)
+                    yJ, BJ = y, B0
+                    K = np.tile(g0, (M.s, 1))
+                else:
+                    # continuing: f(t, y) is the last stage velocity (FSAL) but
+                    # at the start of a call (the input may have jumped at t),
+                    # and the Newton matrix is taken at the predicted
+                    # midpoint, which halves its distance to the stages' own
+                    g0 = g if g is not None else m.velocity_internal(
+                        y, np.asarray(field(t), dtype=float))
+                    g = g0
+                    pred = poly(1.0 + np.r_[M.c, 0.5] * (h / self._prev[2]))
+                    K = (M.Ainv @ (pred[:-1] - y)) / h
+                    yJ = pred[-1]
+                    BJ = np.asarray(field(t + 0.5 * h), dtype=float)
+                    _, u = m.solve_full(yJ, BJ)
+                A0, C0 = m.newton_parts(yJ, BJ, u)
+                fac = m.factor_shifted(A0, C0, h * M.shifts)
+            except np.linalg.LinAlgError as exc:
+                from .integrate import SolverError
+                raise SolverError(str(exc)) from None
+            ok, K, Q = self._newton(y, h, K, Bc, fac)
+            if not ok and self.fixed is not None:
+                from .integrate import SolverError
+                raise SolverError(f"Newton failure with the fixed step {h:.3g} s at t={t:.6g} s")
+            if not ok:
+                self.nrejected += 1
+                self.h = h * 0.5
+                if entry:
+                    self._prev = None     # maybe a jump of the input: restart cleanly
+                if self.h < h_min:
+                    from .integrate import SolverError
+                    raise SolverError(f"Newton failure / step size underflow at t={t:.6g} s")
+                continue
+            y_new = Q[-1]
+            if self.fixed is not None:
+                en = 0.0                  # no error control: a convergence study
+            else:
+                en = self._estimate(fac, y, yJ, h, g0, K, poly is None, field, t)
+            if en <= 1.0:
+                t_new = t_end if last else t + h
+                if on_step is not None:
+                    on_step(t, t_new, _Dense(M, y, Q))
+                self._prev = (t, t_new, t_new - t, _Dense(M, y, Q))
+                t, y, g = t_new, y_new, K[-1]
+                self.nsteps += 1
+                entry = False
+                grow = self._grow(h, en, accepted=True)
+                if self.fixed is None and (not last or grow < 1.0):
+                    self.h = h * grow
+            else:
+                self.nrejected += 1
+                self.h = h * self._grow(h, en, accepted=False)
+                if self.h < h_min:
+                    from .integrate import SolverError
+                    raise SolverError(f"step size underflow at t={t:.6g} s")
+        if g is None:
+            g = m.velocity_internal(y, np.asarray(field(np.nextafter(t_end, -np.inf)), dtype=float))
+        return y, g
+
+    def _estimate(self, fac, y, yJ, h, g0, K, restart, field, t) -> float:
+        """Scaled norm of the embedded error estimate (1 = at the tolerance)."""
+        m, M = self.m, self.M
+        err_raw = (h * M.gamma0) * g0 + h * (M.e @ K)
+        err = self._filter(fac, m.resistance_apply(yJ, err_raw))
+        en = self._norm(err)
+        if en > 1.0 and restart:
+            # RADAU5's second estimate where the first may be spoiled by a
+            # stiff transient: re-evaluate f at y0 + err.
+            g1 = m.velocity_internal(y + err, np.asarray(field(t), dtype=float))
+            err_raw = (h * M.gamma0) * g1 + h * (M.e @ K)
+            en = self._norm(self._filter(fac, m.resistance_apply(yJ, err_raw)))
+        return en if np.isfinite(en) else 1e10
+
+    def _filter(self, fac, r):
+        """(R + h gamma0 C)^-1 r: the real block of the factored system."""
+        rr = np.zeros((len(self.M.shifts), r.size))
+        rr[0] = r
+        return self.m.solve_shifted(fac, rr)[0].real
+
+    def _newton(self, y, h, K, Bc, fac):
+        """Simplified Newton on the collocation equations; (converged, K, Q).
+
+        The corrections of the frozen-matrix iteration on this problem often
+        alternate between small and large, so the rate is measured over two
+        iterations where it can be (sqrt(dn_k / dn_{k-2})).
+        """
+        m, M = self.m, self.M
+        hA = h * M.A
+        dns = []
+        eta = max(self._eta, 1e-10) ** 0.8
+        # below ~10 eps / rtol the corrections are roundoff (as RADAU5)
+        kappa = max(self.KAPPA, 10 * np.finfo(float).eps / self.rtol)
+        for it in range(self.max_newton):
+            Q = y + hA @ K
+            r = m._residual(Q, K, Bc)
+            # transformed corrections: one per real eigenvalue and complex pair
+            # (real matrix products only: a complex BLAS product here was
+            # measured to slow the next LAPACK call five-fold)
+            dz = m.solve_shifted(fac, (M.Tinv_re @ r) + 1j * (M.Tinv_im @ r))
+            dK = M.T_re @ dz.real - M.T_im @ dz.imag
+            K = K + dK
+            self.nnewton += 1
+            self._nit = it + 1
+            dn = self._norm(hA @ dK)
+            if not np.isfinite(dn):
+                return False, K, Q
+            dns.append(dn)
+            if it >= 1:
+                theta = dn / dns[-2] if it == 1 else np.sqrt(dn / dns[-3])
+                if theta >= 0.9 or dn / dns[-2] > 2.0:
+                    return False, K, Q
+                eta = theta / (1.0 - theta)
+                # give up early when the rate says it cannot converge in time
+                if it >= 2 and theta ** (self.max_newton - 1 - it) * eta * dn > kappa:
+                    return False, K, Q
+            # converged: the last correction and the predicted remaining
+            # error are both below KAPPA (the rate from two corrections can
+            # be wildly optimistic when the first one was all predictor error)
+            if dn <= kappa and (it >= 1 or dn <= 1e-3 * kappa) and eta * dn <= kappa:
+                self._eta = eta
+                return True, K, y + hA @ K
+        return False, K, Q
+
+
+class _Dense:
+    """The collocation polynomial of one step, evaluated at fractions tau."""
+
+    __slots__ = ("M", "nodes")
+
+    def __init__(self, M: RadauIIA, q0, Q):
+        self.M = M
+        self.nodes = np.vstack([q0, Q])
+
+    def __call__(self, tau):
+        return self.M.basis(tau) @ self.nodes

@@ -1,13 +1,16 @@
 """Benchmark of the physics core (prints figures; not a test).
 
 1. Table 1 at 8 Hz, 10 periods from the straight start: wall time per
-   simulated period of the production path (banded reduced model +
-   ROS34PW2) against the literal eq. 10 (dense 3N system) with scipy's
-   Radau and a finite-difference Jacobian, each at the loosest tolerance
-   whose steady displacement per cycle is within 1e-4 (relative) of a
-   tight-tolerance reference.
+   simulated period of the production path (banded reduced model + our
+   5-stage Radau IIA) and of the Rosenbrock-W path (ROS34PW2, what the
+   node steps with) against the literal eq. 10 (dense 3N system) with
+   scipy's Radau and a finite-difference Jacobian, each at the loosest
+   tolerance whose steady displacement per cycle is within 1e-4 (relative)
+   of a tight-tolerance reference (ROS34PW2 at rtol 1e-11, cross-checked
+   against Radau IIA at 1e-11).  Each timing is the best of --repeat runs
+   (the machine is shared; the best is the least disturbed).
 2. Cost per simulated period against N = 11, 21, 41, 81, 161 (same total
-   length), at the production tolerance.
+   length), at the tolerance found in 1.
 
     python benchmarks/bench_core.py [--quick]
 """
@@ -33,22 +36,46 @@ def steady(x):
     return (x[NP] - x[NP - 4]) / 4
 
 
-def ours(p, rtol):
+REPEAT = 3
+
+
+def best_of(fn):
+    """Best wall time of REPEAT runs; fn() -> (value, steps/period)."""
+    best = np.inf
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return out, best / NP
+
+
+def ours(p, rtol, method="radau"):
     m = ChainModel(p)
-    t0 = time.perf_counter()
-    sol = integrate(m, W, (0, NP * T), t_eval=np.arange(NP + 1) * T,
-                    breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2)
-    return steady(sol.y[:, 0]), (time.perf_counter() - t0) / NP, sol.nsteps / NP
+
+    def run():
+        sol = integrate(m, W, (0, NP * T), t_eval=np.arange(NP + 1) * T,
+                        breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
+                        method=method)
+        return steady(sol.y[:, 0]), sol.nsteps / NP
+    (d, n), w = best_of(run)
+    return d, w, n
+
+
+def ros(p, rtol):
+    return ours(p, rtol, "ros34pw2")
 
 
 def baseline(p, rtol):
     lit = LiteralEq10(p)
     m = ChainModel(p)
     Y0 = lit.to_internal(lit.from_reduced(m.straight_state()))
-    t0 = time.perf_counter()
-    sol = solve_ivp(lit.fun_internal, (0, NP * T), Y0, method="Radau", rtol=rtol,
-                    atol=rtol * 1e-2, t_eval=np.arange(NP + 1) * T, args=(W,))
-    return steady(sol.y[0] * lit.units.L), (time.perf_counter() - t0) / NP, None
+
+    def run():
+        sol = solve_ivp(lit.fun_internal, (0, NP * T), Y0, method="Radau", rtol=rtol,
+                        atol=rtol * 1e-2, t_eval=np.arange(NP + 1) * T, args=(W,))
+        return steady(sol.y[0] * lit.units.L), None
+    (d, _), w = best_of(run)
+    return d, w, None
 
 
 def loosest(fn, p, ref, rtols):
@@ -66,32 +93,39 @@ def loosest(fn, p, ref, rtols):
 
 
 def main():
+    global REPEAT
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="skip the largest N")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (best is kept)")
     a = ap.parse_args()
     p = table1()
-    print("reference (ours, rtol 1e-11) ...", flush=True)
-    ref, _, _ = ours(p, 1e-11)
-    print(f"  steady displacement per cycle at 8 Hz: {ref * 1e6:.7f} um\n")
-    print("production path (banded reduced model, ROS34PW2):")
-    o = loosest(ours, p, ref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9])
+    print("reference (ROS34PW2, rtol 1e-11) ...", flush=True)
+    REPEAT = 1                      # not timed
+    ref, _, _ = ros(p, 1e-11)
+    ref2, _, _ = ours(p, 1e-11)
+    REPEAT = max(1, a.repeat)
+    print(f"  steady displacement per cycle at 8 Hz: {ref * 1e6:.7f} um "
+          f"(Radau IIA at 1e-11: {ref2 * 1e6:.7f} um, {abs(ref2 - ref) / ref:.1e} apart)\n")
+    print("production path (banded reduced model, Radau IIA 5 stages):")
+    o = loosest(ours, p, ref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+    print("node path (banded reduced model, ROS34PW2):")
+    r = loosest(ros, p, ref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9])
     print("baseline (literal eq. 10, scipy Radau, finite-difference Jacobian):")
     b = loosest(baseline, p, ref, [1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print()
-    print(f"at 1e-4 accuracy: ours {o[2] * 1e3:.2f} ms/period (rtol {o[0]:.0e}), "
+    print(f"at 1e-4 accuracy: Radau IIA {o[2] * 1e3:.2f} ms/period (rtol {o[0]:.0e}), "
+          f"ROS34PW2 {r[2] * 1e3:.2f} ms/period (rtol {r[0]:.0e}), "
           f"baseline {b[2] * 1e3:.1f} ms/period (rtol {b[0]:.0e})")
-    print(f"  speed-up x{b[2] / o[2]:.1f}; real-time factor at 8 Hz: ours {T / o[2]:.1f}, "
-          f"baseline {T / b[2]:.2f}")
-    d6, w6, n6 = ours(p, 1e-6)
-    print(f"  at rtol 1e-6 (error {abs(d6 - ref) / ref:.1e}): {w6 * 1e3:.2f} ms/period, "
-          f"real-time factor {T / w6:.1f}\n")
-    print("cost per simulated period against N (Table 1 geometry refined, rtol 1e-6):")
+    print(f"  speed-up vs baseline: Radau IIA x{b[2] / o[2]:.1f}, ROS34PW2 x{b[2] / r[2]:.1f}")
+    print(f"  real-time factor at 8 Hz: Radau IIA {T / o[2]:.1f}, ROS34PW2 {T / r[2]:.1f}, "
+          f"baseline {T / b[2]:.2f}\n")
+    print(f"cost per simulated period against N (Table 1 geometry refined, Radau IIA, rtol {o[0]:.0e}):")
     print(f"{'N':>5} {'ms/period':>10} {'steps/period':>13} {'ms/step':>8} {'disp (um)':>10}")
     rows = []
     for n_tail in (10, 20, 40, 80) + (() if a.quick else (160,)):
-        d, w, n = ours(table1(n_tail), 1e-6)
+        d, w, n = ours(table1(n_tail), o[0])
         rows.append((n_tail + 1, w))
-        print(f"{n_tail + 1:5d} {w * 1e3:10.2f} {n:13.0f} {w / n * 1e3:8.3f} {d * 1e6:10.4f}",
+        print(f"{n_tail + 1:5d} {w * 1e3:10.2f} {n:13.1f} {w / n * 1e3:8.3f} {d * 1e6:10.4f}",
               flush=True)
     N0, w0 = rows[0]
     N1, w1 = rows[-1]

@@ -1,18 +1,26 @@
 """Time integration of the swimmer: adaptive, error-controlled, stiff.
 
 The elastic relaxation of a tail segment takes ~1e-5 s while a field period
-is ~0.1 s, so the problem is stiff.  We use the Rosenbrock-W method
-ROS34PW2 (Rang & Angermann 2005: 4 stages, order 3, embedded order 2,
-L-stable, stiffly accurate).  A W-method keeps its order with *any*
-matrix in place of the Jacobian, which lets us use the cheap, banded
+is ~0.1 s, so the problem is stiff.  Two one-step methods share this
+module's driver (breakpoints, dense output, counters):
 
-    W = R(q_n) - h gamma J_f(q_n)
+* ``method="radau"`` (the default for offline runs): Radau IIA collocation
+  with 5 stages on the banded chain, see :mod:`.radau`.  High order, so a
+  period takes ~10 steps at the 1e-4 accuracy the drift measurements need.
+* ``method="ros34pw2"``: the Rosenbrock-W method ROS34PW2 (Rang &
+  Angermann 2005: 4 stages, order 3, embedded order 2, L-stable, stiffly
+  accurate).  A W-method keeps its order with *any* matrix in place of the
+  Jacobian, which lets us use the cheap, banded
 
-where R is the drag (resistance) matrix and J_f the exact Jacobian of the
-magnetic and elastic torques (tridiagonal): the stiff part of the ODE
-R(q) q' = f(q, t) is exactly this.  The neglected terms (the variation of R
-with the shape) are not stiff.  Each step costs 4 banded velocity solves
-and one banded factorisation: O(N) per step.
+      W = R(q_n) - h gamma J_f(q_n)
+
+  where R is the drag (resistance) matrix and J_f the exact Jacobian of the
+  magnetic and elastic torques (tridiagonal): the stiff part of the ODE
+  R(q) q' = f(q, t) is exactly this.  The neglected terms (the variation of
+  R with the shape) are not stiff.  Each step costs 4 banded velocity
+  solves and one banded factorisation: O(N) per step.  It needs no Newton
+  iteration, which makes it the robust choice for the node's
+  :class:`Stepper`, where every 1 ms tick is a restart.
 
 Jumps of the input (a new field command each ROS tick) are handled by
 restarting at the jump: one-step methods carry no history, steps never

@@ -1,5 +1,6 @@
 """The README's main demo, shortened: it leaves a recording that opens and
-holds exactly the head path the swimmer published, a PNG and a summary."""
+holds exactly the head path the swimmer published (all of it), a PNG and a
+summary."""
 
 import json
 import subprocess
@@ -33,7 +34,10 @@ def test_demo_recording_holds_the_published_head_path(ros, tmp_path):
                                                  m.ros_msg.pose.pose.position.y)
            for m in read_ros2_messages(summary["recording"], topics=[names.HEAD_ODOM])}
     common = set(seen) & set(rec)
-    assert len(common) > 0.9 * len(seen) and len(seen) > 200
+    # the swimmer starts paused until the recorder has subscribed, so the
+    # recording holds everything a witness saw (but the state published at
+    # start-up, before anyone could subscribe)
+    assert len(seen) > 200 and len(seen) - len(common) <= 2, (len(seen), len(common))
     assert all(rec[k] == seen[k] for k in common)
     # and the swimmer made progress towards the first waypoint (105, 0) um
     xy = np.array([rec[k] for k in sorted(rec)])

@@ -155,6 +155,18 @@ def test_reset_and_pause(ros):
     assert ros.spin_until(lambda: sw.sim_ns > t_before)
 
 
+def test_start_paused_waits_for_resume(ros):
+    """start_paused holds simulated time at 0 (so a recorder can subscribe
+    first, as the demo does) until /mml/pause false."""
+    sw = make(ros, start_paused=True, real_time_factor=2.0)
+    n = ros.node("client")
+    ros.spin_for(0.3)
+    assert sw.paused and sw.sim_ns == 0
+    pause = n.create_client(SetBool, names.PAUSE)
+    assert call(ros, pause, SetBool.Request(data=False)).success
+    assert ros.spin_until(lambda: sw.sim_ns > 0.05e9)
+
+
 def test_bad_field_commands_change_nothing(ros):
     sw = make(ros, b_max_t=0.02)
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)

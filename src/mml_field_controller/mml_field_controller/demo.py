@@ -49,10 +49,19 @@ def start(pkg, exe, params: dict, log: Path, env) -> subprocess.Popen:
                                 start_new_session=True)
 
 
-def wait_sim_time(target_s: float, timeout_s: float, procs) -> float:
-    """Listen to /clock until it reaches target; returns the last sim time."""
+def _check_alive(procs) -> None:
+    for name, p in procs.items():
+        if p.poll() is not None:
+            raise RuntimeError(f"{name} exited early with code {p.returncode}")
+
+
+def wait_sim_time(target_s: float, timeout_s: float, procs, recorded=()) -> float:
+    """Resume the (paused) swimmer once the recorder subscribes to every topic
+    in ``recorded``, so that the recording starts with the swimmer; then
+    listen to /clock until it reaches target.  Returns the last sim time."""
     import rclpy
     from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import SetBool
 
     from mml_msgs_py import names, qos
     from mml_msgs_py.node_utils import time_to_ns
@@ -64,13 +73,25 @@ def wait_sim_time(target_s: float, timeout_s: float, procs) -> float:
     t0 = time.monotonic()
     shown = -10.0
     try:
+        def recording(topic):
+            return any(i.node_name == "recorder" for i in node.get_subscriptions_info_by_topic(topic))
+        while not all(recording(t) for t in recorded):
+            rclpy.spin_once(node, timeout_sec=0.1)
+            _check_alive(procs)
+            if time.monotonic() - t0 > 60.0:
+                raise TimeoutError(f"the recorder did not subscribe to {list(recorded)}")
+        pause = node.create_client(SetBool, names.PAUSE)
+        if not pause.wait_for_service(timeout_sec=30.0):
+            raise TimeoutError("the swimmer's pause service did not appear")
+        fut = pause.call_async(SetBool.Request(data=False))
+        rclpy.spin_until_future_complete(node, fut, timeout_sec=30.0)
+        if fut.result() is None or not fut.result().success:
+            raise RuntimeError("the swimmer did not resume")
         while last["t"] < target_s:
             rclpy.spin_once(node, timeout_sec=0.1)
             if time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"simulated time stuck at {last['t']:.1f} s")
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise RuntimeError(f"{name} exited early with code {p.returncode}")
+            _check_alive(procs)
             if last["t"] - shown >= 10.0:
                 shown = last["t"]
                 print(f"  simulated {last['t']:6.1f} / {target_s:.0f} s "
@@ -149,9 +170,12 @@ def main(argv=None):
             "waypoints": list(waypoints.reshape(-1)), **sim}, out / "controller.log", env)
         procs["field_generator"] = start("mml_field_controller", "field_generator", {
             "mode": "steer", **sim}, out / "field_generator.log", env)
+        # paused until the recorder has subscribed: the recording starts with the swimmer
         procs["swimmer"] = start("mml_sim", "swimmer", {
-            "real_time_factor": a.rtf, "publish_rate_hz": 50.0}, out / "swimmer.log", env)
-        sim_s = wait_sim_time(a.sim_time, timeout_s=60 + 5 * a.sim_time / a.rtf, procs=procs)
+            "real_time_factor": a.rtf, "publish_rate_hz": 50.0, "start_paused": True},
+            out / "swimmer.log", env)
+        sim_s = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / a.rtf, procs=procs,
+                              recorded=("/mml/head/odom", "/mml/segments", "/clock"))
     finally:
         for name in ("swimmer", "field_generator", "controller", "recorder"):
             p = procs.get(name)

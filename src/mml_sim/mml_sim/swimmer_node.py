@@ -75,6 +75,8 @@ SPECS = {
     "camera_latency_s": Spec(0.0, "camera latency (s)", 0.0, 10.0),
     "camera_noise_m": Spec(0.0, "camera position noise, std dev per axis (m)", 0.0, 1e-3),
     "publish_clock": Spec(True, "publish /clock (this node owns simulated time)"),
+    "start_paused": Spec(False, "start with the physics paused (resume: /mml/pause false), "
+                         "e.g. until a recorder has subscribed", read_only=True),
 }
 
 
@@ -96,7 +98,7 @@ class SwimmerNode(Node):
         self.B = np.zeros(2)
         self.last_cmd_wall = None
         self.watchdog = False
-        self.paused = False
+        self.paused = bool(v["start_paused"])
         self.sim_ns = 0
         self.stepper = Stepper(self.model, self._initial_state(), 0.0, rtol=v["rtol"],
                                atol=v["rtol"] * 1e-3)

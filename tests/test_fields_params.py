@@ -120,3 +120,12 @@ def test_params_file_round_trip(tmp_path):
         preset("nope")
     with pytest.raises(ValueError, match="n_tail"):
         table1(0)
+
+
+def test_vectorised_values_equal_the_scalar_ones():
+    """Waveform.values(ts) (what the integrator calls once per step) is the
+    same as value(t) at each time, for the vectorised and the default path."""
+    ts = np.linspace(-0.3, 1.7, 23)
+    for w in (fields.Oscillating(0.01, -0.02, 13.0, phase=0.4), fields.AbruptTurn(T_max=1.0)):
+        assert np.array_equal(w.values(ts).shape, (ts.size, 2))
+        assert np.allclose(w.values(ts), [w.value(t) for t in ts], rtol=1e-14, atol=1e-18)

@@ -50,6 +50,10 @@ class Waveform:
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         return []
 
+    def values(self, ts: np.ndarray) -> np.ndarray:
+        """B at several times, shape (len(ts), 2); subclasses may vectorise."""
+        return np.array([self.value(float(t)) for t in ts])
+
     def rate(self, t: float) -> np.ndarray:
         """dB/dt (T/s) where the waveform is smooth; default: one-sided difference."""
         d = 1e-7
@@ -89,6 +93,10 @@ class Oscillating(Waveform):
 
     def rate(self, t):
         return np.array([0.0, self.By * self.omega * math.cos(self.omega * t + self.phase)])
+
+    def values(self, ts):
+        ts = np.asarray(ts, dtype=float)
+        return np.stack([np.full(ts.shape, self.Bx), self.By * np.sin(self.omega * ts + self.phase)], -1)
 
 
 def circle_heading(t: float, T_max: float) -> float:

@@ -355,6 +355,24 @@ class ChainModel:
         th = yi[2:]
         c, s = np.cos(th), np.sin(th)
         A0 = self._assemble(th, cs=(c, s))
+        return A0, self._shape_jacobian(yi, B, u, c, s, A0)
+
+    def newton_setup(self, yi: np.ndarray, B):
+        """(velocity, A0, C0) at yi: :meth:`solve_full` and :meth:`newton_parts`
+        with one assembly of the banded matrix."""
+        th = yi[2:]
+        c, s = np.cos(th), np.sin(th)
+        A0 = self._assemble(th, cs=(c, s))
+        rhs = np.zeros(self._n)
+        rhs[self._w_index] = self.torques(yi, B, (c, s))
+        _, _, u, info = dgbsv(KL, KU, A0.copy(order="F"), rhs, overwrite_ab=1, overwrite_b=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
+        self.nfev += 1
+        return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0)
+
+    def _shape_jacobian(self, yi, B, u, c, s, A0):
+        """C0 of :meth:`newton_parts` (banded, gbtrf layout like A0)."""
         dbasis = np.stack([-2 * c * s, 2 * c * s, c * c - s * s, c, -s])
         dtable = np.einsum("kjb,jb->kb", self._coef, dbasis)
         dvals = dtable.reshape(-1)[self._sel]
@@ -366,17 +384,19 @@ class ChainModel:
         flat[self._flat_diag] -= jd[self._body_diag]
         flat[self._flat_low] -= jl
         flat[self._flat_up] -= ju
-        return A0, C0
+        return C0
 
     def factor_shifted(self, A0: np.ndarray, C0: np.ndarray, shifts):
         """LU factors of diag(A0 + z_k C0) for the shifts z_k, as one banded
         complex matrix (the blocks do not couple, so one LAPACK call factors
         them all and one call later solves them all)."""
         n = self._n
-        k = len(shifts)
+        shifts = np.asarray(shifts, dtype=complex)
+        k = shifts.size
         ab = np.empty((A0.shape[0], k * n), dtype=complex, order="F")
-        for i, z in enumerate(shifts):
-            ab[:, i * n:(i + 1) * n] = A0 + z * C0
+        blocks = ab.reshape((A0.shape[0], n, k), order="F")    # a view: block i = [..., i]
+        np.multiply(C0[:, :, None], shifts, out=blocks)
+        blocks += A0[:, :, None]
         lu, piv, info = zgbtrf(ab, KL, KU, overwrite_ab=1)
         self.nlu += 1
         if info != 0:
@@ -402,35 +422,14 @@ class ChainModel:
         """R(q) v: minus the generalised drag force of generalised velocity v.
 
         Virtual work: a change of theta_b turns body b about x_b and carries
-        the bodies after it along by L_b n_b.  ``yi`` and ``v`` may carry
-        leading batch dimensions (one state per row); O(N) per state.
+        the bodies after it along by L_b n_b.  ``yi`` and ``v`` (internal
+        units) may be (n,) or a batch (s, n); O(N) per state.  (``cs`` is
+        accepted for compatibility and ignored.)
         """
-        th = yi[..., 2:]
-        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        w = v[..., 2:]
-        L = self.Lb
-        # velocities of the bodies' first ends (derivative of eq. 1): v_1
-        # plus the exclusive prefix sums of L_b w_b n_b
-        px = -s * (L * w)
-        py = c * (L * w)
-        vx = np.cumsum(px, axis=-1)
-        vy = np.cumsum(py, axis=-1)
-        vx += v[..., :1] - px
-        vy += v[..., 1:2] - py
-        ve = c * vx + s * vy
-        vn = c * vy - s * vx
-        fn = self.m0n * vn + self.m1n * w       # minus the normal drag force
-        fe = self.m0x * ve
-        Cx = np.cumsum(c * fe - s * fn, axis=-1)   # prefix sums of minus the drag force
-        Cy = np.cumsum(s * fe + c * fn, axis=-1)
-        tx, ty = Cx[..., -1:], Cy[..., -1:]
-        out = np.empty_like(v)
-        out[..., 0], out[..., 1] = tx[..., 0], ty[..., 0]
-        out[..., 2:] = self.m1n * vn + self.m2n * w   # minus the drag torque about x_b
-        # the moment about x_b of the drag on the bodies after b (suffix sums)
-        out[..., 2:-1] += L[:-1] * (c[..., :-1] * (ty - Cy[..., :-1])
-                                    - s[..., :-1] * (tx - Cx[..., :-1]))
-        return out
+        v = np.asarray(v, dtype=float)
+        Q = np.asarray(yi, dtype=float).reshape(-1, self.n_state)
+        out = self._residual(Q, v.reshape(-1, self.n_state), None)
+        return out.reshape(v.shape)
 
     def residual(self, Q: np.ndarray, K: np.ndarray, B: np.ndarray) -> np.ndarray:
         """R(Q) K - f(Q, B): how far K is from the velocity at state Q (eq. 8).
@@ -445,11 +444,12 @@ class ChainModel:
         return self._residual(Q, K, (B[:, 0] + 1j * B[:, 1])[:, None])
 
     def _residual(self, Q, K, Bc):
-        """:meth:`residual` with the field as complex numbers Bx + i By (s, 1).
+        """:meth:`residual` with the field as complex numbers Bx + i By (s, 1);
+        with ``Bc=None``, the drag part R(Q) K alone (:meth:`resistance_apply`).
 
         Planar vectors are complex numbers here (e_b = exp(i theta_b),
-        n_b = i e_b): the same physics as :meth:`resistance_apply` in about
-        half the array operations, which is what a step costs at small N.
+        n_b = i e_b), which about halves the number of array operations: at
+        small N that is what a Radau step costs.
         """
         th = Q[:, 2:]
         w = K[:, 2:]
@@ -463,15 +463,23 @@ class ChainModel:
         # minus the drag force (eq. 4) in the body frame is
         # m0x (v.e) + i (m0n (v.n) + m1n w) = al vl + be conj(vl) + i m1n w
         C = np.cumsum((self._al * vl + self._be * vl.conj() + self._im1n * w) * e, axis=1)
-        tot = C[:, -1:]
-        # minus the drag torque about x_b (eq. 5), minus e_z.(M l e x B) (eq. 7)
-        tq = self.m1n * vl.imag + self.m2n * w
-        tq -= self.mag * (ec * Bc).imag
-        kd = self.kap * np.diff(th, axis=1)     # springs (eq. 2)
+        out = np.empty_like(K)
+        tot = C[:, -1]
+        out[:, 0] = tot.real                    # total force on the chain
+        out[:, 1] = tot.imag
+        # minus the drag torque about x_b (eq. 5), minus e_z.(M l e x B) (eq. 7),
         # plus the moment about x_b of the drag on the bodies after b
-        tq[:, :-1] += self.Lb[:-1] * ((tot - C[:, :-1]) * ec[:, :-1]).imag - kd
-        tq[:, 1:] += kd
-        return np.concatenate((tot.real, tot.imag, tq), axis=1)
+        moment = self.Lb[:-1] * ((tot[:, None] - C[:, :-1]) * ec[:, :-1]).imag
+        if Bc is None:
+            tq = vl.imag * self.m1n + self.m2n * w
+            tq[:, :-1] += moment
+        else:
+            tq = (self.m1n * vl - self.mag * (ec * Bc)).imag + self.m2n * w
+            kd = self.kap * (th[:, 1:] - th[:, :-1])     # springs (eq. 2)
+            tq[:, :-1] += moment - kd
+            tq[:, 1:] += kd
+        out[:, 2:] = tq
+        return out
 
     def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
         """LU factors of W = R(q) - h gamma J_f(q) (banded)."""

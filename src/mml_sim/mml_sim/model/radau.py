@@ -92,6 +92,7 @@ class RadauIIA:
         rhs[0] = -self.gamma0
         self.e = np.linalg.solve(V.T, rhs)
         self.err_exponent = -1.0 / (s + 1)
+        self.c_mid = np.r_[c, 0.5]             # stage times and the step's midpoint
         # dense output: Lagrange basis on (0, c_1..c_s), monomial coefficients
         nodes = np.r_[0.0, c]
         self.dense_coef = np.linalg.inv(nodes[:, None] ** np.arange(s + 1))
@@ -207,20 +208,20 @@ class RadauCore:
             if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
                 h = t_end - t
             last = h == t_end - t
-            ts = t + M.c * h
-            # the last node from the left: the field may jump at the step's end
-            ts[-1] = np.nextafter(t + h, -np.inf)
-            Bs = np.array([np.asarray(field(tt), dtype=float) for tt in ts])
-            Bc = (Bs[:, 0] + 1j * Bs[:, 1])[:, None]
+            # the stage times and the midpoint; the last node from the left
+            # (the field may jump at the step's end)
+            ts = t + M.c_mid * h
+            ts[s - 1] = np.nextafter(t + h, -np.inf)
+            Bs = _field_values(field, ts)
+            Bc = (Bs[:s, 0] + 1j * Bs[:s, 1])[:, None]
             poly = self._poly(t)
             try:
                 if poly is None:
                     # a restart: the velocity at t from the right, the Newton
                     # matrix at the step's start, a constant first guess
-                    B0 = np.asarray(field(t), dtype=float)
-                    g0, u = m.solve_full(y, B0)
-                    yJ, BJ = y, B0
-                    K = np.tile(g0, (M.s, 1))
+                    g0, A0, C0 = m.newton_setup(y, np.asarray(field(t), dtype=float))
+                    yJ = y
+                    K = np.tile(g0, (s, 1))
                 else:
                     # continuing: f(t, y) is the last stage velocity (FSAL) but
                     # at the start of a call (the input may have jumped at t),
@@ -229,12 +230,10 @@ class RadauCore:
                     g0 = g if g is not None else m.velocity_internal(
                         y, np.asarray(field(t), dtype=float))
                     g = g0
-                    pred = poly(1.0 + np.r_[M.c, 0.5] * (h / self._prev[2]))
+                    pred = poly(1.0 + M.c_mid * (h / self._prev[2]))
                     K = (M.Ainv @ (pred[:-1] - y)) / h
                     yJ = pred[-1]
-                    BJ = np.asarray(field(t + 0.5 * h), dtype=float)
-                    _, u = m.solve_full(yJ, BJ)
-                A0, C0 = m.newton_parts(yJ, BJ, u)
+                    _, A0, C0 = m.newton_setup(yJ, Bs[s])
                 fac = m.factor_shifted(A0, C0, h * M.shifts)
             except np.linalg.LinAlgError as exc:
                 from .integrate import SolverError
@@ -259,9 +258,10 @@ class RadauCore:
                 en = self._estimate(fac, y, yJ, h, g0, K, poly is None, field, t)
             if en <= 1.0:
                 t_new = t_end if last else t + h
+                dense = _Dense(M, y, Q)
                 if on_step is not None:
-                    on_step(t, t_new, _Dense(M, y, Q))
-                self._prev = (t, t_new, t_new - t, _Dense(M, y, Q))
+                    on_step(t, t_new, dense)
+                self._prev = (t, t_new, t_new - t, dense)
                 t, y, g = t_new, y_new, K[-1]
                 self.nsteps += 1
                 entry = False
@@ -311,8 +311,8 @@ class RadauCore:
         eta = max(self._eta, 1e-10) ** 0.8
         # below ~10 eps / rtol the corrections are roundoff (as RADAU5)
         kappa = max(self.KAPPA, 10 * np.finfo(float).eps / self.rtol)
+        Q = y + hA @ K
         for it in range(self.max_newton):
-            Q = y + hA @ K
             r = m._residual(Q, K, Bc)
             # transformed corrections: one per real eigenvalue and complex pair
             # (real matrix products only: a complex BLAS product here was
@@ -320,9 +320,11 @@ class RadauCore:
             dz = m.solve_shifted(fac, (M.Tinv_re @ r) + 1j * (M.Tinv_im @ r))
             dK = M.T_re @ dz.real - M.T_im @ dz.imag
             K = K + dK
+            dQ = hA @ dK
+            Q = Q + dQ
             self.nnewton += 1
             self._nit = it + 1
-            dn = self._norm(hA @ dK)
+            dn = self._norm(dQ)
             if not np.isfinite(dn):
                 return False, K, Q
             dns.append(dn)
@@ -339,8 +341,16 @@ class RadauCore:
             # be wildly optimistic when the first one was all predictor error)
             if dn <= kappa and (it >= 1 or dn <= 1e-3 * kappa) and eta * dn <= kappa:
                 self._eta = eta
-                return True, K, y + hA @ K
+                return True, K, Q
         return False, K, Q
+
+
+def _field_values(field, ts) -> np.ndarray:
+    """B at the times ts, (len(ts), 2): one vectorised call where offered."""
+    values = getattr(field, "values", None)
+    if values is not None:
+        return np.asarray(values(ts), dtype=float)
+    return np.array([np.asarray(field(t), dtype=float) for t in ts])
 
 
 class _Dense:

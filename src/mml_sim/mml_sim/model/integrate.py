@@ -36,12 +36,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .chain import ChainModel
+from .stepping import SolverError, check_tolerances, error_scale
 
 __all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError", "METHODS"]
-
-
-class SolverError(RuntimeError):
-    """The integration could not proceed (step size underflow, NaN state)."""
 
 
 class ROS34PW2:
@@ -113,23 +110,14 @@ class _Core:
 
     def __init__(self, model: ChainModel, rtol: float, atol: float,
                  max_step: float, first_step: float | None):
-        if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
-            raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
-        if not (np.isfinite(atol) and atol > 0):
-            raise ValueError(f"atol: must be > 0, got {atol!r}")
-        if not (max_step > 0):
-            raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+        check_tolerances(rtol, atol, max_step)
         self.m = model
         self.rtol = rtol
         # atol is in internal units: positions in units of the segment length
         self.atol = atol
         self.max_step = max_step
         self.h = first_step
-        # Error scale: positions and angles are frame-dependent, so the
-        # tolerance is absolute, rtol * (body length) and rtol * (1 rad).
-        ref = np.ones(model.n_state)
-        ref[:2] = model.params.total_length / model.units.L
-        self.sc = atol + rtol * ref
+        self.sc = error_scale(model, rtol, atol)
         self.nsteps = 0
         self.nrejected = 0
 

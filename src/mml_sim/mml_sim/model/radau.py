@@ -40,6 +40,7 @@ import numpy as np
 from numpy.polynomial import Polynomial
 
 from .chain import ChainModel
+from .stepping import SolverError, check_tolerances, error_scale
 
 __all__ = ["RadauIIA", "radau_iia", "RadauCore"]
 
@@ -84,6 +85,7 @@ class RadauIIA:
         sel = [self.i_real] + [i for i, _ in self.pairs]
         self.shifts = lam[sel].astype(complex)
         T_sel = T[:, sel] * np.r_[1.0, 2.0 * np.ones(len(self.pairs))]
+        # (T^-1 negated: the Newton right-hand side is minus the residual)
         self.Tinv_re, self.Tinv_im = -self.Tinv[sel].real.copy(), -self.Tinv[sel].imag.copy()
         self.T_re, self.T_im = T_sel.real.copy(), T_sel.imag.copy()
         # embedded order-s solution with the extra node 0 (weight gamma0):
@@ -125,12 +127,7 @@ class RadauCore:
     def __init__(self, model: ChainModel, rtol: float, atol: float,
                  max_step: float, first_step: float | None, stages: int = 5,
                  fixed_step: float | None = None):
-        if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
-            raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
-        if not (np.isfinite(atol) and atol > 0):
-            raise ValueError(f"atol: must be > 0, got {atol!r}")
-        if not (max_step > 0):
-            raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+        check_tolerances(rtol, atol, max_step)
         if fixed_step is not None and not (np.isfinite(fixed_step) and fixed_step > 0):
             raise ValueError(f"fixed_step: must be > 0, got {fixed_step!r}")
         self.fixed = fixed_step
@@ -140,9 +137,7 @@ class RadauCore:
         self.M = radau_iia(stages)
         self.rtol, self.atol, self.max_step = rtol, atol, max_step
         self.h = first_step
-        ref = np.ones(model.n_state)
-        ref[:2] = model.params.total_length / model.units.L
-        self.sc = atol + rtol * ref
+        self.sc = error_scale(model, rtol, atol)
         self.nsteps = 0
         self.nrejected = 0
         self.nnewton = 0
@@ -236,11 +231,9 @@ class RadauCore:
                     _, A0, C0 = m.newton_setup(yJ, Bs[s])
                 fac = m.factor_shifted(A0, C0, h * M.shifts)
             except np.linalg.LinAlgError as exc:
-                from .integrate import SolverError
                 raise SolverError(str(exc)) from None
             ok, K, Q = self._newton(y, h, K, Bc, fac)
             if not ok and self.fixed is not None:
-                from .integrate import SolverError
                 raise SolverError(f"Newton failure with the fixed step {h:.3g} s at t={t:.6g} s")
             if not ok:
                 self.nrejected += 1
@@ -248,7 +241,6 @@ class RadauCore:
                 if entry:
                     self._prev = None     # maybe a jump of the input: restart cleanly
                 if self.h < h_min:
-                    from .integrate import SolverError
                     raise SolverError(f"Newton failure / step size underflow at t={t:.6g} s")
                 continue
             y_new = Q[-1]
@@ -272,7 +264,6 @@ class RadauCore:
                 self.nrejected += 1
                 self.h = h * self._grow(h, en, accepted=False)
                 if self.h < h_min:
-                    from .integrate import SolverError
                     raise SolverError(f"step size underflow at t={t:.6g} s")
         if g is None:
             g = m.velocity_internal(y, np.asarray(field(np.nextafter(t_end, -np.inf)), dtype=float))

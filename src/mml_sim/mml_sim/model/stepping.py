@@ -1,0 +1,36 @@
+"""What the integrators share: their error type, argument checks and the
+error scale (no rclpy, no integrator logic)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .chain import ChainModel
+
+__all__ = ["SolverError", "check_tolerances", "error_scale"]
+
+
+class SolverError(RuntimeError):
+    """The integration could not proceed (step size underflow, NaN state)."""
+
+
+def check_tolerances(rtol: float, atol: float, max_step: float) -> None:
+    """ValueError naming the argument when a tolerance or max_step is invalid."""
+    if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
+        raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
+    if not (np.isfinite(atol) and atol > 0):
+        raise ValueError(f"atol: must be > 0, got {atol!r}")
+    if not (max_step > 0):
+        raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+
+
+def error_scale(model: ChainModel, rtol: float, atol: float) -> np.ndarray:
+    """Per-component error scale of the internal state.
+
+    Positions and angles are frame-dependent, so the tolerance is absolute:
+    rtol * (body length) on x_1, y_1 and rtol * (1 rad) on the angles, plus
+    atol (internal units: the longest segment, rad).
+    """
+    ref = np.ones(model.n_state)
+    ref[:2] = model.params.total_length / model.units.L
+    return atol + rtol * ref

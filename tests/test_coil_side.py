@@ -13,7 +13,7 @@ from std_msgs.msg import Float64
 from mml_field_controller.coil import CoilLimits, FieldSource, SourceSettings
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
-from mml_field_controller.guidance import check_waypoints, pivot_offset
+from mml_field_controller.guidance import Guidance, check_waypoints, pivot_offset
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, odometry_to_np
 from mml_msgs_py.node_utils import ns_to_time, time_to_ns
@@ -60,6 +60,23 @@ def test_bad_waypoints_refused():
     for bad, why in [([], "empty"), ([[0, math.nan]], "NaN"), ([[1, 2, 3]], "pairs")]:
         with pytest.raises(ValueError, match=why):
             check_waypoints(bad)
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 50.0])
+def test_cycle_average_of_a_sparsely_sampled_stroke(rate_hz):
+    """A head oscillating +-15 um at 8 Hz about a point, sampled like a 30 Hz
+    camera or the 50 Hz odometry: the guidance's one-period average stays
+    within 0.3 um of the point at every sample (a plain mean of the 3-6
+    samples in the window is off by up to ~1.6 um)."""
+    g = Guidance()
+    c = np.array([40e-6, -7e-6])
+    worst = 0.0
+    for k, t in enumerate(np.arange(0.0, 3.0, 1.0 / rate_hz)):
+        xy = c + 15e-6 * np.array([0.3, 1.0]) * math.sin(2 * math.pi * 8.0 * t + 0.3)
+        g.update(t, xy)
+        if t > 0.2:
+            worst = max(worst, float(np.hypot(*(g.averaged() - c))))
+    assert worst < 0.3e-6
 
 
 def test_pivot_offset_of_table1():
@@ -188,8 +205,11 @@ def check_square(ctl, odom):
     for (i, t_reach, miss), w in zip(g.reached, SQUARE_UM * 1e-6):
         # the averaged head position came within 10 um of the waypoint
         assert miss <= 10e-6
-        near = xy[(t > t_reach - 0.125) & (t <= t_reach)]
-        assert np.hypot(*(near.mean(0) - w)) <= 10e-6
+        # and so did the true head position averaged over the last period
+        # (time average on a fine grid of the interpolated odometry)
+        grid = np.linspace(t_reach - 0.125, t_reach, 200)
+        truth = np.array([np.interp(grid, t, xy[:, 0]).mean(), np.interp(grid, t, xy[:, 1]).mean()])
+        assert np.hypot(*(truth - w)) <= 10e-6
         # each leg within twice its straight-line distance / steady speed
         assert t_reach - prev_t <= 2 * 100e-6 / speed
         prev_t = t_reach

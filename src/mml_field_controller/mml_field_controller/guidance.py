@@ -106,14 +106,35 @@ class Guidance:
 
     def averaged(self) -> np.ndarray | None:
         """Cycle-averaged head position (m)."""
-        if not self._hist:
-            return None
-        return np.mean([h for _, h, _ in self._hist], axis=0)
+        return self._window_mean(1)
 
     def averaged_pivot(self) -> np.ndarray | None:
-        if not self._hist:
+        return self._window_mean(2)
+
+    def _window_mean(self, k: int) -> np.ndarray | None:
+        """Time average over the last ``average_s`` (trapezoids, the window's
+        start interpolated between the samples around it).
+
+        A plain mean of the samples in the window aliases the stroke: a
+        30 Hz camera catches 3 or 4 frames of an 8 Hz period, and the mean
+        of those is off by up to ~7% of the oscillation amplitude (a few
+        um); the time average over exactly one period is off by <1%.
+        """
+        h = self._hist
+        if not h:
             return None
-        return np.mean([q for _, _, q in self._hist], axis=0)
+        t = np.array([e[0] for e in h])
+        x = np.array([e[k] for e in h])
+        if len(t) == 1 or t[-1] <= t[0]:
+            return x.mean(axis=0)
+        t0 = t[-1] - self.s.average_s
+        if t[0] < t0:                       # h keeps one sample before the window
+            j = int(np.searchsorted(t, t0))
+            a = (t0 - t[j - 1]) / (t[j] - t[j - 1]) if t[j] > t[j - 1] else 1.0
+            x = np.vstack([x[j - 1] + a * (x[j] - x[j - 1]), x[j:]])
+            t = np.r_[t0, t[j:]]
+        dt = np.diff(t)
+        return ((x[1:] + x[:-1]) * 0.5 * dt[:, None]).sum(axis=0) / dt.sum()
 
     def update(self, t: float, xy, yaw: float = 0.0) -> float | None:
         """Feed a measurement (time s, head position m, head angle rad);
@@ -121,7 +142,8 @@ class Guidance:
         xy = np.asarray(xy, dtype=float)
         piv = xy + self.s.pivot_offset_m * np.array([math.cos(yaw), math.sin(yaw)])
         self._hist.append((t, xy, piv))
-        while self._hist and self._hist[0][0] < t - self.s.average_s:
+        # keep one sample at or before the window's start (for interpolation)
+        while len(self._hist) > 1 and self._hist[1][0] <= t - self.s.average_s:
             self._hist.popleft()
         p = self.averaged()
         q = self.averaged_pivot()

@@ -15,11 +15,14 @@ the swimmer's implicit form R(q) q' = f(q, t) (eq. 8) instead of q' = F(q):
 * equations: the residual R(Q_i) K_i - f(Q_i, t_0 + c_i h) = 0, evaluated for
   all stages in one vectorised O(N) call, never a solve
   (``ChainModel.residual``);
-* simplified Newton with the exact matrix at the step start:
+* simplified Newton with one exact matrix per step, taken at the step's
+  predicted midpoint (at its start after a restart):
   I (x) R_0 + h A (x) C_0, where C_0 = d(R v - f)/dq.  Diagonalising
   A = T Lambda T^-1 splits it into one real and (s-1)/2 complex systems
   R_0 + h lambda_k C_0, each banded in the Newton-Euler form
-  (``ChainModel.newton_parts``): O(N) to factor and to solve;
+  (``ChainModel.newton_setup``); they are stacked as one block-diagonal
+  complex banded matrix, so one LAPACK call factors them all and one
+  solves them all, O(N) each;
 * error estimate: the embedded order-s formula with the extra node 0
   (weight gamma_0 = the real eigenvalue of A), filtered by
   (R_0 + h gamma_0 C_0)^-1 R_0 = (I - h gamma_0 J)^-1 as in RADAU5, so that
@@ -28,8 +31,10 @@ the swimmer's implicit form R(q) q' = f(q, t) (eq. 8) instead of q' = F(q):
   which also predicts the next step's stages (Newton starting guess).
 
 Each step therefore costs one velocity solve (for the Newton matrix), one
-real and (s-1)/2 complex banded factorisations, and per Newton iteration one
-batched residual plus (s+1)/2 banded solves.
+banded factorisation and, per Newton iteration, one batched residual and
+one banded solve.  The step size is mostly limited by the Newton
+iteration's convergence (the tail turns by up to ~0.5 rad within a step),
+so the controller also steers towards ~4 iterations per step.
 """
 
 from __future__ import annotations

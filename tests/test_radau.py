@@ -85,9 +85,8 @@ def test_banded_newton_matrix_is_exact(z):
     m = ChainModel(table1())
     yi = _bent(m)
     B = np.array([0.01, 0.006])
-    g, u = m.solve_full(yi, B)
+    g, A0, C0 = m.newton_setup(yi, B)
     assert np.allclose(g, m.velocity_internal(yi, B), rtol=1e-13, atol=0)
-    A0, C0 = m.newton_parts(yi, B, u)
     n = m.n_state
     J = m.jac(0.0, m.to_si(yi), lambda t: B)
     J[:2, :] /= m.units.L                   # back to internal units

@@ -113,7 +113,9 @@ class ChainModel:
         self.mag = np.bincount(body, p.magnetization * p.lengths, nb) / u.torque
         # Springs between bodies (eq. 2), internal units 1/s.
         self.kap = p.kappa[~p.rigid_joints] / u.torque
-        # spring torques as one matrix: tau_el = K th (tridiagonal, eq. 2 / 8)
+        # spring torques as one matrix: tau_el = K th (tridiagonal, eq. 2 / 8);
+        # one matrix product is the fastest form for a single state (the
+        # batched residual applies the same springs by differences)
         self._kmat = np.zeros((nb, nb))
         for j, k in enumerate(self.kap):
             self._kmat[j, j] -= k
@@ -307,10 +309,11 @@ class ChainModel:
         diag += self._kmat_diag
         return diag, self.kap, self.kap
 
-    def _solve(self, theta, applied_force, applied_torque, cs=None):
-        """Solve the Newton-Euler system for generalised velocities (internal)."""
-        ab = self._assemble(theta, cs=cs)
-        if ab.dtype.kind == "c" or np.iscomplexobj(applied_torque):   # complex step (jac)
+    def _gbsv(self, ab, applied_force, applied_torque):
+        """Solve the banded Newton-Euler system ``ab`` (overwritten) for a
+        force at x_1 and torques on the bodies: the whole solution u (body
+        velocities and joint forces), real or complex (complex step, jac)."""
+        if ab.dtype.kind == "c" or np.iscomplexobj(applied_torque):
             rhs = np.zeros(self._n, dtype=complex)
             gbsv = zgbsv
             ab = ab.astype(complex, order="F")
@@ -323,30 +326,22 @@ class ChainModel:
         if info != 0:
             raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
         self.nfev += 1
-        return u[self._q_index]
+        return u
 
-    def solve_full(self, yi: np.ndarray, B):
-        """Velocity (internal) and the whole Newton-Euler solution u (joint
-        forces included) at state yi and field B."""
-        th = yi[2:]
-        cs = (np.cos(th), np.sin(th))
-        ab = self._assemble(th, cs=cs)
-        rhs = np.zeros(self._n)
-        rhs[self._w_index] = self.torques(yi, B, cs)
-        _, _, u, info = dgbsv(KL, KU, ab, rhs, overwrite_ab=1, overwrite_b=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
-        self.nfev += 1
-        return u[self._q_index], u
+    def _solve(self, theta, applied_force, applied_torque, cs=None):
+        """Solve the Newton-Euler system for generalised velocities (internal)."""
+        return self._gbsv(self._assemble(theta, cs=cs), applied_force,
+                          applied_torque)[self._q_index]
 
-    def newton_parts(self, yi: np.ndarray, B, u: np.ndarray):
-        """Banded (A0, C0) with R(q) + z C(q) = the reduced form of A0 + z C0.
+    def newton_setup(self, yi: np.ndarray, B):
+        """(velocity, A0, C0) at yi: the velocity and the banded pair with
+        R(q) + z C(q) = the reduced form of A0 + z C0, from one assembly.
 
         A0 is the Newton-Euler matrix at yi; C0 is the exact derivative of
-        the residual R(q) v - f(q) with respect to q at (yi, v), v being the
-        velocity in the Newton-Euler solution ``u`` (from :meth:`solve_full`):
-        the shape derivative of the drag, d(A(theta) u)/d theta, plus minus the
-        torque Jacobian.  Both carry the sparsity of A, so any
+        the residual R(q) v - f(q) with respect to q at (yi, v), v the velocity
+        there: the shape derivative of the drag, d(A(theta) u)/d theta with u
+        the whole Newton-Euler solution (joint forces included), plus minus
+        the torque Jacobian.  Both carry the sparsity of A, so any
         A0 + z C0 (z real or complex) factors in O(N).  Exactness: A(th) U*(th, v)
         equals the generalised drag R(th) v placed in the force/torque rows for
         every th, and U* keeps its velocity part v, so eliminating the joint
@@ -355,24 +350,11 @@ class ChainModel:
         th = yi[2:]
         c, s = np.cos(th), np.sin(th)
         A0 = self._assemble(th, cs=(c, s))
-        return A0, self._shape_jacobian(yi, B, u, c, s, A0)
-
-    def newton_setup(self, yi: np.ndarray, B):
-        """(velocity, A0, C0) at yi: :meth:`solve_full` and :meth:`newton_parts`
-        with one assembly of the banded matrix."""
-        th = yi[2:]
-        c, s = np.cos(th), np.sin(th)
-        A0 = self._assemble(th, cs=(c, s))
-        rhs = np.zeros(self._n)
-        rhs[self._w_index] = self.torques(yi, B, (c, s))
-        _, _, u, info = dgbsv(KL, KU, A0.copy(order="F"), rhs, overwrite_ab=1, overwrite_b=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"drag matrix is singular (gbsv info={info})")
-        self.nfev += 1
+        u = self._gbsv(A0.copy(order="F"), 0.0, self.torques(yi, B, (c, s)))
         return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0)
 
     def _shape_jacobian(self, yi, B, u, c, s, A0):
-        """C0 of :meth:`newton_parts` (banded, gbtrf layout like A0)."""
+        """C0 of :meth:`newton_setup` (banded, gbtrf layout like A0)."""
         dbasis = np.stack([-2 * c * s, 2 * c * s, c * c - s * s, c, -s])
         dtable = np.einsum("kjb,jb->kb", self._coef, dbasis)
         dvals = dtable.reshape(-1)[self._sel]
@@ -418,13 +400,12 @@ class ChainModel:
         cs = (np.cos(th), np.sin(th))
         return self._solve(th, 0.0, self.torques(yi, B, cs), cs)
 
-    def resistance_apply(self, yi: np.ndarray, v: np.ndarray, cs=None) -> np.ndarray:
+    def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
         """R(q) v: minus the generalised drag force of generalised velocity v.
 
         Virtual work: a change of theta_b turns body b about x_b and carries
         the bodies after it along by L_b n_b.  ``yi`` and ``v`` (internal
-        units) may be (n,) or a batch (s, n); O(N) per state.  (``cs`` is
-        accepted for compatibility and ignored.)
+        units) may be (n,) or a batch (s, n); O(N) per state.
         """
         v = np.asarray(v, dtype=float)
         Q = np.asarray(yi, dtype=float).reshape(-1, self.n_state)
@@ -475,7 +456,7 @@ class ChainModel:
             tq[:, :-1] += moment
         else:
             tq = (self.m1n * vl - self.mag * (ec * Bc)).imag + self.m2n * w
-            kd = self.kap * (th[:, 1:] - th[:, :-1])     # springs (eq. 2)
+            kd = self.kap * (th[:, 1:] - th[:, :-1])     # springs (eq. 2), as _kmat
             tq[:, :-1] += moment - kd
             tq[:, 1:] += kd
         out[:, 2:] = tq

@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .chain import ChainModel
-from .stepping import SolverError, check_tolerances, error_scale
+from .stepping import SolverError, check_tolerances, error_scale, scaled_rms
 
 __all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError", "METHODS"]
 
@@ -124,7 +124,7 @@ class _Core:
     def _initial_step(self, y, g):
         """First step from the velocity scale (at most 0.1 ms)."""
         sc = self.atol + self.rtol * np.abs(y)
-        d0 = np.sqrt(np.mean((g / sc) ** 2))
+        d0 = scaled_rms(g, sc)
         h = 1e-4 if d0 < 1e-12 else min(1e-4, 0.01 / d0)
         return max(h, 1e-9)
 
@@ -185,7 +185,7 @@ class _Core:
             # steps to resolve an elastic transient of no consequence.
             # Since R_n = W + h gam J_f:  W^-1 R_n err = err + h gam W^-1 J_f err.
             err = err + m.solve_w(fac, (h * gam) * m.jf_apply(jac, err[2:]))
-            en = float(np.sqrt(np.mean((err / self.sc) ** 2)))
+            en = scaled_rms(err, self.sc)
             if not np.isfinite(en):
                 en = 1e10
             if en <= 1.0:
@@ -267,9 +267,7 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
                  set(_field_breakpoints(field, t0, t1)) if t0 + tiny < b < t1 - tiny)
     if method == "radau":
         from .radau import RadauCore
-        if not (isinstance(stages, (int, np.integer)) and stages >= 1 and stages % 2 == 1):
-            raise ValueError(f"stages: must be an odd integer >= 1, got {stages!r}")
-        core = RadauCore(model, rtol, atol, max_step, None, int(stages), fixed_step)
+        core = RadauCore(model, rtol, atol, max_step, None, stages, fixed_step)
     else:
         if fixed_step is not None:
             raise ValueError("fixed_step: only with method='radau'")

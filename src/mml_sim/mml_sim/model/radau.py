@@ -45,7 +45,7 @@ import numpy as np
 from numpy.polynomial import Polynomial
 
 from .chain import ChainModel
-from .stepping import SolverError, check_tolerances, error_scale
+from .stepping import SolverError, check_tolerances, error_scale, scaled_rms
 
 __all__ = ["RadauIIA", "radau_iia", "RadauCore"]
 
@@ -57,8 +57,7 @@ class RadauIIA:
     a_ij = int_0^{c_i} l_j, with l_j the Lagrange basis on the nodes."""
 
     def __init__(self, s: int):
-        if s < 1 or s % 2 == 0:
-            raise ValueError(f"stages: must be odd and >= 1, got {s!r}")
+        s = _stages(s)
         self.s = s
         self.order = 2 * s - 1
         P = Polynomial([0.0, 1.0]) ** (s - 1) * Polynomial([-1.0, 1.0]) ** s
@@ -110,8 +109,21 @@ class RadauIIA:
         return (tau[:, None] ** np.arange(self.s + 1)) @ self.dense_coef
 
 
-@lru_cache(maxsize=None)
+def _stages(s) -> int:
+    """The stage count as an int, or ValueError: Radau IIA here needs s odd
+    (one real eigenvalue of A for the error estimate's filter)."""
+    if not (isinstance(s, (int, np.integer)) and s >= 1 and s % 2 == 1):
+        raise ValueError(f"stages: must be an odd integer >= 1, got {s!r}")
+    return int(s)
+
+
 def radau_iia(s: int) -> RadauIIA:
+    """The (cached) coefficients for s stages."""
+    return _radau_iia(_stages(s))
+
+
+@lru_cache(maxsize=None)
+def _radau_iia(s: int) -> RadauIIA:
     return RadauIIA(s)
 
 
@@ -152,8 +164,7 @@ class RadauCore:
         self._prev = None      # (t0, t1, h, dense) of the last accepted step
 
     def _norm(self, x) -> float:
-        z = (x / self.sc).ravel()
-        return float(np.sqrt(z @ z / z.size))
+        return scaled_rms(x, self.sc)
 
     def _first_step(self, g0) -> float:
         """A first step from the velocity scale: 1% of the tolerance moved in

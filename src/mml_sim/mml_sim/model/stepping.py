@@ -7,7 +7,7 @@ import numpy as np
 
 from .chain import ChainModel
 
-__all__ = ["SolverError", "check_tolerances", "error_scale"]
+__all__ = ["SolverError", "check_tolerances", "error_scale", "scaled_rms"]
 
 
 class SolverError(RuntimeError):
@@ -22,6 +22,12 @@ def check_tolerances(rtol: float, atol: float, max_step: float) -> None:
         raise ValueError(f"atol: must be > 0, got {atol!r}")
     if not (max_step > 0):
         raise ValueError(f"max_step: must be > 0, got {max_step!r}")
+
+
+def scaled_rms(x: np.ndarray, sc: np.ndarray) -> float:
+    """Root mean square of x / sc: the integrators' error norm (1 = at tolerance)."""
+    z = (x / sc).ravel()
+    return float(np.sqrt(z @ z / z.size))
 
 
 def error_scale(model: ChainModel, rtol: float, atol: float) -> np.ndarray:

@@ -106,14 +106,17 @@ class Guidance:
 
     def averaged(self) -> np.ndarray | None:
         """Cycle-averaged head position (m)."""
-        return self._window_mean(1)
+        m = self._window_mean()
+        return None if m is None else m[0]
 
     def averaged_pivot(self) -> np.ndarray | None:
-        return self._window_mean(2)
+        m = self._window_mean()
+        return None if m is None else m[1]
 
-    def _window_mean(self, k: int) -> np.ndarray | None:
-        """Time average over the last ``average_s`` (trapezoids, the window's
-        start interpolated between the samples around it).
+    def _window_mean(self) -> np.ndarray | None:
+        """Time averages (2, 2) of the head and the pivot position over the
+        last ``average_s`` (trapezoids, the window's start interpolated
+        between the samples around it).
 
         A plain mean of the samples in the window aliases the stroke: a
         30 Hz camera catches 3 or 4 frames of an 8 Hz period, and the mean
@@ -124,17 +127,17 @@ class Guidance:
         if not h:
             return None
         t = np.array([e[0] for e in h])
-        x = np.array([e[k] for e in h])
+        x = np.array([(e[1], e[2]) for e in h])          # (samples, head|pivot, xy)
         if len(t) == 1 or t[-1] <= t[0]:
             return x.mean(axis=0)
         t0 = t[-1] - self.s.average_s
         if t[0] < t0:                       # h keeps one sample before the window
             j = int(np.searchsorted(t, t0))
             a = (t0 - t[j - 1]) / (t[j] - t[j - 1]) if t[j] > t[j - 1] else 1.0
-            x = np.vstack([x[j - 1] + a * (x[j] - x[j - 1]), x[j:]])
+            x = np.concatenate([(x[j - 1] + a * (x[j] - x[j - 1]))[None], x[j:]])
             t = np.r_[t0, t[j:]]
         dt = np.diff(t)
-        return ((x[1:] + x[:-1]) * 0.5 * dt[:, None]).sum(axis=0) / dt.sum()
+        return ((x[1:] + x[:-1]) * 0.5 * dt[:, None, None]).sum(axis=0) / dt.sum()
 
     def update(self, t: float, xy, yaw: float = 0.0) -> float | None:
         """Feed a measurement (time s, head position m, head angle rad);
@@ -145,12 +148,11 @@ class Guidance:
         # keep one sample at or before the window's start (for interpolation)
         while len(self._hist) > 1 and self._hist[1][0] <= t - self.s.average_s:
             self._hist.popleft()
-        p = self.averaged()
-        q = self.averaged_pivot()
         dt = 0.0 if self.last_t is None else max(0.0, t - self.last_t)
         self.last_t = t
         if self.done or len(self.waypoints) == 0:
             return None
+        p, q = self._window_mean()
         if self.leg_start is None:
             self.leg_start = q.copy()
             self.leg_t0 = t

@@ -49,14 +49,20 @@ rclpy.try_shutdown()
 """
 
 
+def make_recorder(ros, out, **params):
+    """A recorder node writing ``out`` that looks for topics every 50 ms."""
+    overrides = {"output": str(out), "discovery_period_s": 0.05, **params}
+    return ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+
+
 def wait_matched(ros, pubs, n=1, timeout=10.0):
     assert ros.spin_until(lambda: all(p.get_subscription_count() >= n for p in pubs), timeout)
 
 
 def test_round_trip_read_by_an_independent_decoder(ros, tmp_path):
     out = tmp_path / "rt.mcap"
-    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
-        Parameter("output", value=str(out)), Parameter("discovery_period_s", value=0.05)]))
+    rec = make_recorder(ros, out)
     n = ros.node("talker")
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     ps = n.create_publisher(PoseArray, names.SEGMENTS, qos.STATE)
@@ -208,8 +214,7 @@ def test_bad_paths_give_a_clear_error(ros, tmp_path):
 
 def test_info_export_plot_and_play(ros, tmp_path):
     out = tmp_path / "src.mcap"
-    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
-        Parameter("output", value=str(out)), Parameter("discovery_period_s", value=0.05)]))
+    rec = make_recorder(ros, out)
     n = ros.node("talker")
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     po = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
@@ -251,9 +256,7 @@ def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
     the recording with an error in the log and diagnostics; the node lives on."""
     from diagnostic_msgs.msg import DiagnosticArray
     out = tmp_path / "full.mcap"
-    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
-        Parameter("output", value=str(out)), Parameter("discovery_period_s", value=0.05),
-        Parameter("flush_period_s", value=0.05)]))
+    rec = make_recorder(ros, out, flush_period_s=0.05)
     diags = []
     n = ros.node("talker")
     n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, qos.DIAGNOSTICS)
@@ -282,10 +285,8 @@ def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
 def test_compression_topic_list_and_times(ros, tmp_path, compression):
     out = tmp_path / f"{compression}.mcap"
     t_start = time.time_ns()
-    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
-        Parameter("output", value=str(out)), Parameter("compression", value=compression),
-        Parameter("chunk_size", value=4096), Parameter("topics", value=[names.FIELD]),
-        Parameter("discovery_period_s", value=0.05)]))
+    rec = make_recorder(ros, out, compression=compression, chunk_size=4096,
+                        topics=[names.FIELD])
     n = ros.node("talker")
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     po = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)

@@ -35,6 +35,13 @@ class Listener:
         self.sub = self.node.create_subscription(mtype, topic, self.msgs.append, q)
 
 
+def field_publisher(ros, node=None):
+    """A /mml/field publisher already matched with the swimmer."""
+    pub = (node or ros.node("cmd")).create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    return pub
+
+
 def call(ros, client, req, timeout=5.0):
     assert ros.spin_until(client.service_is_ready, timeout)
     fut = client.call_async(req)
@@ -47,8 +54,7 @@ def test_topic_round_trip(ros):
     odom = Listener(ros, names.HEAD_ODOM, Odometry)
     seg = Listener(ros, names.SEGMENTS, PoseArray)
     clock = Listener(ros, names.CLOCK, Clock, qos.CLOCK)
-    pub = ros.node("cmd").create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: len(odom.msgs) > 5 and len(seg.msgs) > 5 and len(clock.msgs) > 5)
     assert np.allclose(sw.B, [0.01, 0.0])
@@ -66,8 +72,7 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
     straight swimmer (the core's analytic limit), within 5%; odometry follows."""
     sw = make(ros, initial_theta_rad=0.5, real_time_factor=1.0)
     odom = Listener(ros, names.HEAD_ODOM, Odometry)
-    pub = ros.node("cmd").create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
     t0, a0 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
@@ -126,8 +131,7 @@ def test_fidelity_against_the_offline_core(ros):
 def test_reset_and_pause(ros):
     sw = make(ros, real_time_factor=2.0)
     n = ros.node("client")
-    pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub = field_publisher(ros, n)
     pub.publish(Vector3(x=0.0, y=0.01, z=0.0))     # turns the swimmer
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
     t_cmd = sw.sim_ns
@@ -170,8 +174,7 @@ def test_start_paused_waits_for_resume(ros):
 def test_bad_field_commands_change_nothing(ros):
     sw = make(ros, b_max_t=0.02)
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
-    pub = ros.node("cmd").create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
     for bad in (Vector3(x=math.nan, y=0.0, z=0.0), Vector3(x=0.0, y=math.inf, z=0.0)):
@@ -215,8 +218,7 @@ def test_parameter_updates_validated(ros):
 def test_watchdog_zeroes_the_field(ros):
     sw = make(ros, field_timeout_s=0.2)
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
-    pub = ros.node("cmd").create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.01, z=0.0))
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
     assert ros.spin_until(lambda: sw.watchdog, 2.0)

@@ -7,6 +7,8 @@
   <maintainer email="mml@example.org">mml team</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the compiled Newton kernel (mml_sim/model/_kernel.c): a C compiler and Python's headers -->
+  <build_depend>python3-dev</build_depend>
   <exec_depend>mml_msgs_py</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

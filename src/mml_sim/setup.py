@@ -1,4 +1,4 @@
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "mml_sim"
 shims = ["swimmer", "recorder", "sweep", "reproduce", "bag"]
@@ -7,6 +7,11 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
+    # the compiled Newton iteration of the Radau IIA core (plain C99 and the
+    # Python C API; no numpy headers).  It is required: the numpy reference
+    # remains in the code, but the speed targets are measured with this.
+    ext_modules=[Extension("mml_sim.model._kernel", ["mml_sim/model/_kernel.c"],
+                           extra_compile_args=["-O2", "-std=c99"])],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -14,7 +19,7 @@ setup(
         ("lib/" + package_name, ["shims/" + s for s in shims]),
     ],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="mml team",
     maintainer_email="mml@example.org",
     description="Magneto-elastic micro-swimmer simulator, recorder and paper tools",

@@ -44,8 +44,13 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import Polynomial
 
-from .chain import ChainModel
+from .chain import KL, KU, ChainModel
 from .stepping import SolverError, check_tolerances, error_scale, scaled_rms
+
+try:                      # the compiled Newton iteration (_kernel.c), if built
+    from . import _kernel
+except ImportError:       # pragma: no cover - the numpy iteration serves
+    _kernel = None
 
 __all__ = ["RadauIIA", "radau_iia", "RadauCore"]
 
@@ -143,8 +148,10 @@ class RadauCore:
 
     def __init__(self, model: ChainModel, rtol: float, atol: float,
                  max_step: float, first_step: float | None, stages: int = 5,
-                 fixed_step: float | None = None):
+                 fixed_step: float | None = None, kernel: bool | None = None):
         check_tolerances(rtol, atol, max_step)
+        if kernel and _kernel is None:
+            raise ValueError("kernel: the compiled kernel mml_sim.model._kernel is not built")
         if fixed_step is not None and not (np.isfinite(fixed_step) and fixed_step > 0):
             raise ValueError(f"fixed_step: must be > 0, got {fixed_step!r}")
         self.fixed = fixed_step
@@ -155,6 +162,13 @@ class RadauCore:
         self.rtol, self.atol, self.max_step = rtol, atol, max_step
         self.h = first_step
         self.sc = error_scale(model, rtol, atol)
+        # one Newton iteration: compiled (kernel None or True, when built) or
+        # the numpy reference (kernel=False); the same arithmetic either way
+        self._iterate = self._iterate_numpy
+        if kernel is not False and _kernel is not None:
+            self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
+            self._iterate = self._iterate_kernel
+        self.kernel = self._iterate == self._iterate_kernel
         self.nsteps = 0
         self.nrejected = 0
         self.nnewton = 0
@@ -289,20 +303,27 @@ class RadauCore:
         """Scaled norm of the embedded error estimate (1 = at the tolerance)."""
         m, M = self.m, self.M
         err_raw = (h * M.gamma0) * g0 + h * (M.e @ K)
-        err = self._filter(fac, m.resistance_apply(yJ, err_raw))
+        err = self._filter(fac, yJ, err_raw)
         en = self._norm(err)
         if en > 1.0 and restart:
             # RADAU5's second estimate where the first may be spoiled by a
             # stiff transient: re-evaluate f at y0 + err.
             g1 = m.velocity_internal(y + err, np.asarray(field(t), dtype=float))
             err_raw = (h * M.gamma0) * g1 + h * (M.e @ K)
-            en = self._norm(self._filter(fac, m.resistance_apply(yJ, err_raw)))
+            en = self._norm(self._filter(fac, yJ, err_raw))
         return en if np.isfinite(en) else 1e10
 
-    def _filter(self, fac, r):
-        """(R + h gamma0 C)^-1 r: the real block of the factored system."""
-        rr = np.zeros((len(self.M.shifts), r.size))
-        rr[0] = r
+    def _filter(self, fac, q, v):
+        """(R + h gamma0 C)^-1 R(q) v, the real block of the factored system
+        applied to the drag of the raw estimate v."""
+        if self.kernel:
+            lu, piv, _ = fac
+            out = np.empty(self.m.n_state)
+            _kernel.filtered_drag(self._ictx, self._ctx, np.ascontiguousarray(q, dtype=float),
+                                  np.ascontiguousarray(v, dtype=float), lu.T, piv, out)
+            return out
+        rr = np.zeros((len(self.M.shifts), self.m.n_state))
+        rr[0] = self.m.resistance_apply(q, v)
         return self.m.solve_shifted(fac, rr)[0].real
 
     def _newton(self, y, h, K, Bc, fac):
@@ -319,19 +340,11 @@ class RadauCore:
         # below ~10 eps / rtol the corrections are roundoff (as RADAU5)
         kappa = max(self.KAPPA, 10 * np.finfo(float).eps / self.rtol)
         Q = y + hA @ K
+        K = np.array(K, dtype=float, order="C")    # both updated in place
         for it in range(self.max_newton):
-            r = m._residual(Q, K, Bc)
-            # transformed corrections: one per real eigenvalue and complex pair
-            # (real matrix products only: a complex BLAS product here was
-            # measured to slow the next LAPACK call five-fold)
-            dz = m.solve_shifted(fac, (M.Tinv_re @ r) + 1j * (M.Tinv_im @ r))
-            dK = M.T_re @ dz.real - M.T_im @ dz.imag
-            K = K + dK
-            dQ = hA @ dK
-            Q = Q + dQ
+            dn = self._iterate(Q, K, hA, Bc, fac)
             self.nnewton += 1
             self._nit = it + 1
-            dn = self._norm(dQ)
             if not np.isfinite(dn):
                 return False, K, Q
             dns.append(dn)
@@ -350,6 +363,39 @@ class RadauCore:
                 self._eta = eta
                 return True, K, Q
         return False, K, Q
+
+
+    def _iterate_numpy(self, Q, K, hA, Bc, fac) -> float:
+        """One Newton iteration: K += dK, Q += hA dK in place; the scaled
+        RMS of hA dK.  The reference for the compiled ``_kernel``."""
+        m, M = self.m, self.M
+        r = m._residual(Q, K, Bc)
+        # transformed corrections: one per real eigenvalue and complex pair
+        # (real matrix products only: a complex BLAS product here was
+        # measured to slow the next LAPACK call five-fold)
+        dz = m.solve_shifted(fac, (M.Tinv_re @ r) + 1j * (M.Tinv_im @ r))
+        dK = M.T_re @ dz.real - M.T_im @ dz.imag
+        K += dK
+        dQ = hA @ dK
+        Q += dQ
+        return self._norm(dQ)
+
+    def _iterate_kernel(self, Q, K, hA, Bc, fac) -> float:
+        """:meth:`_iterate_numpy` in one call of the compiled kernel."""
+        lu, piv, _ = fac
+        # (lu is Fortran-ordered; its transpose is the same bytes, C-ordered)
+        return _kernel.newton_iteration(self._ictx, self._ctx, Q, K, Bc, hA, lu.T, piv)
+
+
+def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
+    """The integer and float constants of the compiled iteration (the layout
+    is documented at the top of _kernel.c)."""
+    nb, s, k = m.n_bodies, M.s, len(M.shifts)
+    ictx = np.r_[nb, s, k, m._n, 2 * KL + KU + 1, KL, KU, m._w_index].astype(np.int32)
+    ctx = np.concatenate([m.Lb, m._al, m._be, m.m1n, m.m2n, m.mag, m.kap,
+                          M.Tinv_re.ravel(), M.Tinv_im.ravel(),
+                          M.T_re.ravel(), M.T_im.ravel(), sc]).astype(float)
+    return ictx, ctx
 
 
 def _field_values(field, ts) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 1. Table 1 at 8 Hz, 10 periods from the straight start: wall time per
    simulated period of the production path (banded reduced model + our
-   5-stage Radau IIA) and of the Rosenbrock-W path (ROS34PW2, what the
+   5-stage Radau IIA with the compiled Newton iteration; also with its
+   numpy reference iteration) and of the Rosenbrock-W path (ROS34PW2, what the
    node steps with) against the literal eq. 10 (dense 3N system) with
    scipy's Radau and a finite-difference Jacobian, each at the loosest
    tolerance whose steady displacement per cycle is within 1e-4 (relative)
@@ -49,13 +50,13 @@ def best_of(fn):
     return out, best / NP
 
 
-def ours(p, rtol, method="radau"):
+def ours(p, rtol, method="radau", kernel=None):
     m = ChainModel(p)
 
     def run():
         sol = integrate(m, W, (0, NP * T), t_eval=np.arange(NP + 1) * T,
                         breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
-                        method=method)
+                        method=method, kernel=kernel)
         return steady(sol.y[:, 0]), sol.nsteps / NP
     (d, n), w = best_of(run)
     return d, w, n
@@ -63,6 +64,10 @@ def ours(p, rtol, method="radau"):
 
 def ros(p, rtol):
     return ours(p, rtol, "ros34pw2")
+
+
+def numpy_newton(p, rtol):
+    return ours(p, rtol, kernel=False)
 
 
 def baseline(p, rtol):
@@ -106,17 +111,21 @@ def main():
     REPEAT = max(1, a.repeat)
     print(f"  steady displacement per cycle at 8 Hz: {ref * 1e6:.7f} um "
           f"(Radau IIA at 1e-11: {ref2 * 1e6:.7f} um, {abs(ref2 - ref) / ref:.1e} apart)\n")
-    print("production path (banded reduced model, Radau IIA 5 stages):")
+    print("production path (banded reduced model, Radau IIA 5 stages, compiled Newton iteration):")
     o = loosest(ours, p, ref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+    print("the same with the numpy Newton iteration (the kernel's reference):")
+    q = loosest(numpy_newton, p, ref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print("node path (banded reduced model, ROS34PW2):")
     r = loosest(ros, p, ref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9])
     print("baseline (literal eq. 10, scipy Radau, finite-difference Jacobian):")
     b = loosest(baseline, p, ref, [1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print()
-    print(f"at 1e-4 accuracy: Radau IIA {o[2] * 1e3:.2f} ms/period (rtol {o[0]:.0e}), "
+    print(f"at 1e-4 accuracy: Radau IIA {o[2] * 1e3:.2f} ms/period (rtol {o[0]:.0e}; "
+          f"numpy iteration {q[2] * 1e3:.2f}), "
           f"ROS34PW2 {r[2] * 1e3:.2f} ms/period (rtol {r[0]:.0e}), "
           f"baseline {b[2] * 1e3:.1f} ms/period (rtol {b[0]:.0e})")
-    print(f"  speed-up vs baseline: Radau IIA x{b[2] / o[2]:.1f}, ROS34PW2 x{b[2] / r[2]:.1f}")
+    print(f"  speed-up vs baseline: Radau IIA x{b[2] / o[2]:.1f} (numpy iteration "
+          f"x{b[2] / q[2]:.1f}), ROS34PW2 x{b[2] / r[2]:.1f}")
     print(f"  real-time factor at 8 Hz: Radau IIA {T / o[2]:.1f}, ROS34PW2 {T / r[2]:.1f}, "
           f"baseline {T / b[2]:.2f}\n")
     print(f"cost per simulated period against N (Table 1 geometry refined, Radau IIA, rtol {o[0]:.0e}):")

@@ -12,11 +12,13 @@ WORKDIR /ws
 COPY src/ /ws/src/
 
 # rosdep knows every key of our package.xml files except the two PyPI-only ones
+# (python3-dev among them: colcon compiles mml_sim's C kernel; the base image
+# has the compiler, named here anyway)
 RUN apt-get update \
  && rosdep update --rosdistro jazzy \
  && rosdep install --from-paths src --ignore-src -y --rosdistro jazzy \
       --skip-keys "python3-mcap python3-zstandard" \
- && apt-get install -y --no-install-recommends python3-pip \
+ && apt-get install -y --no-install-recommends python3-pip build-essential \
  && pip3 install --no-cache-dir --break-system-packages mcap==1.6.0 zstandard==0.26.0 \
  && rm -rf /var/lib/apt/lists/*
 

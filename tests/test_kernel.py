@@ -125,3 +125,13 @@ def test_bad_buffers_are_refused_and_nothing_is_written():
         Qr.flags.writeable = False
         radau._kernel.newton_iteration(*args[:2], Qr, *args[3:])
     assert np.array_equal(Q, Q0) and np.array_equal(K, K0)
+
+
+def test_integrate_selects_the_iteration():
+    m = ChainModel(table1())
+    a = integrate(m, F8, (0, 0.2), rtol=1e-7)
+    b = integrate(m, F8, (0, 0.2), rtol=1e-7, kernel=False)
+    assert a.nsteps == b.nsteps
+    assert np.abs(m.to_internal(a.y[-1]) - m.to_internal(b.y[-1])).max() < 1e-9
+    with pytest.raises(ValueError, match="kernel"):
+        integrate(m, F8, (0, 0.01), method="ros34pw2", kernel=True)

@@ -216,7 +216,8 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
               t_eval=None, rtol: float = 1e-6, atol: float = 1e-9,
               max_step: float = np.inf, breakpoints: Sequence[float] = (),
               method: str = "radau", stages: int = 5,
-              fixed_step: float | None = None) -> Solution:
+              fixed_step: float | None = None,
+              kernel: bool | None = None) -> Solution:
     """Integrate the swimmer from ``t_span[0]`` to ``t_span[1]``.
 
     Parameters
@@ -238,6 +239,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     fixed_step : Radau IIA only: steps of exactly this size (s), no error
         control (the Newton iteration still converges to rtol); for
         convergence studies
+    kernel : Radau IIA only: the compiled Newton iteration (True; None = when
+        built, the default) or its numpy reference (False); same results
+        to rounding
 
     Returns
     -------
@@ -267,10 +271,12 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
                  set(_field_breakpoints(field, t0, t1)) if t0 + tiny < b < t1 - tiny)
     if method == "radau":
         from .radau import RadauCore
-        core = RadauCore(model, rtol, atol, max_step, None, stages, fixed_step)
+        core = RadauCore(model, rtol, atol, max_step, None, stages, fixed_step, kernel)
     else:
         if fixed_step is not None:
             raise ValueError("fixed_step: only with method='radau'")
+        if kernel is not None:
+            raise ValueError("kernel: only with method='radau'")
         core = _Core(model, rtol, atol, max_step, None)
     nfev0, nlu0 = model.nfev, model.nlu
     ts, ys = [t0], [model.to_internal(y0)]

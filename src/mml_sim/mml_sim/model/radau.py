@@ -35,6 +35,13 @@ banded factorisation and, per Newton iteration, one batched residual and
 one banded solve.  The step size is mostly limited by the Newton
 iteration's convergence (the tail turns by up to ~0.5 rad within a step),
 so the controller also steers towards ~4 iterations per step.
+
+At small N an iteration in numpy is ~45 array operations whose call
+overhead is the whole cost, so one iteration and the error filter are also
+written in C (``_kernel.c``, built with the package): the same arithmetic in
+one call each.  ``RadauCore._iterate_numpy`` / the numpy branch of
+``_filter`` stay as the reference the tests hold the kernel to, and serve
+when the kernel is not built (``kernel=False`` chooses them).
 """
 
 from __future__ import annotations

@@ -340,8 +340,7 @@ class RadauCore:
         alternate between small and large, so the rate is measured over two
         iterations where it can be (sqrt(dn_k / dn_{k-2})).
         """
-        m, M = self.m, self.M
-        hA = h * M.A
+        hA = h * self.M.A
         dns = []
         eta = max(self._eta, 1e-10) ** 0.8
         # below ~10 eps / rtol the corrections are roundoff (as RADAU5)

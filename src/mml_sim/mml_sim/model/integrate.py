@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .chain import ChainModel
-from .stepping import SolverError, check_tolerances, error_scale, scaled_rms
+from .stepping import SolverError, check_tolerances, error_scale, first_step, scaled_rms
 
 __all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError", "METHODS"]
 
@@ -122,11 +122,8 @@ class _Core:
         self.nrejected = 0
 
     def _initial_step(self, y, g):
-        """First step from the velocity scale (at most 0.1 ms)."""
-        sc = self.atol + self.rtol * np.abs(y)
-        d0 = scaled_rms(g, sc)
-        h = 1e-4 if d0 < 1e-12 else min(1e-4, 0.01 / d0)
-        return max(h, 1e-9)
+        """First step from the velocity scale, relative to the state here."""
+        return first_step(g, self.atol + self.rtol * np.abs(y), 1e-9)
 
     def step_to(self, t: float, y: np.ndarray, t_end: float, field: Callable,
                 g: np.ndarray | None = None, on_step=None):

@@ -52,7 +52,7 @@ import numpy as np
 from numpy.polynomial import Polynomial
 
 from .chain import KL, KU, ChainModel
-from .stepping import SolverError, check_tolerances, error_scale, scaled_rms
+from .stepping import SolverError, check_tolerances, error_scale, first_step, scaled_rms
 
 try:                      # the compiled Newton iteration (_kernel.c), if built
     from . import _kernel
@@ -188,10 +188,8 @@ class RadauCore:
         return scaled_rms(x, self.sc)
 
     def _first_step(self, g0) -> float:
-        """A first step from the velocity scale: 1% of the tolerance moved in
-        one step, between 1e-8 s and 0.1 ms."""
-        d0 = self._norm(g0)
-        return 1e-4 if d0 < 1e-12 else min(1e-4, max(1e-8, 0.01 / d0))
+        """A first step from the velocity scale, at least 1e-8 s."""
+        return first_step(g0, self.sc, 1e-8)
 
     def _grow(self, h: float, en: float, accepted: bool) -> float:
         """Step-size factor: the error's own prediction, and on accepted steps

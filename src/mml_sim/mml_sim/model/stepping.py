@@ -7,7 +7,7 @@ import numpy as np
 
 from .chain import ChainModel
 
-__all__ = ["SolverError", "check_tolerances", "error_scale", "scaled_rms"]
+__all__ = ["SolverError", "check_tolerances", "error_scale", "first_step", "scaled_rms"]
 
 
 class SolverError(RuntimeError):
@@ -28,6 +28,13 @@ def scaled_rms(x: np.ndarray, sc: np.ndarray) -> float:
     """Root mean square of x / sc: the integrators' error norm (1 = at tolerance)."""
     z = (x / sc).ravel()
     return float(np.sqrt(z @ z / z.size))
+
+
+def first_step(g: np.ndarray, sc: np.ndarray, h_floor: float) -> float:
+    """A first step from the velocity scale g: 1% of the tolerance sc moved in
+    one step, between ``h_floor`` and 0.1 ms (0.1 ms when nothing moves)."""
+    d0 = scaled_rms(g, sc)
+    return 1e-4 if d0 < 1e-12 else min(1e-4, max(h_floor, 0.01 / d0))
 
 
 def error_scale(model: ChainModel, rtol: float, atol: float) -> np.ndarray:

@@ -268,7 +268,7 @@ done:
 }
 
 /* out = (A0 + z_0 C0)^-1 R(q) v, real part: the error estimate's filter
- * (RadauCore._filter of ChainModel.resistance_apply), block 0 of the
+ * (RadauCore._filter_numpy: ChainModel.resistance_apply, then the solve), block 0 of the
  * factored system being the real shift h gamma0. */
 static PyObject *filtered_drag(PyObject *self, PyObject *args)
 {

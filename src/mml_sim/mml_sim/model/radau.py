@@ -39,8 +39,8 @@ so the controller also steers towards ~4 iterations per step.
 At small N an iteration in numpy is ~45 array operations whose call
 overhead is the whole cost, so one iteration and the error filter are also
 written in C (``_kernel.c``, built with the package): the same arithmetic in
-one call each.  ``RadauCore._iterate_numpy`` / the numpy branch of
-``_filter`` stay as the reference the tests hold the kernel to, and serve
+one call each.  ``RadauCore._iterate_numpy`` / ``_filter_numpy`` stay as
+the reference the tests hold the kernel to, and serve
 when the kernel is not built (``kernel=False`` chooses them).
 """
 
@@ -169,13 +169,15 @@ class RadauCore:
         self.rtol, self.atol, self.max_step = rtol, atol, max_step
         self.h = first_step
         self.sc = error_scale(model, rtol, atol)
-        # one Newton iteration: compiled (kernel None or True, when built) or
-        # the numpy reference (kernel=False); the same arithmetic either way
-        self._iterate = self._iterate_numpy
-        if kernel is not False and _kernel is not None:
+        # the Newton iteration and the error filter: compiled (kernel None or
+        # True, when built) or the numpy reference (kernel=False); the same
+        # arithmetic either way
+        self.kernel = kernel is not False and _kernel is not None
+        if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
-            self._iterate = self._iterate_kernel
-        self.kernel = self._iterate == self._iterate_kernel
+            self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
+        else:
+            self._iterate, self._filter = self._iterate_numpy, self._filter_numpy
         self.nsteps = 0
         self.nrejected = 0
         self.nnewton = 0
@@ -318,18 +320,21 @@ class RadauCore:
             en = self._norm(self._filter(fac, yJ, err_raw))
         return en if np.isfinite(en) else 1e10
 
-    def _filter(self, fac, q, v):
+    def _filter_numpy(self, fac, q, v):
         """(R + h gamma0 C)^-1 R(q) v, the real block of the factored system
-        applied to the drag of the raw estimate v."""
-        if self.kernel:
-            lu, piv, _ = fac
-            out = np.empty(self.m.n_state)
-            _kernel.filtered_drag(self._ictx, self._ctx, np.ascontiguousarray(q, dtype=float),
-                                  np.ascontiguousarray(v, dtype=float), lu.T, piv, out)
-            return out
+        applied to the drag of the raw estimate v.  The reference for the
+        compiled ``_kernel.filtered_drag``."""
         rr = np.zeros((len(self.M.shifts), self.m.n_state))
         rr[0] = self.m.resistance_apply(q, v)
         return self.m.solve_shifted(fac, rr)[0].real
+
+    def _filter_kernel(self, fac, q, v):
+        """:meth:`_filter_numpy` in one call of the compiled kernel."""
+        lu, piv, _ = fac
+        out = np.empty(self.m.n_state)
+        _kernel.filtered_drag(self._ictx, self._ctx, np.ascontiguousarray(q, dtype=float),
+                              np.ascontiguousarray(v, dtype=float), lu.T, piv, out)
+        return out
 
     def _newton(self, y, h, K, Bc, fac):
         """Simplified Newton on the collocation equations; (converged, K, Q).
@@ -367,7 +372,6 @@ class RadauCore:
                 self._eta = eta
                 return True, K, Q
         return False, K, Q
-
 
     def _iterate_numpy(self, Q, K, hA, Bc, fac) -> float:
         """One Newton iteration: K += dK, Q += hA dK in place; the scaled

@@ -15,8 +15,8 @@ from std_srvs.srv import SetBool, Trigger
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np, posearray_to_np
 from mml_msgs_py.node_utils import time_to_ns
-from mml_sim.fields import Oscillating
-from mml_sim.model import ChainModel
+from mml_sim.fields import Oscillating, SampledHold
+from mml_sim.model import ChainModel, integrate
 from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import table1
 from mml_sim.model.integrate import SolverError
@@ -96,7 +96,13 @@ def test_fidelity_against_the_offline_core(ros):
     B(k * 2 ms), sent as soon as /clock passes k * 2 ms -- and the node holds
     each sample: displacement per cycle within 3% of the offline core's.
     At real-time factor 0.1 a node tick covers well under 1 ms of simulated
-    time, so every sample takes effect within that of its instant."""
+    time, so every sample takes effect within that of its instant.
+
+    When the process stalls, samples arrive late or merged, and the held
+    input itself departs from eq. 11 (in 10 runs it moved the drift by up to
+    1.3%).  So the node is also held to the offline core fed the field the
+    node actually held: the head's path agrees to 20 nm at every odometry
+    stamp (observed <= 2 nm), which tells a node fault from a late input."""
     sw = make(ros, real_time_factor=0.1, tick_hz=500.0, publish_rate_hz=200.0, marker_rate_hz=0.0)
     wave = Oscillating(0.01, 0.01, 8.0)
     n = ros.node("generator_under_test")
@@ -117,11 +123,28 @@ def test_fidelity_against_the_offline_core(ros):
 
     n.create_subscription(Clock, names.CLOCK, on_clock, qos.CLOCK)
     n.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
+    held = []                                     # (from time s, field T) as integrated
+    advance = sw.stepper.advance_to
+
+    def recording_advance(t_end, B):
+        if not held or not np.array_equal(held[-1][1], B):
+            held.append((sw.stepper.t, np.array(B, dtype=float)))
+        return advance(t_end, B)
+
+    sw.stepper.advance_to = recording_advance
     assert ros.spin_until(lambda: sw.sim_ns >= 12 * wave.period * 1e9, 90)
     t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
     x = np.array([m.pose.pose.position.x for m in odom])
     T = wave.period
-    means = [x[(t >= k * T) & (t < (k + 1) * T)].mean() for k in range(4, 12)]
+    # the offline core on the node's own held input, at the odometry stamps
+    m = ChainModel(table1())
+    hold = SampledHold([h[0] for h in held], [h[1] for h in held])
+    off = integrate(m, hold, (0.0, t[-1]), t_eval=t, rtol=1e-9, atol=1e-11)
+    assert np.abs(m.head_center(off.y)[:, 0] - x).max() < 20e-9
+    # time average of each period on a fine grid of the interpolated odometry:
+    # a plain mean of the samples in a period is biased by every odometry
+    # message lost under load (a 15 um stroke against a 0.8 um drift)
+    means = [np.interp(np.linspace(k * T, (k + 1) * T, 400), t, x).mean() for k in range(4, 12)]
     d_node = (means[-1] - means[0]) / (len(means) - 1)
     d_core = cycle_stats(ChainModel(table1()), wave).steady
     assert sw.stats["commands"] > 0.5 * 12 * 62.5      # most 2 ms samples sent (not merged)

@@ -96,6 +96,12 @@ class FieldSource:
             return np.zeros(2)
         return np.asarray(self._wave(t), dtype=float)
 
+    def rate(self, t: float) -> np.ndarray:
+        """dB/dt (T/s) of the current mode at t (the heading held)."""
+        if self.s.mode == "steer" and not math.isfinite(self.heading):
+            return np.zeros(2)
+        return np.asarray(self._wave.rate(t), dtype=float)
+
 
 class CoilLimits:
     """|B| <= b_max and |dB/dt| <= slew (vector), like real coil drivers.
@@ -132,3 +138,89 @@ class CoilLimits:
                 self.slew_limited += 1
         self.B = B
         return B.copy()
+
+
+class SampleEmitter:
+    """The generator's output in lockstep: stamped samples sent ahead of the
+    swimmer's clock, as a DAQ buffers its output waveform (no rclpy).
+
+    Samples lie on the grid k * ``sample_period_ns``, each with its value
+    and rate (dB/dt, so the swimmer interpolates cubic Hermite between
+    them), through the coil limits.  Batches end on the grid
+    k * ``batch_ns``; the swimmer reports a frame when its clock reaches a
+    batch's end, and on the frame at t the emitter sends every sample up to
+    t + ``lead_ns`` (so the swimmer never waits while the loop answers).
+
+    Steer mode closes the loop: the heading that answers the odometry
+    stamped s applies to the samples sent on the first frame whose newest
+    odometry is s, i.e. from about ``lead_ns`` after that odometry was
+    published -- the loop's control latency, fixed and known.  A frame is
+    ``ready`` once the answer to its odometry is in; which heading a sample
+    gets therefore never depends on message timing.
+    """
+
+    def __init__(self, source: FieldSource, coils: CoilLimits, *,
+                 sample_period_ns: int = 10_000_000, lead_ns: int = 40_000_000,
+                 batch_ns: int = 20_000_000):
+        for name, v in (("sample_period_ns", sample_period_ns), ("lead_ns", lead_ns),
+                        ("batch_ns", batch_ns)):
+            if not (isinstance(v, (int, np.integer)) and v > 0):
+                raise ValueError(f"{name}: must be a positive integer, got {v!r}")
+        if batch_ns % sample_period_ns:
+            raise ValueError("batch_ns: must be a whole number of sample periods")
+        if lead_ns < batch_ns:
+            raise ValueError("lead_ns: must be at least one batch (batch_ns)")
+        self.source, self.coils = source, coils
+        self.period, self.lead, self.batch = int(sample_period_ns), int(lead_ns), int(batch_ns)
+        self.sent_ns = -1                  # newest sample time sent
+        self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading)
+        self.samples_sent = 0
+
+    @property
+    def closed_loop(self) -> bool:
+        return self.source.s.mode == "steer"
+
+    def heading(self, stamp_ns: int, theta: float) -> None:
+        """The controller's heading (rad; NaN = off) answering the odometry
+        stamped ``stamp_ns``."""
+        self._headings.append((int(stamp_ns), float(theta)))
+
+    def ready(self, odom_stamp_ns: int) -> bool:
+        """Whether a frame whose newest odometry is stamped ``odom_stamp_ns``
+        can be served (always, open loop or before any odometry)."""
+        if not self.closed_loop or odom_stamp_ns < 0:
+            return True
+        return any(s >= odom_stamp_ns for s, _ in self._headings)
+
+    def on_frame(self, t_ns: int, odom_stamp_ns: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The batches (times ns, B (K, 2), dB (K, 2)) to send on a frame."""
+        if self.closed_loop:
+            use = [h for s, h in self._headings if s <= odom_stamp_ns]
+            if use:
+                self.source.set_heading(use[-1])
+            self._headings = [(s, h) for s, h in self._headings if s > odom_stamp_ns]
+        end = int(t_ns) + self.lead
+        k0 = self.sent_ns // self.period + 1 if self.sent_ns >= 0 else 0
+        k1 = end // self.period
+        if k1 < k0:
+            return []
+        times = np.arange(k0, k1 + 1, dtype=np.int64) * self.period
+        B = np.empty((times.size, 2))
+        dB = np.empty((times.size, 2))
+        dt = self.period * 1e-9
+        for i, tn in enumerate(times):
+            t = tn * 1e-9
+            want = self.source(t)
+            before = self.coils.B.copy()
+            got = self.coils.apply(want, 0.0 if self.sent_ns < 0 and i == 0 else dt)
+            B[i] = got
+            # the waveform's own rate where the coils follow it; where a
+            # limit acted, the chord from the previous sample
+            dB[i] = self.source.rate(t) if np.array_equal(got, want) else (got - before) / dt
+        self.sent_ns = int(times[-1])
+        self.samples_sent += times.size
+        # split on the batch grid: each batch ends at a multiple of batch_ns
+        # (or at the newest sample), and each end is a frame of the swimmer
+        cut = np.nonzero(np.diff(-(-times // self.batch)) > 0)[0] + 1
+        return [(t, b, d) for t, b, d in zip(np.split(times, cut), np.split(B, cut),
+                                            np.split(dB, cut))]

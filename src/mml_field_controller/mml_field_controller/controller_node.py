@@ -2,8 +2,12 @@
 
 Subscribes /mml/head/odom, takes waypoints from the ``waypoints`` parameter
 (flat [x0, y0, x1, y1, ...] in metres) or /mml/waypoints (nav_msgs/Path),
-and commands the field's mean axis on /mml/heading.  NaN on /mml/heading
-means "field off": sent when there is nothing to do or feedback is stale.
+and commands the field's mean axis on /mml/heading (std_msgs/Float64, rad)
+and /mml/heading/stamped (geometry_msgs/Vector3Stamped: the unit axis,
+stamped with the odometry it answers -- what the generator's lockstep waits
+for).  NaN / a zero axis means "field off": sent when there is nothing to do
+or feedback is stale (no odometry for feedback_timeout_s of ROS time or of
+wall time: a frozen clock cannot keep the field on).
 """
 
 from __future__ import annotations
@@ -12,14 +16,19 @@ import math
 
 import numpy as np
 import rclpy
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
-from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node
+from mml_msgs_py.geometry import axis_of_heading
+from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
+                                    steady_clock, time_to_ns)
 
 from .guidance import Guidance, GuidanceSettings, check_waypoints
 
@@ -46,8 +55,8 @@ SPECS = {
     "pivot_offset_m": Spec(39e-6, "head centre -> swimmer's centre of rotation along the body "
                            "(m); Table 1: 39e-6", 0.0, 1e-2),
     "waypoint_timeout_s": Spec(120.0, "skip a waypoint not reached in this time (s)", 0.1, 1e6),
-    "feedback_timeout_s": Spec(1.0, "field off when no odometry for this long (s, ROS time)",
-                               0.01, 3600.0),
+    "feedback_timeout_s": Spec(1.0, "field off when no odometry for this long (s, ROS time "
+                               "or wall time, whichever passes first)", 0.01, 3600.0),
     "rate_hz": Spec(20.0, "rate of the watchdog / diagnostics check (Hz)", 0.1, 1000.0),
 }
 
@@ -62,15 +71,20 @@ class ControllerNode(Node):
         if wp != [0.0]:
             self.guidance.set_waypoints(np.reshape(wp, (-1, 2)))
         self.last_odom_t = None
+        self.last_odom_wall = None
         self.stale = False
         self.rejected_paths = 0
         self.state = "idle" if len(self.guidance.waypoints) == 0 else "following"
         self.pub = self.create_publisher(Float64, names.HEADING, qos.COMMAND)
+        self.pub_stamped = self.create_publisher(Vector3Stamped, names.HEADING_STAMPED,
+                                                 qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
         self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.CONFIG)
-        self.timer = self.create_timer(1.0 / self.params.value("rate_hz"), self._check)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+        self._steady = steady_clock()
+        self.timer = self.create_timer(1.0 / self.params.value("rate_hz"), self._check,
+                                       clock=self._steady)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=self._steady)
 
     def _settings(self) -> GuidanceSettings:
         v = self.params.values()
@@ -107,29 +121,39 @@ class ControllerNode(Node):
         if not (np.all(np.isfinite(o["xy"])) and math.isfinite(o["yaw"])):
             self.warn.warn("odom", "non-finite odometry ignored")
             return
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = time_to_ns(msg.header.stamp)
         self.last_odom_t = self._now()
+        self.last_odom_wall = time.monotonic()
         if self.stale:
             self.stale = False
             self.get_logger().info("feedback back: resuming")
-        h = self.guidance.update(t, o["xy"], o["yaw"])
-        if h is None:
-            if self.state == "following" and self.guidance.done:
-                self.state = "done"
-                self.get_logger().info(f"all waypoints done: reached {len(self.guidance.reached)}, "
-                                       f"skipped {len(self.guidance.skipped)}")
-            self.pub.publish(Float64(data=math.nan))
-        else:
-            self.pub.publish(Float64(data=float(h)))
+        h = self.guidance.update(stamp * 1e-9, o["xy"], o["yaw"])
+        if h is None and self.state == "following" and self.guidance.done:
+            self.state = "done"
+            self.get_logger().info(f"all waypoints done: reached {len(self.guidance.reached)}, "
+                                   f"skipped {len(self.guidance.skipped)}")
+        self._command(math.nan if h is None else float(h), msg.header.stamp)
+
+    def _command(self, heading: float, stamp) -> None:
+        """The heading on both topics (NaN / zero axis = off)."""
+        self.pub.publish(Float64(data=heading))
+        m = Vector3Stamped()
+        m.header.stamp = stamp
+        m.header.frame_id = names.WORLD_FRAME
+        m.vector.x, m.vector.y = axis_of_heading(heading)
+        self.pub_stamped.publish(m)
 
     def _check(self):
-        now = self._now()
-        if self.last_odom_t is not None and not self.stale and \
-                now - self.last_odom_t > self.params.value("feedback_timeout_s"):
-            self.stale = True
-            self.get_logger().warn("no odometry: field off until feedback returns")
+        """On the steady clock: stale when either ROS time or wall time has
+        gone feedback_timeout_s without odometry."""
+        if self.last_odom_t is not None and not self.stale:
+            limit = self.params.value("feedback_timeout_s")
+            if self._now() - self.last_odom_t > limit or \
+                    time.monotonic() - self.last_odom_wall > limit:
+                self.stale = True
+                self.get_logger().warn("no odometry: field off until feedback returns")
         if self.stale:
-            self.pub.publish(Float64(data=math.nan))
+            self._command(math.nan, self.get_clock().now().to_msg())
 
     def _diagnostics(self):
         g = self.guidance

@@ -1,39 +1,74 @@
 """``ros2 run mml_field_controller field_generator``: the coil system's waveform source.
 
-Publishes /mml/field at ``output_rate_hz`` in ROS time (so it follows /clock
-with use_sim_time), from the core's waveforms through coil limits.  In
-``steer`` mode the mean axis comes from /mml/heading (NaN = field off).
+Two clock modes (``clock_mode``, docs/interfaces.md):
+
+* ``wall``: publishes mml/field (geometry_msgs/Vector3) at ``output_rate_hz``
+  in ROS time (so it follows /clock with use_sim_time), from the core's
+  waveforms through coil limits;
+* ``lockstep``: answers each of the swimmer's frames (mml/frame) with the
+  stamped samples up to ``lead_s`` ahead (mml/field/samples,
+  trajectory_msgs/JointTrajectory: value and rate per sample), through the
+  same coil limits (:class:`.coil.SampleEmitter`).  In steer mode a frame
+  is served once the controller's stamped heading answering the frame's
+  odometry is in, so the loop is deterministic.
+
+In steer mode the mean axis comes from the controller (mml/heading/stamped,
+or std_msgs/Float64 on mml/heading in wall mode; NaN / zero axis = off).
+Safety runs on the wall clock whatever the mode: no heading for
+``heading_timeout_s`` or a ROS clock that stopped for ``clock_timeout_s``
+turns the field off.
 """
 
 from __future__ import annotations
 
+import collections
 import math
+import time
 
-import rclpy
+from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3
+from geometry_msgs.msg import Vector3, Vector3Stamped
 from rclpy.node import Node
+from sensor_msgs.msg import TimeReference
 from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node
+from mml_msgs_py.geometry import heading_of_axis
+from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, diagnostic,
+                                    ns_to_time, run_node, steady_clock, time_to_ns)
 
-from .coil import MODES, CoilLimits, FieldSource, SourceSettings
+from .coil import MODES, CoilLimits, FieldSource, SampleEmitter, SourceSettings
 
 SPECS = {
     "mode": Spec("oscillating", "off | constant | oscillating (eq. 11) | rotating (eqs. 13-14) "
-                 "| turn (eqs. 13, 15) | steer (axis from /mml/heading)", choices=MODES),
+                 "| turn (eqs. 13, 15) | steer (axis from the controller)", choices=MODES),
+    "clock_mode": Spec("wall", "wall: mml/field at output_rate_hz of ROS time; lockstep: "
+                       "stamped samples answering the swimmer's frames", read_only=True,
+                       choices=("wall", "lockstep")),
     "b_par_t": Spec(0.01, "field along the mean axis: Bx of eq. 11, B_par of eq. 13 (T)", -1.0, 1.0),
     "b_perp_t": Spec(0.01, "oscillating transverse amplitude: By / B_perp (T)", -1.0, 1.0),
     "frequency_hz": Spec(8.0, "oscillation frequency (Hz); the phase stays continuous "
                          "when it changes", 0.01, 1000.0),
     "t_max_s": Spec(40.0, "slow period T_max of eqs. 14-15 (s)", 0.01, 1e6),
     "heading_rad": Spec(0.0, "mean axis of the constant / oscillating modes (rad)", -10.0, 10.0),
-    "output_rate_hz": Spec(500.0, "output rate in ROS time (Hz)", 1.0, 10000.0),
+    "output_rate_hz": Spec(500.0, "wall mode: output rate in ROS time (Hz)", 1.0, 10000.0),
+    "sample_rate_hz": Spec(100.0, "lockstep: sample rate in simulated time (Hz); the swimmer "
+                           "interpolates cubic Hermite (100 Hz: drift within 2e-4 of the "
+                           "continuous field at 8 Hz)", 1.0, 100000.0, read_only=True),
+    "lead_s": Spec(0.04, "lockstep: samples are sent this far ahead of the swimmer's clock (s); "
+                   "in steer mode, the loop's control latency", 1e-5, 100.0, read_only=True),
+    "batch_s": Spec(0.02, "lockstep: one message per this much simulated time (s), a whole "
+                    "number of sample periods; each batch end is a swimmer frame",
+                    1e-5, 100.0, read_only=True),
+    "ack_timeout_s": Spec(2.0, "lockstep steer: serve a frame without the controller's answer "
+                          "after this long (wall s; WARN: no longer deterministic)", 0.01, 3600.0),
     "b_max_t": Spec(0.05, "coil limit on |B| (T)", 0.0, 10.0),
     "slew_rate_t_per_s": Spec(100.0, "coil slew-rate limit on |dB/dt| (T/s)", 1e-6, 1e9),
-    "heading_timeout_s": Spec(2.0, "steer mode: field off if no heading for this long (s, "
-                              "ROS time)", 0.01, 3600.0),
+    "heading_timeout_s": Spec(2.0, "steer mode: field off if no heading for this long (s, ROS "
+                              "time and wall time)", 0.01, 3600.0),
+    "clock_timeout_s": Spec(1.0, "wall mode: field off when ROS time has not advanced for this "
+                            "long (wall s), e.g. the swimmer owning /clock died", 0.01, 3600.0),
 }
 
 
@@ -43,21 +78,51 @@ class FieldGeneratorNode(Node):
         self.params = Parameters(self, SPECS, self._on_change)
         self.warn = RateLimited(self.get_logger())
         v = self.params.values()
-        self.source = FieldSource(self._settings(v), self._now())
+        self.lockstep = v["clock_mode"] == "lockstep"
+        # lockstep: the source's time is simulated time from 0, as the samples'
+        self.source = FieldSource(self._settings(v), 0.0 if self.lockstep else self._now())
         self.coils = CoilLimits(v["b_max_t"], v["slew_rate_t_per_s"])
+        self.emitter = None
+        if self.lockstep:
+            to_ns = lambda s: int(round(s * 1e9))   # noqa: E731
+            self.emitter = SampleEmitter(self.source, self.coils,
+                                         sample_period_ns=to_ns(1.0 / v["sample_rate_hz"]),
+                                         lead_ns=to_ns(v["lead_s"]), batch_ns=to_ns(v["batch_s"]))
         self.last_t = None
         self.last_heading_t = None
+        self.last_heading_wall = None
         self.heading_stale = False
+        self.clock_stale = False
+        self._clock_seen = (None, time.monotonic())    # (ROS time ns, wall when it last moved)
         self.published = 0
         self.rejected_headings = 0
+        self.ignored_headings = 0
+        self.late_frames = 0
+        self.frames = 0
+        self._frames: collections.deque = collections.deque()
         self.pub = self.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+        self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.sub = self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
-        self.timer = self.create_timer(1.0 / v["output_rate_hz"], self._tick)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+        self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
+        self.create_subscription(Vector3Stamped, names.HEADING_STAMPED, self._on_heading_stamped,
+                                 qos.LOCKSTEP)
+        self._steady = steady_clock()
+        if self.lockstep:
+            self.create_subscription(TimeReference, names.FRAME, self._on_frame, qos.LOCKSTEP)
+            self.timer = None
+        else:
+            self.timer = self.create_timer(1.0 / v["output_rate_hz"], self._tick)
+        self.watch_timer = self.create_timer(0.05, self._watch, clock=self._steady)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=self._steady)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
+
+    def _source_now(self) -> float:
+        """The source's present: ROS time, or in lockstep the newest sample sent."""
+        if self.lockstep:
+            return max(self.emitter.sent_ns, 0) * 1e-9
+        return self._now()
 
     @staticmethod
     def _settings(v) -> SourceSettings:
@@ -66,11 +131,18 @@ class FieldGeneratorNode(Node):
 
     def _on_change(self, changed):
         v = self.params.values()
-        self.source.update(self._settings(v), self._now())
+        self.source.update(self._settings(v), self._source_now())
         self.coils.set(v["b_max_t"], v["slew_rate_t_per_s"])
-        if "output_rate_hz" in changed:
+        if "output_rate_hz" in changed and self.timer is not None:
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / v["output_rate_hz"], self._tick)
+
+    # ------------------------------------------------------------- headings
+    def _set_heading(self, th: float) -> None:
+        self.source.set_heading(th)
+        self.last_heading_t = self._now()
+        self.last_heading_wall = time.monotonic()
+        self.heading_stale = False
 
     def _on_heading(self, msg: Float64):
         th = msg.data
@@ -78,35 +150,129 @@ class FieldGeneratorNode(Node):
             self.rejected_headings += 1
             self.warn.warn("heading", f"heading {th} rejected (NaN means off; inf is invalid)")
             return
-        self.source.set_heading(th)
-        self.last_heading_t = self._now()
-        self.heading_stale = False
+        if self.lockstep:
+            # steer follows mml/heading/stamped, which says what it answers;
+            # the controller sends both, so this is no error (counted)
+            self.ignored_headings += 1
+            return
+        self._set_heading(th)
 
+    def _on_heading_stamped(self, msg: Vector3Stamped):
+        x, y = msg.vector.x, msg.vector.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.rejected_headings += 1
+            self.warn.warn("heading", "stamped heading with a non-finite axis rejected")
+            return
+        th = heading_of_axis(x, y)
+        if self.lockstep:
+            self.emitter.heading(time_to_ns(msg.header.stamp), th)
+            self.last_heading_wall = time.monotonic()
+            self._serve()
+        else:
+            self._set_heading(th)
+
+    # ------------------------------------------------------------- lockstep
+    def _on_frame(self, msg: TimeReference):
+        stamp = time_to_ns(msg.time_ref) if msg.source == "odometry" else -1
+        self._frames.append((time_to_ns(msg.header.stamp), stamp, time.monotonic()))
+        self._serve()
+
+    def _serve(self) -> None:
+        """Answer the waiting frames in order, each once its heading is in."""
+        timeout = self.params.value("ack_timeout_s")
+        while self._frames:
+            t_ns, stamp, wall = self._frames[0]
+            if not self.emitter.ready(stamp):
+                if time.monotonic() - wall < timeout:
+                    return
+                self.late_frames += 1
+                self.warn.warn("ack", f"no heading answering the odometry at {stamp * 1e-9:.3f} s "
+                               f"within {timeout} s: frame served with the last heading "
+                               "(the run is no longer deterministic)")
+            self._frames.popleft()
+            self.frames += 1
+            for times, B, dB in self.emitter.on_frame(t_ns, stamp):
+                self.pub_samples.publish(self._batch(times, B, dB))
+                self.published += len(times)
+
+    @staticmethod
+    def _batch(times, B, dB) -> JointTrajectory:
+        msg = JointTrajectory(joint_names=list(names.FIELD_JOINTS))
+        t0 = int(times[0])
+        msg.header.stamp = ns_to_time(t0)
+        msg.header.frame_id = names.WORLD_FRAME
+        for tn, b, d in zip(times, B, dB):
+            off = int(tn) - t0
+            msg.points.append(JointTrajectoryPoint(
+                positions=[float(b[0]), float(b[1]), 0.0],
+                velocities=[float(d[0]), float(d[1]), 0.0],
+                time_from_start=Duration(sec=off // 1_000_000_000, nanosec=off % 1_000_000_000)))
+        return msg
+
+    # ------------------------------------------------------------- wall mode
     def _tick(self):
         t = self._now()
+        if self.clock_stale:
+            return                         # the watchdog holds the field at zero
         if self.source.s.mode == "steer" and self.last_heading_t is not None and \
                 t - self.last_heading_t > self.params.value("heading_timeout_s") and \
                 not self.heading_stale:
-            self.heading_stale = True
-            self.source.set_heading(math.nan)
-            self.get_logger().warn("no heading from the controller: field off")
+            self._heading_lost()
         dt = 0.0 if self.last_t is None else max(0.0, t - self.last_t)
         self.last_t = t
         B = self.coils.apply(self.source(t), dt)
         self.pub.publish(Vector3(x=float(B[0]), y=float(B[1]), z=0.0))
         self.published += 1
 
+    def _heading_lost(self) -> None:
+        self.heading_stale = True
+        self.source.set_heading(math.nan)
+        self.get_logger().warn("no heading from the controller: field off")
+
+    def _watch(self) -> None:
+        """Wall-clock safety: a silent controller or a stopped ROS clock turns
+        the field off, however simulated time behaves."""
+        wall = time.monotonic()
+        if self.lockstep:
+            self._serve()                  # frames whose answer timed out
+            return
+        if self.source.s.mode == "steer" and self.last_heading_wall is not None and \
+                not self.heading_stale and \
+                wall - self.last_heading_wall > self.params.value("heading_timeout_s"):
+            self._heading_lost()
+        now_ns = self.get_clock().now().nanoseconds
+        seen, since = self._clock_seen
+        if now_ns != seen:
+            self._clock_seen = (now_ns, wall)
+            if self.clock_stale:
+                self.clock_stale = False
+                self.get_logger().info("ROS time moves again: field output resumed")
+        elif wall - since > self.params.value("clock_timeout_s"):
+            if not self.clock_stale:
+                self.clock_stale = True
+                self.get_logger().warn("ROS time has stopped (is the swimmer, which owns /clock, "
+                                       "gone?): field off")
+            self.coils.B[:] = 0.0
+            self.pub.publish(Vector3(x=0.0, y=0.0, z=0.0))
+
     def _diagnostics(self):
         lvl, msg = OK, f"mode {self.source.s.mode}"
-        if self.heading_stale:
+        if self.clock_stale:
+            lvl, msg = WARN, "ROS time stopped: field off"
+        elif self.heading_stale:
             lvl, msg = WARN, "steer mode without heading: field off"
+        elif self.late_frames:
+            lvl, msg = WARN, f"{self.late_frames} lockstep frames served without the heading"
         elif self.coils.clamped or self.coils.slew_limited:
             lvl, msg = WARN, "coil limits acting"
         self.pub_diag.publish(diagnostic(
             "mml: field_generator", self.get_fully_qualified_name(), lvl, msg,
-            {"mode": self.source.s.mode, "published": self.published,
-             "clamped": self.coils.clamped, "slew_limited": self.coils.slew_limited,
+            {"mode": self.source.s.mode, "clock_mode": "lockstep" if self.lockstep else "wall",
+             "published": self.published, "frames": self.frames,
+             "late_frames": self.late_frames, "clamped": self.coils.clamped,
+             "slew_limited": self.coils.slew_limited,
              "rejected_headings": self.rejected_headings,
+             "ignored_float64_headings": self.ignored_headings,
              "heading_rad": self.source.heading}))
 
 

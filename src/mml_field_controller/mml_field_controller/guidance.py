@@ -203,50 +203,23 @@ class Guidance:
 
 
 def simulate(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(), *,
-             frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0, dt=2e-3,
-             feedback_rate_hz=100.0, camera=None, rtol=1e-5):
-    """Offline closed loop without ROS: the core, the steer waveform, this law.
+             frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
+             feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, **rig):
+    """Offline closed loop without ROS: the rig in lockstep (see
+    :func:`.loop.closed_loop`; the same swimmer, generator and law as the
+    nodes, so a ROS run in lockstep gives the same path).
 
-    Returns dict(t, xy (head centre), heading, reached, skipped).  ``dt`` is
-    the field sample/hold interval; feedback comes at ``feedback_rate_hz``
-    (ground truth) or from a ``mml_sim.model.tracking.Camera``.
+    Returns dict(t, xy (head centre at each state instant), reached,
+    skipped, guidance, ...).  Feedback is the ground truth at
+    ``feedback_rate_hz`` or a ``mml_sim.model.tracking.Camera``; further
+    keyword arguments are :class:`.loop.LoopSettings` fields
+    (sample_rate_hz, lead_s, batch_s, b_max_t, slew_rate_t_per_s).
     """
-    from mml_sim.model import Stepper
-    from .coil import FieldSource, SourceSettings
-
-    src = FieldSource(SourceSettings("steer", b_par, b_perp, frequency_hz))
-    g = Guidance(guidance)
-    g.set_waypoints(waypoints, 0.0)
-    st = Stepper(model, rtol=rtol, atol=rtol * 1e-3)
-    fb_period = 1.0 / feedback_rate_hz
-    next_fb = 0.0
-    T, XY, H = [], [], []
-    n = int(round(t_end / dt))
-    if camera is not None:
-        camera.reset(0.0)
-    for k in range(n):
-        t = k * dt
-        y = st.y
-        head = model.head_center(y)
-        meas = []
-        if camera is not None:
-            if camera.expose_due(t):
-                camera.expose(t, head, float(y[2]))
-            meas = [(m.t, m.xy, m.yaw) for m in camera.deliver(t)]
-        elif t + 1e-12 >= next_fb:
-            meas = [(t, head, float(y[2]))]
-            next_fb += fb_period
-        for tm, xy, yaw in meas:
-            h = g.update(tm, xy, yaw)
-            src.set_heading(math.nan if h is None else h)
-        if g.done:
-            break
-        st.advance_to((k + 1) * dt, src(t))
-        T.append(t)
-        XY.append(head)
-        H.append(src.heading)
-    return {"t": np.array(T), "xy": np.array(XY), "heading": np.array(H),
-            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g}
+    from .loop import LoopSettings, closed_loop
+    settings = LoopSettings(b_par_t=b_par, b_perp_t=b_perp, frequency_hz=frequency_hz,
+                            publish_rate_hz=feedback_rate_hz, rtol=rtol, **rig)
+    return closed_loop(model, waypoints, guidance, settings, t_end=t_end, camera=camera,
+                       stop_when_done=stop_when_done)
 
 
 def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):
@@ -280,7 +253,7 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=120.0)
     a = ap.parse_args(argv)
     wp = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
-    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end, dt=4e-3, rtol=3e-5)
+    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end)
     for i, t, miss in r["reached"]:
         print(f"waypoint {i + 1}: reached at {t:.1f} s, {miss * 1e6:.2f} um")
     print(plot(r, wp, a.out))

@@ -9,6 +9,7 @@ from geometry_msgs.msg import Pose, PoseArray, Vector3
 from nav_msgs.msg import Odometry
 
 from . import names
+from .geometry import quaternion_to_yaw, yaw_to_quaternion  # noqa: F401 (re-exported)
 
 
 def vector3_to_np(msg: Vector3) -> np.ndarray:
@@ -21,16 +22,6 @@ def np_to_vector3(v) -> Vector3:
     if a.size not in (2, 3):
         raise ValueError(f"vector: expected 2 or 3 components, got {a.size}")
     return Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2]) if a.size == 3 else 0.0)
-
-
-def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by ``yaw`` about z."""
-    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
-
-
-def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Rotation about z of a quaternion (planar poses)."""
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def make_pose(x: float, y: float, yaw: float) -> Pose:

@@ -6,22 +6,32 @@ Names are relative to the node namespace with a leading ``mml/`` so that
 """
 
 FIELD = "/mml/field"                 # geometry_msgs/msg/Vector3, tesla, world frame
+FIELD_SAMPLES = "/mml/field/samples" # trajectory_msgs/msg/JointTrajectory: stamped samples (lockstep)
+FRAME = "/mml/frame"                 # sensor_msgs/msg/TimeReference: the swimmer's lockstep frames
 SEGMENTS = "/mml/segments"           # geometry_msgs/msg/PoseArray
 HEAD_ODOM = "/mml/head/odom"         # nav_msgs/msg/Odometry
 MARKERS = "/mml/markers"             # visualization_msgs/msg/MarkerArray
 HEADING = "/mml/heading"             # std_msgs/msg/Float64, rad
+HEADING_STAMPED = "/mml/heading/stamped"  # geometry_msgs/msg/Vector3Stamped: unit axis, answers odometry
 WAYPOINTS = "/mml/waypoints"         # nav_msgs/msg/Path
 CLOCK = "/clock"                     # rosgraph_msgs/msg/Clock
 DIAGNOSTICS = "/diagnostics"         # diagnostic_msgs/msg/DiagnosticArray
 
 RESET = "/mml/reset"                 # std_srvs/srv/Trigger
 PAUSE = "/mml/pause"                 # std_srvs/srv/SetBool
+STEP = "/mml/step"                   # std_srvs/srv/Trigger: advance step_s while paused
+
+# joint names of the field samples (tesla, world frame)
+FIELD_JOINTS = ("bx", "by", "bz")
 
 WORLD_FRAME = "world"
 HEAD_FRAME = "head"
 
 TOPIC_TYPES = {
     FIELD: "geometry_msgs/msg/Vector3",
+    FIELD_SAMPLES: "trajectory_msgs/msg/JointTrajectory",
+    FRAME: "sensor_msgs/msg/TimeReference",
+    HEADING_STAMPED: "geometry_msgs/msg/Vector3Stamped",
     SEGMENTS: "geometry_msgs/msg/PoseArray",
     HEAD_ODOM: "nav_msgs/msg/Odometry",
     MARKERS: "visualization_msgs/msg/MarkerArray",

@@ -179,12 +179,16 @@ def run_node(factory, args=None, on_exit=None) -> int:
 
 def drain(subscription, callback, limit: int = 100000) -> int:
     """Take every message waiting on ``subscription`` and pass each to
-    ``callback`` in arrival order; returns how many were taken.
+    ``callback(msg, info)`` in arrival order; returns how many were taken.
+
+    ``info`` is the middleware's message info: ``received_timestamp`` and
+    ``source_timestamp`` in ns of the system clock (time.time_ns()).
 
     rclpy's executor takes one message per subscription per wait; a node
     whose timer keeps it busy (the swimmer's physics) would let a fast
     command stream overflow the queue.  Draining at the start of each tick
-    keeps every command.
+    keeps every command.  (``take_message`` on the subscription's handle is
+    what rclpy's own executor calls; this is the one place we use it.)
     """
     n = 0
     with subscription.handle:
@@ -192,6 +196,13 @@ def drain(subscription, callback, limit: int = 100000) -> int:
             got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
             if got is None:
                 break
-            callback(got[0])
+            callback(got[0], got[1])
             n += 1
     return n
+
+
+def steady_clock():
+    """A clock for timers that must run on wall time whatever use_sim_time
+    says (watchdogs, the swimmer's own tick)."""
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)

@@ -10,6 +10,11 @@
 * Visualisation (markers): reliable, depth 1 (only the newest body matters).
 * /clock: best effort keep-last 1, as ROS 2's own clock publisher.
 * /diagnostics: reliable, depth 10 (diagnostic_updater's default).
+* Lockstep (field samples, frames, stamped heading): reliable +
+  transient-local, depth 100: every message matters and a reader that
+  matches late still gets what was sent before it matched (the generator
+  answers the first frame however the processes start); the loop keeps
+  only a few in flight.
 """
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -28,6 +33,7 @@ CONFIG = _profile(1, transient=True)
 VIEW = _profile(1)
 CLOCK = _profile(1, reliable=False)
 DIAGNOSTICS = _profile(10)
+LOCKSTEP = _profile(100, transient=True)
 # Field input at up to ~1 kHz: a deeper queue so bursts are not dropped.
 FIELD_IN = _profile(100)
 
@@ -35,6 +41,9 @@ from . import names as _n  # noqa: E402
 
 BY_TOPIC = {
     _n.FIELD: COMMAND,
+    _n.FIELD_SAMPLES: LOCKSTEP,
+    _n.FRAME: LOCKSTEP,
+    _n.HEADING_STAMPED: LOCKSTEP,
     _n.HEADING: COMMAND,
     _n.SEGMENTS: STATE,
     _n.HEAD_ODOM: STATE,

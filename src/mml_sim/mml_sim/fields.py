@@ -16,7 +16,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 __all__ = ["Waveform", "Constant", "Oscillating", "RotatingAxis", "AbruptTurn",
-           "Steered", "UserField", "SampledHold", "circle_heading", "turn_heading"]
+           "Steered", "UserField", "SampledHold", "SampleTrack", "circle_heading",
+           "turn_heading"]
 
 
 def _finite(name: str, v) -> float:
@@ -224,3 +225,99 @@ class SampledHold(Waveform):
 
     def breakpoints(self, t0, t1):
         return [float(x) for x in self.t if t0 < x < t1]
+
+
+class SampleTrack(Waveform):
+    """A growing stream of stamped field samples, interpolated between them.
+
+    This is the input of the swimmer in lockstep (``mml/field/samples``,
+    ``trajectory_msgs/JointTrajectory``) and follows that message's
+    convention (as ros2_control's trajectory controller reads it): between
+    two samples that both carry a rate dB/dt the field is the cubic Hermite
+    polynomial through the two values and rates (C1); where either lacks one
+    it is linear.  Before the first sample the first value holds, after the
+    last the last one.  Times are integer nanoseconds of simulated time.
+
+    ``horizon_ns`` is the newest sample's time: the input is known up to it.
+    """
+
+    def __init__(self):
+        self.t_ns = np.zeros(0, dtype=np.int64)
+        self.t = np.zeros(0)
+        self.B = np.zeros((0, 2))
+        self.dB = np.zeros((0, 2))
+        self.has_rate = np.zeros(0, dtype=bool)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    @property
+    def horizon_ns(self) -> int | None:
+        return int(self.t_ns[-1]) if self.t_ns.size else None
+
+    @staticmethod
+    def check(times_ns, B, dB=None):
+        """The validated arrays (times (K,) int64, B (K, 2), dB (K, 2) or None),
+        or ValueError naming what is wrong."""
+        t = np.asarray(times_ns)
+        if t.ndim != 1 or t.size == 0:
+            raise ValueError("samples: need at least one sample time")
+        if not np.issubdtype(t.dtype, np.integer):
+            raise ValueError("samples: times must be integer nanoseconds")
+        t = t.astype(np.int64)
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("samples: times must be strictly increasing")
+        b = np.asarray(B, dtype=float)
+        if b.shape != (t.size, 2) or not np.all(np.isfinite(b)):
+            raise ValueError(f"samples: values must be finite, shape ({t.size}, 2)")
+        if dB is not None:
+            d = np.asarray(dB, dtype=float)
+            if d.shape != (t.size, 2) or not np.all(np.isfinite(d)):
+                raise ValueError(f"samples: rates must be finite, shape ({t.size}, 2)")
+            dB = d
+        return t, b, dB
+
+    def extend(self, times_ns, B, dB=None) -> None:
+        """Append samples after the horizon (ValueError and no change if not)."""
+        t, b, d = self.check(times_ns, B, dB)
+        if self.t_ns.size and t[0] <= self.t_ns[-1]:
+            raise ValueError(f"samples: first time {int(t[0])} ns is not after the horizon "
+                             f"{int(self.t_ns[-1])} ns")
+        self.t_ns = np.concatenate([self.t_ns, t])
+        self.t = self.t_ns * 1e-9
+        self.B = np.concatenate([self.B, b])
+        self.dB = np.concatenate([self.dB, np.zeros_like(b) if d is None else d])
+        self.has_rate = np.concatenate([self.has_rate, np.full(t.size, d is not None)])
+
+    def drop_before(self, t_ns: int) -> None:
+        """Forget samples no longer needed for times >= t_ns (keeps the one at
+        or before t_ns, so values there are unchanged)."""
+        i = int(np.searchsorted(self.t_ns, t_ns, side="right")) - 1
+        if i > 0:
+            self.t_ns, self.t = self.t_ns[i:], self.t[i:]
+            self.B, self.dB, self.has_rate = self.B[i:], self.dB[i:], self.has_rate[i:]
+
+    def values(self, ts):
+        ts = np.asarray(ts, dtype=float).reshape(-1)
+        n = self.t.size
+        if n == 0:
+            return np.zeros((ts.size, 2))
+        if n == 1:
+            return np.repeat(self.B[:1], ts.size, axis=0)
+        i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, n - 2)
+        t0, t1 = self.t[i], self.t[i + 1]
+        h = (t1 - t0)[:, None]
+        u = np.clip((ts - t0) / (t1 - t0), 0.0, 1.0)[:, None]
+        B0, B1 = self.B[i], self.B[i + 1]
+        # an interval without both rates is linear: Hermite with both end
+        # slopes equal to the chord reduces to it exactly
+        both = (self.has_rate[i] & self.has_rate[i + 1])[:, None]
+        chord = (B1 - B0) / h
+        m0 = np.where(both, self.dB[i], chord)
+        m1 = np.where(both, self.dB[i + 1], chord)
+        u2, u3 = u * u, u * u * u
+        return ((2 * u3 - 3 * u2 + 1) * B0 + (u3 - 2 * u2 + u) * h * m0
+                + (3 * u2 - 2 * u3) * B1 + (u3 - u2) * h * m1)
+
+    def value(self, t):
+        return self.values(np.array([t]))[0]

@@ -1,13 +1,22 @@
 """``ros2 run mml_sim swimmer``: the simulated swimmer in its coil workspace.
 
-A thin adapter over the physics core.  Callbacks only store the latest
-field command; a wall-clock timer advances the physics in simulated time on
-an integer nanosecond clock, holding the latest command (zero-order hold:
-a command takes effect at the next tick).  Inside a tick the integrator's
-steps are error-controlled, so the physics never depends on the timer's
-period; it restarts only at ticks, where the input may jump.
-The node owns simulated time: it stamps everything with it and publishes
-/clock.
+A thin adapter over :class:`mml_sim.rig.SwimmerSim` (clock, input, events,
+outputs; no rclpy).  The node owns simulated time: it stamps everything with
+it and publishes /clock.  Two clock modes (``clock_mode``, docs/interfaces.md):
+
+* ``wall``: simulated time follows the wall clock at ``real_time_factor``.
+  Every field command acts from the simulated instant it was *received*
+  (the middleware's receive timestamp mapped onto simulated time), not from
+  the next tick; commands closer than ``min_hold_s`` merge (counted, WARN).
+* ``lockstep``: simulated time advances only as far as the input is known --
+  the stamped samples on ``mml/field/samples`` -- and at most at
+  ``real_time_factor``.  Each batch's end is a frame (``mml/frame``) that
+  tells the generator to send more, so a loop of swimmer, generator and
+  controller gives the same numbers however busy the machine is.
+
+Timers run on the steady clock, each tick works at most ``TICK_BUDGET_S``
+of wall time (the node keeps answering services), and ``use_sim_time`` is
+refused: this node is the clock.
 """
 
 from __future__ import annotations
@@ -16,24 +25,32 @@ import math
 import time
 
 import numpy as np
-import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PoseArray, Vector3
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import TimeReference
 from std_msgs.msg import ColorRGBA
 from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
-from diagnostic_msgs.msg import DiagnosticArray
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, make_pose, poses_to_posearray
 from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic,
-                                    drain, ns_to_time, run_node)
+                                    drain, ns_to_time, run_node, steady_clock, time_to_ns)
 
-from .model import ChainModel, SolverError, Stepper, load_params, preset
+from . import rig
+from .model import ChainModel, SolverError, load_params, preset
 from .model.params import PRESETS
 from .model.tracking import Camera
+
+# wall time one tick may spend integrating before it yields to the executor
+TICK_BUDGET_S = 0.05
+CLOCK_MODES = ("wall", "lockstep")
 
 
 def _check_params_file(v: str):
@@ -54,13 +71,23 @@ SPECS = {
                    read_only=True),
     "params_file": Spec("", "JSON swimmer file (SwimmerParams.to_dict); overrides preset",
                         read_only=True, check=_check_params_file),
+    "clock_mode": Spec("wall", "wall: simulated time follows the wall clock at "
+                       "real_time_factor; lockstep: it advances only as far as the stamped "
+                       "field samples reach (deterministic loops)", read_only=True,
+                       choices=CLOCK_MODES),
+    "integrator": Spec("radau", "radau (Radau IIA, order 9) or ros34pw2 (Rosenbrock-W, "
+                       "order 3)", read_only=True, choices=("radau", "ros34pw2")),
+    "start_paused": Spec(False, "start with the physics paused (resume: /mml/pause false), "
+                         "e.g. until the other nodes and a recorder have subscribed",
+                         read_only=True),
     # run time
     "initial_x_m": Spec(0.0, "head free end x at start and after reset (m)", -1.0, 1.0),
     "initial_y_m": Spec(0.0, "head free end y at start and after reset (m)", -1.0, 1.0),
     "initial_theta_rad": Spec(0.0, "initial direction of the straight swimmer (rad)", -10.0, 10.0),
-    "real_time_factor": Spec(1.0, "simulated seconds per wall second", 0.01, 1000.0),
-    "max_advance_s": Spec(0.25, "most simulated time one timer tick may advance (s); "
-                          "beyond it the node reports that it falls behind", 1e-3, 10.0),
+    "real_time_factor": Spec(1.0, "simulated seconds per wall second (wall mode); the most "
+                             "allowed (lockstep)", 0.01, 1000.0),
+    "max_advance_s": Spec(0.25, "most simulated time the clock may run ahead of what was "
+                          "integrated before it is re-anchored (falling behind) (s)", 1e-3, 10.0),
     "tick_hz": Spec(500.0, "wall-clock rate of the simulation timer (Hz)", 10.0, 5000.0),
     "publish_rate_hz": Spec(100.0, "state output rate in simulated time (Hz)", 0.1, 2000.0),
     "marker_rate_hz": Spec(20.0, "marker output rate in simulated time (Hz)", 0.0, 200.0),
@@ -69,64 +96,93 @@ SPECS = {
                     0.0, 10.0),
     "field_timeout_s": Spec(1.0, "watchdog: field set to zero after this long without a "
                             "command (wall s)", 0.01, 3600.0),
-    "rtol": Spec(1e-5, "integrator tolerance (relative to body length / 1 rad)", 1e-12, 1e-2),
+    "min_hold_s": Spec(2.5e-4, "commands closer than this in simulated time merge (the later "
+                       "replaces the earlier; counted as merged) (s)", 0.0, 1.0),
+    "rtol": Spec(1e-4, "integrator tolerance (relative to body length / 1 rad); 1e-4 keeps the "
+                 "drift per cycle within ~1e-4 of the offline core", 1e-7, 1e-2),
+    "run_until_s": Spec(-1.0, "pause when simulated time reaches this (s); -1 = never",
+                        -1.0, 1e9),
+    "step_s": Spec(0.01, "simulated time one /mml/step call advances (s)", 1e-6, 1e4),
     "camera_rate_hz": Spec(0.0, "tracking camera frame rate (Hz, simulated); 0 = ground truth",
                            0.0, 1000.0),
     "camera_latency_s": Spec(0.0, "camera latency (s)", 0.0, 10.0),
     "camera_noise_m": Spec(0.0, "camera position noise, std dev per axis (m)", 0.0, 1e-3),
     "publish_clock": Spec(True, "publish /clock (this node owns simulated time)"),
-    "start_paused": Spec(False, "start with the physics paused (resume: /mml/pause false), "
-                         "e.g. until a recorder has subscribed", read_only=True),
 }
 
 
 class SwimmerNode(Node):
-    """The swimmer: /mml/field in; /mml/segments, /mml/head/odom, /mml/markers,
-    /clock, /diagnostics out; /mml/reset and /mml/pause services."""
+    """The swimmer: mml/field and mml/field/samples in; mml/segments,
+    mml/head/odom, mml/markers, mml/frame, /clock, /diagnostics out;
+    mml/reset, mml/pause and mml/step services."""
 
     def __init__(self, **kwargs):
         super().__init__("swimmer", **kwargs)
+        self._refuse_sim_time()
         self.params = Parameters(self, SPECS, self._on_change)
         v = self.params.values()
         p = load_params(v["params_file"]) if v["params_file"] else \
             preset(v["preset"], **({"n_tail": v["n_tail"]} if v["preset"] != "two_link" else {}))
         self.model = ChainModel(p)
+        self.lockstep = v["clock_mode"] == "lockstep"
         self.warn = RateLimited(self.get_logger())
         self.stats = dict(commands=0, rejected_nonfinite=0, clamped=0, z_ignored=0,
-                          watchdog_trips=0, solver_failures=0, resets=0)
+                          merged=0, late=0, sample_batches=0, samples=0, rejected_batches=0,
+                          frames=0, watchdog_trips=0, solver_failures=0, resets=0)
         self._cfg(v)
-        self.B = np.zeros(2)
+        self.sim = rig.SwimmerSim(self.model, self._initial_state(), rtol=v["rtol"],
+                                  method=v["integrator"], publish_period_ns=self.pub_period_ns,
+                                  marker_period_ns=self.marker_period_ns,
+                                  camera=self._make_camera(v))
         self.last_cmd_wall = None
         self.watchdog = False
         self.paused = bool(v["start_paused"])
-        self.sim_ns = 0
-        self.stepper = Stepper(self.model, self._initial_state(), 0.0, rtol=v["rtol"],
-                               atol=v["rtol"] * 1e-3)
-        self._next_pub_ns = 0
-        self._next_marker_ns = 0
-        self._camera = None
-        self._setup_camera()
+        self._started = False          # the first state and frame are out
+        self._step_target = None
         self._sync_clock()
         self._rtf_window = [(time.monotonic(), 0)]
         self.rtf_achieved = 0.0
         self.last_error = ""
+        self.waiting = False
 
         self.sub = self.create_subscription(Vector3, names.FIELD, self._on_field, qos.FIELD_IN)
+        self.sub_samples = self.create_subscription(JointTrajectory, names.FIELD_SAMPLES,
+                                                    self._on_samples, qos.LOCKSTEP)
         self.pub_seg = self.create_publisher(PoseArray, names.SEGMENTS, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
         self.pub_mark = self.create_publisher(MarkerArray, names.MARKERS, qos.VIEW)
         self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK)
+        self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.srv_reset = self.create_service(Trigger, names.RESET, self._on_reset)
         self.srv_pause = self.create_service(SetBool, names.PAUSE, self._on_pause)
-        self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick)
-        self.diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._publish_state(force=True)
+        self.srv_step = self.create_service(Trigger, names.STEP, self._on_step)
+        self._steady = steady_clock()
+        self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
+        self.diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        if not self.paused:
+            self._start()
         self.get_logger().info(
             f"swimmer {p.name}: {p.n_segments} segments, {p.total_length * 1e6:.1f} um, "
-            f"real-time factor {self.rtf}")
+            f"clock {v['clock_mode']}, real-time factor {self.rtf}")
 
     # ----------------------------------------------------------- settings
+    def _refuse_sim_time(self) -> None:
+        """This node publishes /clock; following it would freeze the node."""
+        if self.get_parameter("use_sim_time").value:
+            self.get_logger().error("use_sim_time:=true ignored: the swimmer owns simulated "
+                                    "time (it publishes /clock)")
+            self.set_parameters([Parameter("use_sim_time", value=False)])
+
+        def no_sim_time(params):
+            for prm in params:
+                if prm.name == "use_sim_time" and prm.value:
+                    return SetParametersResult(
+                        successful=False, reason="use_sim_time: the swimmer owns simulated time")
+            return SetParametersResult(successful=True)
+
+        self.add_on_set_parameters_callback(no_sim_time)
+
     def _cfg(self, v: dict) -> None:
         self.rtf = v["real_time_factor"]
         self.max_advance_ns = int(v["max_advance_s"] * 1e9)
@@ -135,49 +191,75 @@ class SwimmerNode(Node):
         self.marker_scale = v["marker_scale"]
         self.b_max = v["b_max_t"]
         self.timeout = v["field_timeout_s"]
+        self.min_hold_ns = int(v["min_hold_s"] * 1e9)
         self.publish_clock = v["publish_clock"]
+        self.run_until_ns = int(v["run_until_s"] * 1e9) if v["run_until_s"] >= 0 else None
+        self.step_ns = max(1, int(round(v["step_s"] * 1e9)))
 
     def _on_change(self, changed: dict) -> None:
         v = self.params.values()
-        old_rtf = getattr(self, "rtf", None)
+        old_rtf = self.rtf
         self._cfg(v)
+        sim = self.sim
+        sim.publish_period_ns, sim.marker_period_ns = self.pub_period_ns, self.marker_period_ns
         if "rtol" in changed:
-            self.stepper.rtol, self.stepper.atol = v["rtol"], v["rtol"] * 1e-3
-            self.stepper.reset(self.stepper.y, self.stepper.t)
+            st = sim.stepper
+            st.rtol, st.atol = v["rtol"], v["rtol"] * 1e-3
+            st.reset(st.y, st.t)
+            sim._jump = True               # noqa: SLF001 - a fresh integrator restarts
         if any(k.startswith("camera_") for k in changed):
-            self._setup_camera()
+            sim.set_camera(self._make_camera(v))
         if "tick_hz" in changed:
-            self.timer.cancel()
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick)
-        if old_rtf is not None and old_rtf != self.rtf:
+            self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
+        if old_rtf != self.rtf or "run_until_s" in changed:
             self._sync_clock()
 
-    def _setup_camera(self) -> None:
-        v = self.params.values()
+    @staticmethod
+    def _make_camera(v) -> Camera | None:
         if v["camera_rate_hz"] > 0:
-            self._camera = Camera(v["camera_rate_hz"], v["camera_latency_s"], v["camera_noise_m"])
-            self._camera.reset(self.sim_ns * 1e-9)
-        else:
-            self._camera = None
+            return Camera(v["camera_rate_hz"], v["camera_latency_s"], v["camera_noise_m"])
+        return None
 
     def _initial_state(self) -> np.ndarray:
         v = self.params.values()
         return self.model.straight_state(v["initial_x_m"], v["initial_y_m"], v["initial_theta_rad"])
 
+    @property
+    def sim_ns(self) -> int:
+        return self.sim.t_ns
+
+    @property
+    def stepper(self):
+        return self.sim.stepper
+
+    @property
+    def B(self) -> np.ndarray:
+        return self.sim.field
+
     def _sync_clock(self) -> None:
         """Anchor simulated time to the wall clock (after start, pause, rtf change)."""
-        self._wall0 = time.monotonic()
-        self._sim0_ns = self.sim_ns
+        self._wall0 = time.time_ns()
+        self._sim0_ns = self.sim.now_ns
+
+    def _sim_at(self, wall_ns: int) -> int:
+        return self._sim0_ns + int(self.rtf * (wall_ns - self._wall0))
+
+    def _start(self) -> None:
+        """The state at t = 0 (and, in lockstep, the frame that asks for input)."""
+        self._started = True
+        self._sync_clock()
+        self._publish(self.sim.outputs(force=True))
+        if self.lockstep:
+            self._publish([self.sim.frame()])
 
     # ------------------------------------------------------------- inputs
-    def _on_field(self, msg: Vector3) -> None:
-        self.stats["commands"] += 1
-        x, y, z = msg.x, msg.y, msg.z
+    def _check_field(self, x: float, y: float, z: float):
+        """The field a command asks for, clamped to the workspace; None if unusable."""
         if not all(math.isfinite(c) for c in (x, y, z)):
             self.stats["rejected_nonfinite"] += 1
             self.warn.warn("nan", f"dropped a field command with a non-finite component ({x}, {y}, {z})")
-            return
+            return None
         if z != 0.0:
             self.stats["z_ignored"] += 1
             self.warn.warn("z", f"field z = {z} T ignored: the model is planar")
@@ -187,18 +269,82 @@ class SwimmerNode(Node):
             self.stats["clamped"] += 1
             self.warn.warn("clamp", f"|B| = {mag:.4g} T over the coil limit {self.b_max} T: clamped")
             B = B * (self.b_max / mag) if mag > 0 else B
-        self.B = B
+        return B
+
+    def _on_field(self, msg: Vector3, info=None) -> None:
+        self.stats["commands"] += 1
+        B = self._check_field(msg.x, msg.y, msg.z)
+        if B is None:
+            return
+        now = self.sim.now_ns
+        if self.lockstep or self.paused or info is None:
+            at = now
+        else:
+            at = self._sim_at(int(info["received_timestamp"]))
+            if at < now:
+                self.stats["late"] += 1        # received before the stretch already integrated
+        if self.sim.command(at, B, self.min_hold_ns):
+            self.stats["merged"] += 1
+            self.warn.warn("merged", "field commands closer than min_hold_s merged "
+                           f"({self.stats['merged']} so far)")
         self.last_cmd_wall = time.monotonic()
         if self.watchdog:
             self.watchdog = False
             self.get_logger().info("field commands resumed")
 
+    def _on_samples(self, msg: JointTrajectory, info=None) -> None:
+        """A batch of stamped samples; a bad batch is refused whole."""
+        try:
+            t, B, dB = self._batch(msg)
+            self.sim.samples(t, B, dB)
+        except ValueError as exc:
+            self.stats["rejected_batches"] += 1
+            self.warn.warn("batch", f"field samples refused: {exc}")
+            return
+        self.stats["sample_batches"] += 1
+        self.stats["samples"] += len(t)
+
+    def _batch(self, msg: JointTrajectory):
+        jn = list(msg.joint_names)
+        if jn[:2] != list(names.FIELD_JOINTS[:2]):
+            raise ValueError(f"joint_names must start with {list(names.FIELD_JOINTS[:2])}, got {jn}")
+        if not msg.points:
+            raise ValueError("no points")
+        t0 = time_to_ns(msg.header.stamp)
+        t = np.array([t0 + int(p.time_from_start.sec) * 1_000_000_000 +
+                      int(p.time_from_start.nanosec) for p in msg.points], dtype=np.int64)
+        try:
+            P = np.array([list(p.positions)[:len(jn)] for p in msg.points], dtype=float)
+            has_v = [len(p.velocities) > 0 for p in msg.points]
+            V = np.array([list(p.velocities)[:len(jn)] for p in msg.points], dtype=float) \
+                if all(has_v) else None
+        except ValueError:
+            raise ValueError("every point needs one position per joint") from None
+        if P.shape != (len(t), len(jn)) or (V is not None and V.shape != P.shape):
+            raise ValueError("every point needs one position (and velocity) per joint")
+        if any(has_v) and not all(has_v):
+            raise ValueError("velocities must be given for every point or none")
+        if not (np.all(np.isfinite(P)) and (V is None or np.all(np.isfinite(V)))):
+            self.stats["rejected_nonfinite"] += 1
+            raise ValueError("non-finite value")
+        if P.shape[1] > 2 and np.any(P[:, 2] != 0.0):
+            self.stats["z_ignored"] += 1
+            self.warn.warn("z", "field samples with bz != 0: z ignored (the model is planar)")
+        B, dB = P[:, :2].copy(), None if V is None else V[:, :2].copy()
+        mag = np.hypot(B[:, 0], B[:, 1])
+        over = mag > self.b_max
+        if np.any(over):
+            self.stats["clamped"] += int(over.sum())
+            self.warn.warn("clamp", f"field samples over the coil limit {self.b_max} T: clamped")
+            scale = np.where(over, self.b_max / np.where(over, mag, 1.0), 1.0)
+            B *= scale[:, None]
+            if dB is not None:
+                dB *= scale[:, None]
+        return t, B, dB
+
     def _on_reset(self, request, response):
-        self.stepper.reset(self._initial_state(), self.stepper.t)
-        if self._camera is not None:
-            self._camera.reset(self.sim_ns * 1e-9)
+        self._publish(self.sim.reset(self._initial_state()))
         self.stats["resets"] += 1
-        self._publish_state(force=True)
         response.success = True
         response.message = f"reset to the straight start at t = {self.sim_ns * 1e-9:.6f} s"
         return response
@@ -206,90 +352,123 @@ class SwimmerNode(Node):
     def _on_pause(self, request, response):
         self.paused = bool(request.data)
         if not self.paused:
+            self._step_target = None
+            self.last_error = ""
+            if not self._started:
+                self._start()
             self._sync_clock()
         response.success = True
         response.message = "paused" if self.paused else "running"
         return response
 
+    def _on_step(self, request, response):
+        if not self.paused:
+            response.success = False
+            response.message = "not paused: pause first (/mml/pause true), then step"
+            return response
+        if not self._started:
+            self._start()
+        base = self._step_target if self._step_target is not None else self.sim.now_ns
+        self._step_target = base + self.step_ns
+        self._sync_clock()
+        response.success = True
+        response.message = f"stepping to t = {self._step_target * 1e-9:.9f} s"
+        return response
+
     # -------------------------------------------------------------- physics
+    def _limit(self, wall_ns: int):
+        """(limit, start_before) of this tick's advance, or None to stay.
+
+        A /mml/step runs as fast as it can; lockstep runs as far as the
+        samples reach, starting no stretch ahead of real_time_factor; wall
+        mode runs to the wall clock's simulated time."""
+        sim = self.sim
+        cap = None
+        if self._step_target is not None:
+            limit = self._step_target
+            if self.lockstep and sim.using_track:
+                limit = min(limit, sim.horizon_ns)
+        elif self.paused:
+            return None
+        elif self.lockstep:
+            limit = sim.horizon_ns
+            if limit is None:
+                return None
+            cap = self._sim_at(wall_ns)
+            if cap - sim.now_ns > self.max_advance_ns:     # idle credit does not pile up
+                self._wall0, self._sim0_ns = wall_ns, sim.now_ns
+                cap = sim.now_ns
+            cap += 1                       # a stretch may start at the cap
+        else:
+            limit = self._sim_at(wall_ns)
+            if limit - sim.now_ns > self.max_advance_ns:
+                limit = sim.now_ns + self.max_advance_ns
+                self._wall0, self._sim0_ns = wall_ns, limit
+        if self.run_until_ns is not None:
+            limit = min(limit, self.run_until_ns)
+        return limit, cap
+
     def _tick(self) -> None:
-        drain(self.sub, self._on_field)     # every command since the last tick, in order
+        wall_ns = time.time_ns()
+        drain(self.sub_samples, self._on_samples)
+        drain(self.sub, self._on_field)     # every command, at the instant it was received
         now = time.monotonic()
-        if self.last_cmd_wall is not None and not self.watchdog and \
+        if not self.lockstep and self.last_cmd_wall is not None and not self.watchdog and \
                 now - self.last_cmd_wall > self.timeout:
             self.watchdog = True
             self.stats["watchdog_trips"] += 1
-            self.B = np.zeros(2)
+            self.sim.command(self.sim.now_ns, np.zeros(2))
             self.get_logger().warn(
                 f"no field command for {self.timeout} s: coils to zero (safe state)")
-        if self.paused:
-            return
-        target = self._sim0_ns + int(self.rtf * (now - self._wall0) * 1e9)
-        if target - self.sim_ns > self.max_advance_ns:
-            target = self.sim_ns + self.max_advance_ns
-            self._wall0, self._sim0_ns = now, target
-        # The field is constant until the next command: integrate straight to
-        # each output instant (the integrator restarts only here, where the
-        # input may have jumped; its steps inside are error-controlled).
-        while self.sim_ns < target:
-            nxt = min(target, self._next_output_ns())
+        lim = self._limit(wall_ns) if self._started else None
+        self.waiting = self.lockstep and not self.paused and (lim is None or lim[0] <= self.sim.t_ns)
+        if lim is not None and lim[0] > self.sim.t_ns:
             try:
-                self.stepper.advance_to(nxt * 1e-9, self.B)
+                outs = self.sim.advance(lim[0], start_before_ns=lim[1],
+                                        deadline=now + TICK_BUDGET_S)
             except (SolverError, ValueError, np.linalg.LinAlgError) as exc:
-                self.stats["solver_failures"] += 1
-                self.last_error = str(exc)
-                self.get_logger().error(f"solver failure ({exc}); swimmer reset, physics paused")
-                self.sim_ns = nxt
-                self.stepper.reset(self._initial_state(), self.sim_ns * 1e-9)
-                self.paused = True
-                break
-            self.sim_ns = nxt
-            self._publish_state()
+                self._solver_failure(exc)
+                outs = []
+            self._publish(outs)
+        if self._step_target is not None and self.sim.t_ns >= self._step_target:
+            self._step_target = None
+        if self.run_until_ns is not None and self.sim.t_ns >= self.run_until_ns and not self.paused:
+            self.paused = True
+            self.get_logger().info(f"paused at run_until_s = {self.run_until_ns * 1e-9:g} s")
         if self.publish_clock:
             self.pub_clock.publish(Clock(clock=ns_to_time(self.sim_ns)))
         self._rtf_window.append((now, self.sim_ns))
         while len(self._rtf_window) > 2 and now - self._rtf_window[0][0] > 2.0:
             self._rtf_window.pop(0)
 
-    # -------------------------------------------------------------- outputs
-    def _next_output_ns(self) -> int:
-        nxt = self._next_pub_ns
-        if self._camera is not None:
-            nxt = min(nxt, int(self._camera.next_event() * 1e9) + 1)
-        if self.marker_period_ns:
-            nxt = min(nxt, self._next_marker_ns)
-        return max(nxt, self.sim_ns + 1)
+    def _solver_failure(self, exc) -> None:
+        self.stats["solver_failures"] += 1
+        self.last_error = str(exc)
+        self.get_logger().error(f"solver failure ({exc}); swimmer reset, physics paused")
+        self._publish(self.sim.reset(self._initial_state()))
+        self.paused = True
+        self._step_target = None
 
-    def _publish_state(self, force: bool = False) -> None:
-        ns = self.sim_ns
-        y = self.stepper.y
-        if self._camera is not None:
-            t = ns * 1e-9
-            if self._camera.expose_due(t):
-                self._camera.expose(t, self.model.head_center(y), float(y[2]))
-            for m in self._camera.deliver(t):
-                self.pub_odom.publish(make_odometry(m.xy, m.yaw, m.v, m.yaw_rate,
-                                                    stamp=ns_to_time(int(round(m.t * 1e9)))))
-        pub_due = force or ns >= self._next_pub_ns
-        mark_due = bool(self.marker_period_ns) and (force or ns >= self._next_marker_ns)
-        if not (pub_due or mark_due):
-            return
-        stamp = ns_to_time(ns)
-        starts = self.model.segment_starts(y)
-        angles = self.model.segment_angles(y)
-        if pub_due:
-            self._next_pub_ns = ns + self.pub_period_ns
-            self.pub_seg.publish(poses_to_posearray(starts, angles, stamp=stamp))
-            if self._camera is None:
-                v = self.stepper.velocity
-                th, w = float(y[2]), float(v[2])
-                l2 = self.model.params.lengths[0] / 2
-                vc = v[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
-                self.pub_odom.publish(make_odometry(self.model.head_center(y), th, vc, w,
-                                                    stamp=stamp))
-        if mark_due:
-            self._next_marker_ns = ns + self.marker_period_ns
-            self.pub_mark.publish(self._markers(starts, angles, stamp))
+    # -------------------------------------------------------------- outputs
+    def _publish(self, outs) -> None:
+        for o in outs:
+            if isinstance(o, rig.State):
+                stamp = ns_to_time(o.t_ns)
+                self.pub_seg.publish(poses_to_posearray(o.starts, o.angles, stamp=stamp))
+                if o.odometry:
+                    self.pub_odom.publish(make_odometry(o.head, o.yaw, o.v, o.yaw_rate, stamp=stamp))
+            elif isinstance(o, rig.Odometry):
+                self.pub_odom.publish(make_odometry(o.head, o.yaw, o.v, o.yaw_rate,
+                                                    stamp=ns_to_time(o.stamp_ns)))
+            elif isinstance(o, rig.Markers):
+                self.pub_mark.publish(self._markers(o.starts, o.angles, ns_to_time(o.t_ns)))
+            elif isinstance(o, rig.Frame):
+                self.stats["frames"] += 1
+                msg = TimeReference(source="odometry" if o.odom_stamp_ns >= 0 else "none")
+                msg.header.stamp = ns_to_time(o.t_ns)
+                msg.header.frame_id = names.WORLD_FRAME
+                msg.time_ref = ns_to_time(max(o.odom_stamp_ns, 0))
+                self.pub_frame.publish(msg)
 
     def _markers(self, starts, angles, stamp) -> MarkerArray:
         s = self.marker_scale
@@ -321,11 +500,18 @@ class SwimmerNode(Node):
                 if self.last_error else (OK, "paused")
         elif self.watchdog:
             level, msg = WARN, "no field commands: coils at zero (watchdog)"
-        elif self.rtf_achieved < 0.9 * self.rtf and w1 - w0 > 1.0:
+        elif self.waiting:
+            level, msg = OK, "lockstep: waiting for field samples"
+        elif not self.lockstep and self.rtf_achieved < 0.9 * self.rtf and w1 - w0 > 1.0:
             level, msg = WARN, f"falling behind: real-time factor {self.rtf_achieved:.3g} of {self.rtf}"
             self.warn.warn("behind", msg)
-        values = {"sim_time_s": self.sim_ns * 1e-9, "real_time_factor_target": self.rtf,
+        if level == OK and self.stats["merged"]:
+            level, msg = WARN, f"{self.stats['merged']} field commands merged (closer than min_hold_s)"
+        values = {"clock_mode": "lockstep" if self.lockstep else "wall",
+                  "sim_time_s": self.sim_ns * 1e-9, "real_time_factor_target": self.rtf,
                   "real_time_factor_achieved": self.rtf_achieved, "paused": self.paused,
+                  "waiting_for_input": self.waiting,
+                  "input_horizon_s": (self.sim.horizon_ns or 0) * 1e-9,
                   "watchdog_active": self.watchdog, "field_x_t": float(self.B[0]),
                   "field_y_t": float(self.B[1]), "solver_steps": self.stepper.nsteps,
                   **self.stats}

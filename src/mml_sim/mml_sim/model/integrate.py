@@ -31,6 +31,7 @@ alone, never by the caller's tick.
 from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field
+from time import monotonic as _monotonic
 from typing import Callable, Sequence
 
 import numpy as np
@@ -126,13 +127,18 @@ class _Core:
         return first_step(g, self.atol + self.rtol * np.abs(y), 1e-9)
 
     def step_to(self, t: float, y: np.ndarray, t_end: float, field: Callable,
-                g: np.ndarray | None = None, on_step=None):
+                g: np.ndarray | None = None, on_step=None, *, jump: bool | None = None,
+                deadline: float | None = None, max_steps: int | None = None):
         """Advance the internal state y from t to exactly t_end.
 
         The field must be smooth on (t, t_end); ``on_step(t0, y0, g0, t1, y1, g1)``
         is called after every accepted step (for dense output).
-        Returns (y, g) at t_end.
+        Returns (y, g) at t_end.  ``jump``, ``deadline`` and ``max_steps`` as
+        for :meth:`RadauCore.step_to` (a one-step method without a predictor:
+        a jump only means that g is evaluated afresh).
         """
+        if jump:
+            g = None
         m = self.m
         M = ROS34PW2
         gam = M.gamma
@@ -142,7 +148,15 @@ class _Core:
             self.h = self._initial_step(y, g)
         h_min = 1e-14 * max(1.0, abs(t_end))
         k = np.empty((4, y.size))
+        attempts = 0
+        self.t_reached = t
         while t < t_end:
+            attempts += 1
+            if max_steps is not None and attempts > max_steps:
+                raise SolverError(f"the solver stopped advancing: {max_steps} steps without "
+                                  f"reaching t={t_end:.6g} s (at t={t:.6g} s)")
+            if deadline is not None and attempts > 1 and _monotonic() > deadline:
+                break
             h = min(self.h, self.max_step, t_end - t)
             if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
                 h = t_end - t
@@ -193,6 +207,7 @@ class _Core:
                 if on_step is not None:
                     on_step(t, y, g, t_new, y_new, g_new)
                 t, y, g = t_new, y_new, g_new
+                self.t_reached = t
                 self.nsteps += 1
                 fac_h = 0.9 * en ** M.err_exponent if en > 0 else 5.0
                 grow = min(5.0, max(0.2, fac_h))
@@ -347,7 +362,7 @@ def _dense_eval(steps, te, y0):
 
 
 class _Hold:
-    """The field held constant over one tick."""
+    """The field held constant."""
 
     def __init__(self, B):
         self.B = B
@@ -356,24 +371,40 @@ class _Hold:
     def __call__(self, t):
         return self.B
 
+    def values(self, ts):
+        return np.tile(self.B, (len(ts), 1))
+
     def rate(self, t):
         return self._zero
 
 
-class Stepper:
-    """Tick-by-tick integration for a ROS node (zero-order hold of the field).
+STEPPER_METHODS = ("radau", "ros34pw2")
 
-    ``advance(dt, B)`` integrates over ``dt`` seconds with the field held at
-    ``B`` and returns the new SI state.  Every call is a restart at a
-    possible jump of the input; inside the call the step is adaptive, so
-    the result does not depend on how the caller slices time (up to the
-    tolerance).
+
+class Stepper:
+    """Piecewise integration for a node or a loop: the input is given one
+    stretch of time at a time, and the caller says where it jumps.
+
+    ``advance_to(t_end, B)`` holds the field at ``B`` (a jump where B
+    changes); ``advance_field(t_end, field, jump)`` follows a waveform
+    (e.g. a :class:`~mml_sim.fields.SampleTrack`) and continues the
+    integration smoothly across the call unless ``jump``.  Inside a call the
+    steps are error-controlled, so the result does not depend on how the
+    caller slices time (to the tolerance); where the input is smooth, slicing
+    does not even restart the method.  Default: Radau IIA (the offline
+    method, with its compiled kernel), rtol 1e-4 (the drift per cycle to
+    ~3e-5 relative, see benchmarks/bench_swimmer_node.py).
     """
 
     def __init__(self, model: ChainModel, y0=None, t0: float = 0.0, *,
-                 rtol: float = 1e-6, atol: float = 1e-9):
+                 rtol: float = 1e-4, atol: float | None = None, method: str = "radau"):
+        if method not in STEPPER_METHODS:
+            raise ValueError(f"method: expected one of {STEPPER_METHODS}, got {method!r}")
         self.model = model
-        self.rtol, self.atol = rtol, atol
+        self.method = method
+        self.rtol = rtol
+        self.atol = rtol * 1e-3 if atol is None else atol
+        check_tolerances(self.rtol, self.atol, np.inf)
         self.reset(y0, t0)
 
     def reset(self, y0=None, t0: float | None = None) -> None:
@@ -381,7 +412,13 @@ class Stepper:
         self._y = self.model.to_internal(y0)
         if t0 is not None:
             self.t = float(t0)
-        self._core = _Core(self.model, self.rtol, self.atol, np.inf, None)
+        if self.method == "radau":
+            from .radau import RadauCore
+            self._core = RadauCore(self.model, self.rtol, self.atol, np.inf, None)
+        else:
+            self._core = _Core(self.model, self.rtol, self.atol, np.inf, None)
+        self._g = None
+        self._held = None
         self.velocity = np.zeros(self.model.n_state)
 
     @property
@@ -395,27 +432,45 @@ class Stepper:
             raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         return self.advance_to(self.t + dt, B)
 
-    def advance_to(self, t_end: float, B) -> np.ndarray:
-        """Integrate up to the absolute time ``t_end`` (s) with B held.
+    def advance_to(self, t_end: float, B, **kw) -> np.ndarray:
+        """Integrate up to the absolute time ``t_end`` (s) with B held; a jump
+        of the input wherever B differs from the last held value.
 
         Prefer this with an integer clock (t_end = k * tick) so that time
         does not drift by accumulated rounding.
         """
-        t_end = float(t_end)
-        if not (np.isfinite(t_end) and t_end >= self.t):
-            raise ValueError(f"t_end: must be finite and >= t={self.t!r}, got {t_end!r}")
-        dt = t_end - self.t
         Bv = np.asarray(B, dtype=float).reshape(-1)[:2]
         if Bv.shape != (2,) or not np.all(np.isfinite(Bv)):
             raise ValueError(f"B: expected two finite components, got {B!r}")
-        if dt == 0:
+        jump = self._held is None or not np.array_equal(self._held.B, Bv)
+        if jump:
+            self._held = _Hold(Bv.copy())
+        return self.advance_field(t_end, self._held, jump=jump, **kw)
+
+    def advance_field(self, t_end: float, field, jump: bool = True, *,
+                      deadline: float | None = None, max_steps: int | None = None) -> np.ndarray:
+        """Integrate up to ``t_end`` (s) following ``field(t)``.
+
+        ``jump=False`` continues the last call (the field is smooth at the
+        current time).  With ``deadline`` (time.monotonic s) the call may
+        return before t_end, after a whole step: ``self.t`` says where, and
+        calling again with ``jump=False`` continues exactly as one call would.
+        ``max_steps``: SolverError when that many steps do not get there.
+        """
+        t_end = float(t_end)
+        if not (np.isfinite(t_end) and t_end >= self.t):
+            raise ValueError(f"t_end: must be finite and >= t={self.t!r}, got {t_end!r}")
+        if field is not self._held:
+            self._held = None
+        if t_end == self.t:
             return self.y
-        const = _Hold(Bv)
-        y, g = self._core.step_to(self.t, self._y, t_end, const)
+        y, g = self._core.step_to(self.t, self._y, t_end, field, g=None if jump else self._g,
+                                  jump=jump, deadline=deadline, max_steps=max_steps)
         if not np.all(np.isfinite(y)):
             raise SolverError("non-finite state")
-        self._y = y
-        self.t = t_end
+        reached = self._core.t_reached
+        self._y, self._g = y, g
+        self.t = t_end if reached >= t_end else reached
         self.velocity = self.model.to_si(g)
         return self.y
 

@@ -47,6 +47,7 @@ when the kernel is not built (``kernel=False`` chooses them).
 from __future__ import annotations
 
 from functools import lru_cache
+from time import monotonic as _monotonic
 
 import numpy as np
 from numpy.polynomial import Polynomial
@@ -219,15 +220,31 @@ class RadauCore:
         return p[3] if p is not None and p[1] == t else None
 
     def step_to(self, t: float, y: np.ndarray, t_end: float, field,
-                g: np.ndarray | None = None, on_step=None):
+                g: np.ndarray | None = None, on_step=None, *, jump: bool | None = None,
+                deadline: float | None = None, max_steps: int | None = None):
+        """Advance from t to t_end (see the class docstring); returns (y, g).
+
+        ``jump``: True restarts at t (the input jumps there), False continues
+        the previous step's polynomial (the input is smooth across t), None
+        compares the field on both sides of t.  ``deadline`` (time.monotonic
+        seconds): return early, after an accepted step, once it has passed;
+        ``self.t_reached`` tells where the call stopped, and calling again
+        from there with ``jump=False`` gives the same steps as one call.
+        ``max_steps``: SolverError after that many attempted steps in this
+        call (a solver that no longer advances is a failure).
+        """
         m, M = self.m, self.M
         s = M.s
         h_min = 1e-14 * max(1.0, abs(t_end))
-        entry = True
+        # a Newton failure on the first attempt may be an undeclared jump
+        entry = jump is None
+        attempts = 0
+        if jump:
+            self._prev = None
         if self.h is None:
             g0 = m.velocity_internal(y, np.asarray(field(t), dtype=float))
             self.h = self._first_step(g0)
-        if self._poly(t) is not None:
+        if jump is None and self._poly(t) is not None:
             # the input jumps here: extrapolating across it predicts nothing
             # (a smooth field changes by ~1e-17 T over one ulp of t)
             before = np.asarray(field(np.nextafter(t, -np.inf)), dtype=float)
@@ -235,7 +252,14 @@ class RadauCore:
             if np.abs(after - before).max() > 1e-9 * np.abs(after).max() + 1e-15:
                 self._prev = None
                 self.h = min(self.h, self._first_step(m.velocity_internal(y, after)))
+        self.t_reached = t
         while t < t_end:
+            attempts += 1
+            if max_steps is not None and attempts > max_steps:
+                raise SolverError(f"the solver stopped advancing: {max_steps} steps without "
+                                  f"reaching t={t_end:.6g} s (at t={t:.6g} s, h={self.h:.3g} s)")
+            if deadline is not None and attempts > 1 and _monotonic() > deadline:
+                break
             h = min(self.h if self.fixed is None else self.fixed, self.max_step, t_end - t)
             if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
                 h = t_end - t
@@ -292,6 +316,7 @@ class RadauCore:
                     on_step(t, t_new, dense)
                 self._prev = (t, t_new, t_new - t, dense)
                 t, y, g = t_new, y_new, K[-1]
+                self.t_reached = t
                 self.nsteps += 1
                 entry = False
                 grow = self._grow(h, en, accepted=True)
@@ -303,7 +328,7 @@ class RadauCore:
                 if self.h < h_min:
                     raise SolverError(f"step size underflow at t={t:.6g} s")
         if g is None:
-            g = m.velocity_internal(y, np.asarray(field(np.nextafter(t_end, -np.inf)), dtype=float))
+            g = m.velocity_internal(y, np.asarray(field(np.nextafter(t, -np.inf)), dtype=float))
         return y, g
 
     def _estimate(self, fac, y, yJ, h, g0, K, restart, field, t) -> float:

@@ -1,0 +1,111 @@
+"""The rig's closed loop in lockstep, without ROS (no rclpy).
+
+The swimmer (:class:`mml_sim.rig.SwimmerSim`), the generator's lockstep
+output (:class:`.coil.SampleEmitter`) and the guidance law
+(:class:`.guidance.Guidance`) are the objects the three nodes run; this
+module wires them the way the lockstep messages do (docs/interfaces.md):
+
+    swimmer --odometry--> controller --stamped heading--> generator
+    swimmer --frame--> generator --field samples--> swimmer
+
+and passes every number through the same conversions the messages apply
+(a pose's yaw through its quaternion, a heading through its unit axis).  So
+the same scenario run here and through ROS in lockstep gives the same head
+path, to the last bit, and a study here is a study of the rig.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mml_msgs_py.geometry import axis_of_heading, heading_of_axis, yaw_through_message
+from mml_sim import rig
+
+from .coil import CoilLimits, FieldSource, SampleEmitter, SourceSettings
+from .guidance import Guidance, GuidanceSettings
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """The rig's settings that shape a closed-loop run (the node defaults)."""
+    b_par_t: float = 0.01
+    b_perp_t: float = 0.01
+    frequency_hz: float = 8.0
+    b_max_t: float = 0.05             # the generator's coil limit
+    slew_rate_t_per_s: float = 100.0
+    sample_rate_hz: float = 100.0     # generator samples (lockstep)
+    lead_s: float = 0.04              # generator send-ahead = the loop's control latency
+    batch_s: float = 0.02             # generator batch = the swimmer's frame spacing
+    publish_rate_hz: float = 50.0     # swimmer state (and ground-truth odometry) rate
+    rtol: float = 1e-4                # swimmer integrator tolerance
+
+
+def ns(seconds: float) -> int:
+    """Seconds to the integer nanoseconds the nodes use."""
+    return int(round(seconds * 1e9))
+
+
+def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad: float = 0.0):
+    """The generator's lockstep output for a mode with these settings."""
+    src = FieldSource(SourceSettings(mode, s.b_par_t, s.b_perp_t, s.frequency_hz, t_max_s,
+                                     heading_rad))
+    return SampleEmitter(src, CoilLimits(s.b_max_t, s.slew_rate_t_per_s),
+                         sample_period_ns=ns(1.0 / s.sample_rate_hz), lead_ns=ns(s.lead_s),
+                         batch_ns=ns(s.batch_s))
+
+
+def closed_loop(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(),
+                settings: LoopSettings = LoopSettings(), *, t_end: float = 200.0,
+                camera=None, y0=None, stop_when_done: bool = True) -> dict:
+    """Run swimmer, generator (steer) and controller in lockstep to ``t_end``
+    (s of simulated time), or until the last waypoint is done.
+
+    Returns dict(t (K,) s and xy (K, 2) m: the head at every state
+    instant; odom: list of (stamp_ns, xy, yaw) as the controller saw it;
+    reached, skipped, guidance, sim).
+    """
+    s = settings
+    sim = rig.SwimmerSim(model, y0, rtol=s.rtol, publish_period_ns=ns(1.0 / s.publish_rate_hz),
+                         camera=camera)
+    em = make_emitter("steer", s)
+    g = Guidance(guidance)
+    g.set_waypoints(waypoints)
+    frames: collections.deque = collections.deque()
+    T, XY, odom = [], [], []
+
+    def controller(stamp_ns: int, head, yaw: float) -> None:
+        yaw = yaw_through_message(yaw)
+        odom.append((stamp_ns, np.array(head, dtype=float), yaw))
+        h = g.update(stamp_ns * 1e-9, head, yaw)
+        theta = heading_of_axis(*axis_of_heading(math.nan if h is None else h))
+        em.heading(stamp_ns, theta)
+
+    def consume(outs) -> None:
+        for o in outs:
+            if isinstance(o, rig.State):
+                T.append(o.t_ns * 1e-9)
+                XY.append(o.head)
+                if o.odometry:
+                    controller(o.t_ns, o.head, o.yaw)
+            elif isinstance(o, rig.Odometry):
+                controller(o.stamp_ns, o.head, o.yaw)
+            elif isinstance(o, rig.Frame):
+                frames.append(o)
+
+    consume(sim.outputs(force=True))
+    consume([sim.frame()])
+    end = ns(t_end)
+    while sim.t_ns < end and not (stop_when_done and g.done):
+        while frames and em.ready(frames[0].odom_stamp_ns):
+            f = frames.popleft()
+            for batch in em.on_frame(f.t_ns, f.odom_stamp_ns):
+                sim.samples(*batch)
+        if frames:                       # cannot happen: the controller answers at once
+            raise RuntimeError("lockstep loop: a frame waits for a heading that never came")
+        consume(sim.advance(min(sim.horizon_ns, end)))
+    return {"t": np.array(T), "xy": np.array(XY).reshape(-1, 2), "odom": odom,
+            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g, "sim": sim}

@@ -1,0 +1,38 @@
+"""Planar rotations as messages carry them (pure math: no message types).
+
+The offline loop applies the same conversions as the nodes, so that a run
+without ROS and one through ROS see the same numbers to the last bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` about z."""
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Rotation about z of a quaternion (planar poses)."""
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def yaw_through_message(yaw: float) -> float:
+    """The yaw a receiver reads back from a pose that carried ``yaw``."""
+    return quaternion_to_yaw(*yaw_to_quaternion(yaw))
+
+
+def axis_of_heading(theta: float) -> tuple[float, float]:
+    """The unit field axis of a heading (rad); NaN (field off) -> (0, 0)."""
+    if not math.isfinite(theta):
+        return 0.0, 0.0
+    return math.cos(theta), math.sin(theta)
+
+
+def heading_of_axis(x: float, y: float) -> float:
+    """The heading (rad) of a field axis; the zero vector -> NaN (off)."""
+    if x == 0.0 and y == 0.0:
+        return math.nan
+    return math.atan2(y, x)

@@ -1,0 +1,290 @@
+"""The swimmer of the rig without ROS: simulated clock, input, events, outputs.
+
+One implementation serves the swimmer node (wall or lockstep clock) and the
+offline closed loop (``mml_field_controller.loop``), so both integrate the
+same stretches of time with the same input and give the same numbers.
+
+Time is an integer nanosecond clock.  The input is either
+
+* a held field (``command(t_ns, B)``: from t_ns on, B; a jump there), what a
+  ``geometry_msgs/Vector3`` on ``mml/field`` gives, or
+* a :class:`~mml_sim.fields.SampleTrack` of stamped samples (``samples``),
+  what the generator sends in lockstep; the input is known up to its newest
+  sample (``horizon_ns``), and each batch's last sample is a *frame*: when
+  the clock gets there the swimmer reports it (:class:`Frame`), which is how
+  the generator knows when to send more.
+
+``advance(limit_ns)`` integrates from event to event -- input changes,
+frames, outputs (state at ``publish_period_ns``, markers, camera exposures
+and deliveries) -- never across one, and returns what is due at each, in
+time order.  Where the input is smooth the integration continues across
+events without a restart; a wall-clock ``deadline`` may end a call between
+two steps, and the next call resumes exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fields import SampleTrack
+from .model import ChainModel, Stepper
+from .model.tracking import Camera
+
+__all__ = ["State", "Odometry", "Frame", "Markers", "SwimmerSim", "MAX_STEPS"]
+
+# attempted steps for one stretch between two events before the solver
+# counts as stalled (a healthy stretch takes 1-20)
+MAX_STEPS = 20000
+
+
+@dataclass(frozen=True)
+class State:
+    """The body at t_ns: segment start points (N, 2), angles (N,), and the
+    head's centre, angle and velocity (the ground-truth odometry)."""
+    t_ns: int
+    starts: np.ndarray
+    angles: np.ndarray
+    head: np.ndarray
+    yaw: float
+    v: np.ndarray
+    yaw_rate: float
+    odometry: bool       # True: this state is also the odometry (no camera)
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """A camera measurement, published at t_ns, stamped ``stamp_ns`` (exposure)."""
+    t_ns: int
+    stamp_ns: int
+    head: np.ndarray
+    yaw: float
+    v: np.ndarray
+    yaw_rate: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The clock reached t_ns; ``odom_stamp_ns`` is the stamp of the newest
+    odometry published so far (-1: none)."""
+    t_ns: int
+    odom_stamp_ns: int
+
+
+@dataclass(frozen=True)
+class Markers:
+    t_ns: int
+    starts: np.ndarray
+    angles: np.ndarray
+
+
+class SwimmerSim:
+    """The swimmer, its input and its outputs on a nanosecond clock."""
+
+    def __init__(self, model: ChainModel, y0=None, *, rtol: float = 1e-4,
+                 method: str = "radau", publish_period_ns: int = 10_000_000,
+                 marker_period_ns: int = 0, camera: Camera | None = None):
+        if publish_period_ns <= 0:
+            raise ValueError(f"publish_period_ns: must be > 0, got {publish_period_ns!r}")
+        self.model = model
+        self.y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
+        self.stepper = Stepper(model, self.y0, 0.0, rtol=rtol, method=method)
+        self.t_ns = 0
+        self.publish_period_ns = int(publish_period_ns)
+        self.marker_period_ns = int(marker_period_ns)
+        self.camera = camera
+        if camera is not None:
+            camera.reset(0.0)
+        self.hold = np.zeros(2)
+        self.track = SampleTrack()
+        self.using_track = False
+        self._changes: list[tuple[int, int, str, np.ndarray | None]] = []   # (t, seq, kind, B)
+        self._seq = 0
+        self._frames: list[int] = []
+        self._jump = True
+        self._partial = False
+        self.odom_stamp_ns = -1
+        self._next_pub_ns = 0
+        self._next_marker_ns = 0
+        # set to a list to log every input change as (t_ns, "hold", B) or (t_ns, "track", None)
+        self.input_log: list | None = None
+
+    # ------------------------------------------------------------- inputs
+    @property
+    def now_ns(self) -> int:
+        """The earliest instant a new input can act at: the clock, or just
+        past where a stretch cut short by a deadline stopped."""
+        if self._partial:
+            return max(self.t_ns, int(math.ceil(self.stepper.t * 1e9)))
+        return self.t_ns
+
+    def command(self, t_ns: int, B, min_gap_ns: int = 0) -> bool:
+        """Hold B (T, 2 components) from t_ns on (or from now_ns, if that is
+        later).  A command less than ``min_gap_ns`` after a held value that
+        has not acted yet replaces it (its instant kept); returns whether
+        it merged so."""
+        t = max(int(t_ns), self.now_ns)
+        B = np.asarray(B, dtype=float)[:2].copy()
+        last = self._changes[-1] if self._changes else None
+        if last is not None and last[2] == "hold" and t - last[0] < min_gap_ns:
+            self._changes[-1] = (last[0], last[1], "hold", B)
+            return True
+        self._add_change(t, "hold", B)
+        return False
+
+    def samples(self, times_ns, B, dB=None) -> None:
+        """Stamped samples after the horizon (ValueError, nothing changed, if
+        not); the input follows the track from the first one, and the last
+        one is a frame."""
+        t, b, d = SampleTrack.check(times_ns, B, dB)
+        if t[0] < self.now_ns:
+            raise ValueError(f"samples: first time {int(t[0])} ns is before the clock "
+                             f"{self.now_ns} ns")
+        self.track.extend(t, b, d)
+        if not self.using_track or any(k == "hold" for _, _, k, _ in self._changes):
+            self._add_change(int(t[0]), "track", None)
+        bisect.insort(self._frames, int(t[-1]))
+
+    @property
+    def horizon_ns(self) -> int | None:
+        """Where the sample input ends (None before any sample)."""
+        return self.track.horizon_ns
+
+    def _add_change(self, t: int, kind: str, B) -> None:
+        self._seq += 1
+        bisect.insort(self._changes, (t, self._seq, kind, B))
+
+    @property
+    def field(self) -> np.ndarray:
+        """The field acting now (T)."""
+        if self.using_track:
+            return self.track.value(self.t_ns * 1e-9)
+        return self.hold
+
+    # -------------------------------------------------------------- state
+    def reset(self, y0=None) -> list:
+        """Back to the straight start (time is kept); the state at once."""
+        if y0 is not None:
+            self.y0 = self.model.check_state(y0, "y0")
+        self.stepper.reset(self.y0, self.t_ns * 1e-9)
+        self._partial = False
+        self._jump = True
+        if self.camera is not None:
+            self.camera.reset(self.t_ns * 1e-9)
+        return self.outputs(force=True)
+
+    def set_camera(self, camera: Camera | None) -> None:
+        self.camera = camera
+        if camera is not None:
+            camera.reset(self.now_ns * 1e-9)
+
+    # -------------------------------------------------------------- time
+    def next_event_ns(self, limit_ns: int) -> int:
+        nxt = min(limit_ns, self._next_pub_ns)
+        if self.marker_period_ns:
+            nxt = min(nxt, self._next_marker_ns)
+        if self.camera is not None:
+            nxt = min(nxt, int(self.camera.next_event() * 1e9) + 1)
+        if self._changes:
+            nxt = min(nxt, self._changes[0][0])
+        if self._frames:
+            nxt = min(nxt, self._frames[0])
+        return max(nxt, self.t_ns + 1)
+
+    def _apply_changes(self) -> None:
+        while self._changes and self._changes[0][0] <= self.t_ns:
+            _, _, kind, B = self._changes.pop(0)
+            if self.input_log is not None:
+                self.input_log.append((self.t_ns, kind, B))
+            if kind == "hold":
+                if self.using_track or not np.array_equal(B, self.hold):
+                    self._jump = True
+                self.hold, self.using_track = B, False
+            else:
+                if not self.using_track:
+                    self._jump = True
+                self.using_track = True
+
+    def advance(self, limit_ns: int, *, start_before_ns: int | None = None,
+                deadline: float | None = None, max_steps: int = MAX_STEPS) -> list:
+        """Integrate towards ``limit_ns``, event by event; returns the outputs
+        due on the way (State, Odometry, Frame, Markers), in time order.
+
+        A stretch starts only while the clock is before ``start_before_ns``
+        (a rate cap that never cuts a stretch); past ``deadline``
+        (time.monotonic s) the call returns between two steps and the next
+        one resumes.  SolverError (from the integrator, or after
+        ``max_steps`` steps without reaching the next event) leaves the clock
+        where the stretch started.
+        """
+        out: list = []
+        while self.t_ns < limit_ns:
+            if start_before_ns is not None and not self._partial and self.t_ns >= start_before_ns:
+                break
+            self._apply_changes()
+            nxt = self.next_event_ns(limit_ns)
+            field = self.track if self.using_track else self.hold
+            if self.using_track:
+                self.stepper.advance_field(nxt * 1e-9, field, jump=self._jump,
+                                           deadline=deadline, max_steps=max_steps)
+            else:
+                if self._jump:
+                    self.stepper._held = None          # noqa: SLF001 - a declared jump
+                self.stepper.advance_to(nxt * 1e-9, field, deadline=deadline,
+                                        max_steps=max_steps)
+            self._jump = False
+            if self.stepper.t < nxt * 1e-9:
+                self._partial = True               # the deadline: resume next call
+                break
+            self._partial = False
+            self.stepper.t = nxt * 1e-9             # exactly on the integer clock
+            self.t_ns = nxt
+            if self.using_track:
+                self.track.drop_before(self.t_ns)
+            out += self.outputs()
+        return out
+
+    # ------------------------------------------------------------- outputs
+    def outputs(self, force: bool = False) -> list:
+        """What is due at the current instant (all of it with ``force``)."""
+        ns = self.t_ns
+        y = self.stepper.y
+        out: list = []
+        cam = self.camera
+        if cam is not None:
+            t = ns * 1e-9
+            if cam.expose_due(t):
+                cam.expose(t, self.model.head_center(y), float(y[2]))
+            for m in cam.deliver(t):
+                stamp = int(round(m.t * 1e9))
+                self.odom_stamp_ns = max(self.odom_stamp_ns, stamp)
+                out.append(Odometry(ns, stamp, m.xy, m.yaw, m.v, m.yaw_rate))
+        pub_due = force or ns >= self._next_pub_ns
+        mark_due = bool(self.marker_period_ns) and (force or ns >= self._next_marker_ns)
+        if pub_due or mark_due:
+            starts = self.model.segment_starts(y)
+            angles = self.model.segment_angles(y)
+            if pub_due:
+                self._next_pub_ns = ns + self.publish_period_ns
+                v = self.stepper.velocity
+                th, w = float(y[2]), float(v[2])
+                l2 = self.model.params.lengths[0] / 2
+                vc = v[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
+                if cam is None:
+                    self.odom_stamp_ns = max(self.odom_stamp_ns, ns)
+                out.append(State(ns, starts, angles, self.model.head_center(y), th, vc, w,
+                                 cam is None))
+            if mark_due:
+                self._next_marker_ns = ns + self.marker_period_ns
+                out.append(Markers(ns, starts, angles))
+        while self._frames and self._frames[0] <= ns:
+            self._frames.pop(0)
+            out.append(Frame(ns, self.odom_stamp_ns))
+        return out
+
+    def frame(self) -> Frame:
+        """A frame at the current instant (the first one, that starts a lockstep run)."""
+        return Frame(self.t_ns, self.odom_stamp_ns)

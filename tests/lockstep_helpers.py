@@ -1,0 +1,69 @@
+"""Helpers of the lockstep tests: the rig's nodes in one executor, started
+paused, resumed once every node has matched (as the demo does)."""
+
+from __future__ import annotations
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from std_srvs.srv import SetBool
+
+from mml_field_controller.controller_node import ControllerNode
+from mml_field_controller.field_generator_node import FieldGeneratorNode
+from mml_msgs_py import names, qos
+from mml_msgs_py.convert import odometry_to_np
+from mml_msgs_py.node_utils import time_to_ns
+from mml_sim.swimmer_node import SwimmerNode
+
+SQUARE_UM = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float)
+
+
+def params(d: dict) -> list:
+    return [Parameter(k, value=v) for k, v in d.items()]
+
+
+def call(ros, client, req, timeout=10.0):
+    assert ros.spin_until(client.service_is_ready, timeout)
+    fut = client.call_async(req)
+    assert ros.spin_until(fut.done, timeout)
+    return fut.result()
+
+
+def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1e-6,
+              swimmer=None, generator=None, controller=True):
+    """Swimmer (lockstep, paused until all match), generator (lockstep) and,
+    for steer mode, the controller; a probe records the odometry.
+    Returns (swimmer, generator, controller or None, odometry list)."""
+    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params({
+        "clock_mode": "lockstep", "real_time_factor": 1000.0, "publish_rate_hz": 50.0,
+        "marker_rate_hz": 0.0, "start_paused": True, "run_until_s": float(t_end),
+        **(swimmer or {})})))
+    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=params({
+        "mode": mode, "clock_mode": "lockstep", **(generator or {})})))
+    ctl = None
+    if controller and mode == "steer":
+        ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=params({
+            "waypoints": [float(v) for v in np.asarray(waypoints).reshape(-1)]})))
+    odom = []
+    probe = ros.node("probe")
+    probe.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
+    want_odom = 2 if ctl is not None else 1
+    assert ros.spin_until(lambda: sw.pub_odom.get_subscription_count() >= want_odom
+                          and sw.pub_frame.get_subscription_count() >= 1
+                          and gen.pub_samples.get_subscription_count() >= 1
+                          and (ctl is None or ctl.pub_stamped.get_subscription_count() >= 1), 20)
+    pause = probe.create_client(SetBool, names.PAUSE)
+    assert call(ros, pause, SetBool.Request(data=False)).success
+    return sw, gen, ctl, odom
+
+
+def run_until(ros, sw, t_end: float, timeout: float = 300.0) -> None:
+    end = int(round(t_end * 1e9))
+    assert ros.spin_until(lambda: sw.sim_ns >= end, timeout), \
+        f"simulated time stuck at {sw.sim_ns * 1e-9:.3f} s"
+
+
+def odom_arrays(odom):
+    t = np.array([time_to_ns(m.header.stamp) for m in odom], dtype=np.int64)
+    xy = np.array([odometry_to_np(m)["xy"] for m in odom]).reshape(-1, 2)
+    return t, xy

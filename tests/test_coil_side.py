@@ -21,7 +21,7 @@ from mml_sim import fields
 from mml_sim.model import ChainModel
 from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import table1
-from mml_sim.swimmer_node import SwimmerNode
+from lockstep_helpers import SQUARE_UM
 
 
 @pytest.mark.parametrize("mode,ref", [
@@ -173,31 +173,20 @@ def test_controller_feedback_timeout_and_bad_paths(ros):
     assert not r.successful and "NaN" in r.reason
 
 
-SQUARE_UM = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float)
-
-
 def run_square(ros, **swimmer_params):
-    """Swimmer + generator (steer) + controller on one executor, simulated time."""
-    rtf = 2.0
-    sim_time = [Parameter("use_sim_time", value=True)]
-    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=[
-        Parameter("real_time_factor", value=rtf), Parameter("marker_rate_hz", value=0.0),
-        Parameter("publish_rate_hz", value=50.0), Parameter("tick_hz", value=250.0),
-        *[Parameter(k, value=v) for k, v in swimmer_params.items()]]))
-    ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
-        Parameter("mode", value="steer"), Parameter("output_rate_hz", value=500.0), *sim_time]))
-    ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
-        Parameter("waypoints", value=list((SQUARE_UM * 1e-6).reshape(-1))), *sim_time]))
-    odom = []
-    ros.node("probe").create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
+    """Swimmer + generator (steer) + controller on one executor, in lockstep:
+    the numbers do not depend on the machine's speed."""
+    from lockstep_helpers import run_until, start_rig
+    sw, gen, ctl, odom = start_rig(ros, t_end=200.0, swimmer=swimmer_params)
     assert ros.spin_until(lambda: ctl.state == "done", 300), \
         f"stopped at waypoint {ctl.guidance.index}, sim t={sw.sim_ns * 1e-9:.1f}s"
+    assert gen.late_frames == 0            # every frame waited for its heading
     return sw, ctl, odom
 
 
 def check_square(ctl, odom):
     g = ctl.guidance
-    assert not g.skipped and len(g.reached) == 4
+    assert not g.skipped and [i for i, _, _ in g.reached] == [0, 1, 2, 3]
     speed = cycle_stats(ChainModel(table1()), fields.Oscillating(0.01, 0.01, 8.0)).speed
     t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
     xy = np.array([odometry_to_np(m)["xy"] for m in odom])
@@ -231,7 +220,7 @@ def test_offline_guidance_study_without_ros(tmp_path):
     each within twice distance / steady speed, and the plot is written."""
     from mml_field_controller.guidance import GuidanceSettings, plot, simulate
     wp = SQUARE_UM[:2] * 1e-6                      # two 100 um legs with a 90 degree turn
-    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=45.0, dt=4e-3, rtol=3e-5)
+    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=45.0)
     assert [i for i, _, _ in r["reached"]] == [0, 1] and not r["skipped"]
     speed = cycle_stats(ChainModel(table1()), fields.Oscillating(0.01, 0.01, 8.0)).speed
     t1, t2 = r["reached"][0][1], r["reached"][1][1]

@@ -15,7 +15,7 @@ from std_srvs.srv import SetBool, Trigger
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np, posearray_to_np
 from mml_msgs_py.node_utils import time_to_ns
-from mml_sim.fields import Oscillating, SampledHold
+from mml_sim.fields import Oscillating
 from mml_sim.model import ChainModel, integrate
 from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import table1
@@ -57,7 +57,7 @@ def test_topic_round_trip(ros):
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: len(odom.msgs) > 5 and len(seg.msgs) > 5 and len(clock.msgs) > 5)
-    assert np.allclose(sw.B, [0.01, 0.0])
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
     o = odom.msgs[-1]
     assert o.header.frame_id == "world" and o.child_frame_id == "head"
     xy, yaw = posearray_to_np(seg.msgs[-1])
@@ -92,63 +92,44 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
 
 
 def test_fidelity_against_the_offline_core(ros):
-    """A test publisher samples eq. 11 (8 Hz) at 500 Hz of simulated time --
-    B(k * 2 ms), sent as soon as /clock passes k * 2 ms -- and the node holds
-    each sample: displacement per cycle within 3% of the offline core's.
-    At real-time factor 0.1 a node tick covers well under 1 ms of simulated
-    time, so every sample takes effect within that of its instant.
+    """Lockstep, open loop: the generator sends eq. 11 (8 Hz) as 100 Hz
+    stamped samples; the node, at its default settings, gives the offline
+    core fed the same samples (integrate at rtol 1e-9) to 0.3% of the
+    drift per cycle and to 20 nm at every odometry stamp, and eq. 11's own
+    drift (the continuous field) to 0.5%."""
+    from mml_sim.fields import SampleTrack
+    from lockstep_helpers import odom_arrays, run_until, start_rig
+    T = 0.125
+    sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.02, mode="oscillating",
+                                 swimmer={"publish_rate_hz": 200.0})
+    log = []
+    batches = []
+    orig = sw.sim.samples
 
-    When the process stalls, samples arrive late or merged, and the held
-    input itself departs from eq. 11 (in 10 runs it moved the drift by up to
-    1.3%).  So the node is also held to the offline core fed the field the
-    node actually held: the head's path agrees to 20 nm at every odometry
-    stamp (observed <= 2 nm), which tells a node fault from a late input."""
-    sw = make(ros, real_time_factor=0.1, tick_hz=500.0, publish_rate_hz=200.0, marker_rate_hz=0.0)
-    wave = Oscillating(0.01, 0.01, 8.0)
-    n = ros.node("generator_under_test")
-    pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    odom = []
-    state = {"k": 0}
-    dt_ns = 2_000_000
+    def keep(t, B, dB=None):
+        batches.append((np.array(t), np.array(B), None if dB is None else np.array(dB)))
+        return orig(t, B, dB)
 
-    def on_clock(msg):
-        t_ns = time_to_ns(msg.clock)
-        due = None
-        while state["k"] * dt_ns <= t_ns:        # the newest sample instant passed
-            due = state["k"] * dt_ns * 1e-9
-            state["k"] += 1
-        if due is not None:
-            Bx, By = wave(due)
-            pub.publish(Vector3(x=float(Bx), y=float(By), z=0.0))
-
-    n.create_subscription(Clock, names.CLOCK, on_clock, qos.CLOCK)
-    n.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
-    held = []                                     # (from time s, field T) as integrated
-    advance = sw.stepper.advance_to
-
-    def recording_advance(t_end, B):
-        if not held or not np.array_equal(held[-1][1], B):
-            held.append((sw.stepper.t, np.array(B, dtype=float)))
-        return advance(t_end, B)
-
-    sw.stepper.advance_to = recording_advance
-    assert ros.spin_until(lambda: sw.sim_ns >= 12 * wave.period * 1e9, 90)
-    t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
-    x = np.array([m.pose.pose.position.x for m in odom])
-    T = wave.period
-    # the offline core on the node's own held input, at the odometry stamps
+    sw.sim.samples = keep
+    run_until(ros, sw, 12 * T + 0.02)
+    assert ros.spin_until(lambda: odom and time_to_ns(odom[-1].header.stamp) >= 12 * T * 1e9, 10)
+    t_ns, xy = odom_arrays(odom)
+    t = t_ns * 1e-9
     m = ChainModel(table1())
-    hold = SampledHold([h[0] for h in held], [h[1] for h in held])
-    off = integrate(m, hold, (0.0, t[-1]), t_eval=t, rtol=1e-9, atol=1e-11)
-    assert np.abs(m.head_center(off.y)[:, 0] - x).max() < 20e-9
-    # time average of each period on a fine grid of the interpolated odometry:
-    # a plain mean of the samples in a period is biased by every odometry
-    # message lost under load (a 15 um stroke against a 0.8 um drift)
-    means = [np.interp(np.linspace(k * T, (k + 1) * T, 400), t, x).mean() for k in range(4, 12)]
-    d_node = (means[-1] - means[0]) / (len(means) - 1)
-    d_core = cycle_stats(ChainModel(table1()), wave).steady
-    assert sw.stats["commands"] > 0.5 * 12 * 62.5      # most 2 ms samples sent (not merged)
-    assert d_node == pytest.approx(d_core, rel=0.03)
+    track = SampleTrack()
+    for b in batches:
+        track.extend(*b)
+    assert track.t_ns[0] == 0 and track.horizon_ns >= 12 * T * 1e9
+    off = integrate(m, track, (0.0, t[-1]), t_eval=t, rtol=1e-9, atol=1e-11,
+                    breakpoints=track.t[1:-1])
+    assert np.abs(m.head_center(off.y)[:, 0] - xy[:, 0]).max() < 20e-9
+    k = [int(np.argmin(np.abs(t - n * T))) for n in (6, 12)]
+    assert np.allclose(t[k], [6 * T, 12 * T], atol=1e-9)
+    d_node = (xy[k[1], 0] - xy[k[0], 0]) / 6
+    d_off = (m.head_center(off.y)[k[1], 0] - m.head_center(off.y)[k[0], 0]) / 6
+    assert d_node == pytest.approx(d_off, rel=3e-3)
+    d_eq11 = cycle_stats(ChainModel(table1()), Oscillating(0.01, 0.01, 8.0)).steady
+    assert d_node == pytest.approx(d_eq11, rel=5e-3)
 
 
 def test_reset_and_pause(ros):
@@ -200,16 +181,20 @@ def test_bad_field_commands_change_nothing(ros):
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
     for bad in (Vector3(x=math.nan, y=0.0, z=0.0), Vector3(x=0.0, y=math.inf, z=0.0)):
         pub.publish(bad)
     assert ros.spin_until(lambda: sw.stats["commands"] == 3)
+    ros.spin_for(0.05)                    # two ticks: nothing pending may act
     assert np.allclose(sw.B, [0.01, 0.0]) and sw.stats["rejected_nonfinite"] == 2
     pub.publish(Vector3(x=0.03, y=0.04, z=0.0))          # |B| = 0.05 > 0.02
     assert ros.spin_until(lambda: sw.stats["commands"] == 4)
-    assert np.allclose(sw.B, [0.012, 0.016]) and sw.stats["clamped"] == 1
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.012, 0.016]))   # from its own instant
+    assert sw.stats["clamped"] == 1
     pub.publish(Vector3(x=0.0, y=0.01, z=0.5))
     assert ros.spin_until(lambda: sw.stats["commands"] == 5)
-    assert np.allclose(sw.B, [0.0, 0.01]) and sw.stats["z_ignored"] == 1
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.0, 0.01]))
+    assert sw.stats["z_ignored"] == 1
     assert ros.spin_until(lambda: any(
         {kv.key: kv.value for kv in d.status[0].values}.get("rejected_nonfinite") == "2"
         for d in diags.msgs), 5)
@@ -249,7 +234,7 @@ def test_watchdog_zeroes_the_field(ros):
     assert ros.spin_until(lambda: any("watchdog" in d.status[0].message for d in diags.msgs), 3)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: not sw.watchdog)
-    assert np.allclose(sw.B, [0.01, 0.0])
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
 
 
 def test_solver_failure_resets_and_pauses(ros):
@@ -257,13 +242,15 @@ def test_solver_failure_resets_and_pauses(ros):
     original = sw.stepper.advance_to
     calls = {"n": 0}
 
-    def failing(t, B):
+    def failing(t, B, **kw):
         calls["n"] += 1
         if calls["n"] == 5:
             raise SolverError("step size underflow (injected)")
-        return original(t, B)
+        return original(t, B, **kw)
 
     sw.stepper.advance_to = failing
+    pub = field_publisher(ros)
+    pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
     assert ros.spin_until(lambda: sw.paused, 5)
     assert sw.stats["solver_failures"] == 1

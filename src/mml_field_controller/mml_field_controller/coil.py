@@ -173,7 +173,8 @@ class SampleEmitter:
         self.source, self.coils = source, coils
         self.period, self.lead, self.batch = int(sample_period_ns), int(lead_ns), int(batch_ns)
         self.sent_ns = -1                  # newest sample time sent
-        self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading)
+        self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading) not yet used
+        self.answered_ns = -1             # newest odometry stamp a heading answered
         self.samples_sent = 0
 
     @property
@@ -184,13 +185,14 @@ class SampleEmitter:
         """The controller's heading (rad; NaN = off) answering the odometry
         stamped ``stamp_ns``."""
         self._headings.append((int(stamp_ns), float(theta)))
+        self.answered_ns = max(self.answered_ns, int(stamp_ns))
 
     def ready(self, odom_stamp_ns: int) -> bool:
         """Whether a frame whose newest odometry is stamped ``odom_stamp_ns``
         can be served (always, open loop or before any odometry)."""
         if not self.closed_loop or odom_stamp_ns < 0:
             return True
-        return any(s >= odom_stamp_ns for s, _ in self._headings)
+        return self.answered_ns >= odom_stamp_ns
 
     def on_frame(self, t_ns: int, odom_stamp_ns: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The batches (times ns, B (K, 2), dB (K, 2)) to send on a frame."""

@@ -220,7 +220,7 @@ class SwimmerSim:
         ``max_steps`` steps without reaching the next event) leaves the clock
         where the stretch started.
         """
-        out: list = []
+        out: list = [] if self._partial else self.outputs()     # what is due already
         while self.t_ns < limit_ns:
             if start_before_ns is not None and not self._partial and self.t_ns >= start_before_ns:
                 break

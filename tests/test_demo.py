@@ -1,6 +1,6 @@
-"""The README's main demo, shortened: it leaves a recording that opens and
-holds exactly the head path the swimmer published (all of it), a PNG and a
-summary."""
+"""The README's main demo, shortened, in lockstep: four processes leave a
+recording that holds exactly the head path the swimmer published (all of
+it), and that path is the offline closed loop's, bit for bit."""
 
 import json
 import subprocess
@@ -10,35 +10,47 @@ import numpy as np
 from mcap_ros2.reader import read_ros2_messages
 from nav_msgs.msg import Odometry
 
+from mml_field_controller import demo
+from mml_field_controller.guidance import simulate
 from mml_msgs_py import names, qos
 from mml_msgs_py.node_utils import time_to_ns
+from mml_sim.model import ChainModel
+from mml_sim.model.params import table1
 
 
-def test_demo_recording_holds_the_published_head_path(ros, tmp_path):
+def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     seen = {}
     ros.node("witness").create_subscription(
         Odometry, names.HEAD_ODOM,
         lambda m: seen.__setitem__(time_to_ns(m.header.stamp),
                                    (m.pose.pose.position.x, m.pose.pose.position.y)), qos.STATE)
-    p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--sim-time", "20",
-                          "--out", str(tmp_path)], env=ros.env, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    T = 20.0
+    p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--lockstep",
+                          "--sim-time", str(T), "--out", str(tmp_path)], env=ros.env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     while p.poll() is None:
         ros.executor.spin_once(timeout_sec=0.01)
     out = p.stdout.read()
     assert p.returncode == 0, out
     summary = json.loads((tmp_path / "demo_summary.json").read_text())
-    assert summary["simulated_s"] >= 20.0
+    assert summary["clock_mode"] == "lockstep" and summary["simulated_s"] >= T
+    assert summary["real_time_factor"] > 0
     assert (tmp_path / "demo_path.png").stat().st_size > 20_000
     rec = {time_to_ns(m.ros_msg.header.stamp): (m.ros_msg.pose.pose.position.x,
                                                  m.ros_msg.pose.pose.position.y)
            for m in read_ros2_messages(summary["recording"], topics=[names.HEAD_ODOM])}
+    # the swimmer starts paused until every node has subscribed, so the
+    # recording holds everything a witness saw
     common = set(seen) & set(rec)
-    # the swimmer starts paused until the recorder has subscribed, so the
-    # recording holds everything a witness saw (but the state published at
-    # start-up, before anyone could subscribe)
-    assert len(seen) > 200 and len(seen) - len(common) <= 2, (len(seen), len(common))
+    assert len(seen) > 400 and len(seen) - len(common) <= 2, (len(seen), len(common))
     assert all(rec[k] == seen[k] for k in common)
-    # and the swimmer made progress towards the first waypoint (105, 0) um
+    # and it is the offline loop with the demo's settings, to the last bit
+    rate = demo.LOCKSTEP_SWIMMER["publish_rate_hz"]
+    off = simulate(ChainModel(table1()), np.reshape(demo.SQUARE_UM, (-1, 2)) * 1e-6, t_end=T,
+                   stop_when_done=False, feedback_rate_hz=rate, **demo.LOCKSTEP_GENERATOR)
+    offline = {s: tuple(xy) for s, xy, _ in off["odom"]}
+    both = sorted(set(offline) & set(rec))
+    assert len(both) >= T * rate - 2
+    assert max(np.hypot(rec[k][0] - offline[k][0], rec[k][1] - offline[k][1]) for k in both) <= 1e-9
     xy = np.array([rec[k] for k in sorted(rec)])
-    assert xy[-1, 0] - xy[0, 0] > 50e-6
+    assert xy[-1, 0] - xy[0, 0] > 50e-6        # on its way to the first waypoint (105, 0) um

@@ -1,13 +1,18 @@
 """The main demo: the whole rig, closed loop, as separate processes.
 
-    mml-demo [--sim-time 90] [--rtf 3] [--out out/] [--waypoints x0 y0 x1 y1 ...]
+    mml-demo [--lockstep] [--sim-time 90] [--rtf 3] [--out out/] [--waypoints x0 y0 ...]
 
 Starts the four executables the way ``ros2 run`` finds them
 (<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
-(steer mode), controller (a 100 um square by default) and recorder.  When
-the swimmer's simulated clock reaches ``--sim-time`` it stops them with
-SIGINT (the recorder closes its file), then reads the recording back and
-writes a PNG of the head path against the waypoints and a summary.
+(steer mode), controller (a 100 um square by default) and recorder.  The
+swimmer starts paused and resumes once every node has subscribed to what it
+needs; it pauses itself at ``--sim-time`` (run_until_s), then the demo
+stops them with SIGINT (the recorder closes its file), reads the recording
+back and writes a PNG of the head path against the waypoints and a summary.
+
+``--lockstep`` (or MML_LOCKSTEP=1) runs the rig in lockstep: as fast as the
+loop goes (``--rtf`` is then the most allowed, default 1000), and the same
+numbers on every run and every machine.
 """
 
 from __future__ import annotations
@@ -24,6 +29,16 @@ from pathlib import Path
 import numpy as np
 
 SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
+# Lockstep runs ten times faster than real time, so each message per
+# simulated second costs ten per wall second in every process (rclpy: a
+# few hundred us each); these rates keep the loop's path as good as at
+# 50 Hz (offline: every waypoint within 5 um, the same arrival times to
+# 0.5 s) with half the messages.  Control latency: 160-200 ms.
+# The send-ahead is four batches, so the swimmer never waits while the
+# controller and the generator answer (RTF ~6 with two batches, ~9 with
+# four; benchmarks/bench_lockstep.py).
+LOCKSTEP_SWIMMER = {"publish_rate_hz": 25.0, "marker_rate_hz": 10.0}
+LOCKSTEP_GENERATOR = {"batch_s": 0.04, "lead_s": 0.16}
 
 
 def executable(pkg: str, exe: str) -> str:
@@ -55,10 +70,12 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"{name} exited early with code {p.returncode}")
 
 
-def wait_sim_time(target_s: float, timeout_s: float, procs, recorded=()) -> float:
-    """Resume the (paused) swimmer once the recorder subscribes to every topic
-    in ``recorded``, so that the recording starts with the swimmer; then
-    listen to /clock until it reaches target.  Returns the last sim time."""
+def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=()) -> tuple[float, float]:
+    """Resume the (paused) swimmer once every (topic, node) in ``subscribed``
+    has that node subscribed (the recorder, so that the recording starts
+    with the swimmer; the loop's nodes, so that lockstep starts whole); then
+    listen to /clock until it reaches target.  Returns (the last sim time,
+    the wall seconds from the resume)."""
     import rclpy
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import SetBool
@@ -73,13 +90,13 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, recorded=()) -> floa
     t0 = time.monotonic()
     shown = -10.0
     try:
-        def recording(topic):
-            return any(i.node_name == "recorder" for i in node.get_subscriptions_info_by_topic(topic))
-        while not all(recording(t) for t in recorded):
+        def matched(topic, who):
+            return any(i.node_name == who for i in node.get_subscriptions_info_by_topic(topic))
+        while not all(matched(t, who) for t, who in subscribed):
             rclpy.spin_once(node, timeout_sec=0.1)
             _check_alive(procs)
             if time.monotonic() - t0 > 60.0:
-                raise TimeoutError(f"the recorder did not subscribe to {list(recorded)}")
+                raise TimeoutError(f"not all of {list(subscribed)} subscribed")
         pause = node.create_client(SetBool, names.PAUSE)
         if not pause.wait_for_service(timeout_sec=30.0):
             raise TimeoutError("the swimmer's pause service did not appear")
@@ -87,7 +104,8 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, recorded=()) -> floa
         rclpy.spin_until_future_complete(node, fut, timeout_sec=30.0)
         if fut.result() is None or not fut.result().success:
             raise RuntimeError("the swimmer did not resume")
-        while last["t"] < target_s:
+        t_run = time.monotonic()
+        while last["t"] < target_s - 1e-9:
             rclpy.spin_once(node, timeout_sec=0.1)
             if time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"simulated time stuck at {last['t']:.1f} s")
@@ -99,22 +117,27 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, recorded=()) -> floa
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return last["t"]
+    return last["t"], time.monotonic() - t_run
 
 
-def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, sim_s: float):
+def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, sim_s: float,
+              run_wall_s: float | None = None, clock_mode: str = "wall"):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from mml_sim import bag, mcap_io
+    from mml_sim.model.analysis import period_means
     od = bag.to_numpy(bag_path, "/mml/head/odom")
     x, y = od["pose.pose.position.x"], od["pose.pose.position.y"]
-    t = od["publish_time_ns"] * 1e-9
+    # simulated time (the stamps), not when the messages happened to be sent
+    t = od["header.stamp.sec"] + od["header.stamp.nanosec"] * 1e-9
+    order = np.argsort(t, kind="stable")
+    t, x, y = t[order], x[order], y[order]
     xy = np.stack([x, y], 1)
-    # cycle-averaged path (one 8 Hz period) and the closest approach per waypoint
-    k = max(1, int(round(0.125 / np.median(np.diff(t))))) if len(t) > 2 else 1
-    avg = np.array([xy[i:i + k].mean(0) for i in range(0, len(xy) - k + 1, k)])
+    # cycle-averaged path (time average over each 8 Hz period) and the
+    # closest approach per waypoint
+    _, avg = period_means(t, xy, 0.125)
     misses = [float(np.min(np.hypot(*(avg - w).T))) for w in waypoints]
     fig, ax = plt.subplots(figsize=(6.5, 6))
     ax.plot(x * 1e6, y * 1e6, lw=0.5, color="0.6", label="head (/mml/head/odom)")
@@ -124,15 +147,18 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
     for i, w in enumerate(waypoints):
         ax.annotate(f"{i + 1}", w * 1e6, textcoords="offset points", xytext=(6, 6), color="C3")
     ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal",
-           title=f"mml rig, closed loop: {sim_s:.0f} s simulated in {wall_s:.0f} s")
+           title=f"mml rig, closed loop ({clock_mode}): {sim_s:.0f} s simulated in "
+                 f"{run_wall_s or wall_s:.0f} s")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=3, fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=130)
     plt.close(fig)
     info = mcap_io.info(bag_path)
     dist = float(np.sum(np.hypot(*np.diff(avg, axis=0).T))) if len(avg) > 1 else 0.0
-    return {"recording": str(bag_path), "plot": str(png), "simulated_s": sim_s,
-            "wall_s": wall_s, "real_time_factor": sim_s / wall_s,
+    run = run_wall_s if run_wall_s else wall_s
+    return {"recording": str(bag_path), "plot": str(png), "clock_mode": clock_mode,
+            "simulated_s": sim_s, "wall_s": wall_s, "run_wall_s": run,
+            "real_time_factor": sim_s / run, "real_time_factor_with_startup": sim_s / wall_s,
             "messages": info.messages, "topics": {k: v["count"] for k, v in info.topics.items()},
             "closest_approach_um": [round(m * 1e6, 2) for m in misses],
             "path_length_um": round(dist * 1e6, 1),
@@ -142,7 +168,13 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="mml-demo", description="the whole rig, closed loop")
     ap.add_argument("--sim-time", type=float, default=90.0, help="simulated seconds")
-    ap.add_argument("--rtf", type=float, default=3.0, help="real-time factor of the swimmer")
+    ap.add_argument("--lockstep", action="store_true",
+                    default=os.environ.get("MML_LOCKSTEP", "") not in ("", "0"),
+                    help="lockstep clock: deterministic, as fast as the loop goes "
+                         "(also MML_LOCKSTEP=1)")
+    ap.add_argument("--rtf", type=float, default=None,
+                    help="real-time factor of the swimmer (wall: 3; lockstep: the most allowed, "
+                         "1000)")
     ap.add_argument("--out", default="out", help="folder for the MCAP, PNG and summary")
     ap.add_argument("--waypoints", type=float, nargs="*", default=None,
                     help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square)")
@@ -157,25 +189,44 @@ def main(argv=None):
     bag_path = out / f"demo_{stamp}.mcap"
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    mode = "lockstep" if a.lockstep else "wall"
+    rtf = a.rtf if a.rtf is not None else (1000.0 if a.lockstep else 3.0)
+    # wall: the generator and controller follow the swimmer's /clock; in
+    # lockstep the generator answers the swimmer's frames instead
     sim = {"use_sim_time": True}
-    print(f"mml demo: {len(waypoints)} waypoints, {a.sim_time:.0f} s simulated at "
-          f"real-time factor {a.rtf} (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')})", flush=True)
+    print(f"mml demo ({mode}): {len(waypoints)} waypoints, {a.sim_time:.0f} s simulated at "
+          f"real-time factor {'<= ' if a.lockstep else ''}{rtf:g} "
+          f"(ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')})", flush=True)
     procs = {}
     t0 = time.monotonic()
+    run_wall = None
     try:
-        procs["recorder"] = start("mml_sim", "recorder", {
-            "output": str(bag_path), "pattern": r"^/mml/.*|^/clock$|^/diagnostics$"},
+        # (lockstep: the frames and the stamped heading repeat what /clock,
+        # /mml/head/odom and /mml/heading hold; left out, they save the
+        # recorder a third of its work)
+        pattern = r"^/mml/(?!frame$|heading/stamped$).*|^/clock$|^/diagnostics$" if a.lockstep \
+            else r"^/mml/.*|^/clock$|^/diagnostics$"
+        procs["recorder"] = start("mml_sim", "recorder", {"output": str(bag_path), "pattern": pattern},
             out / "recorder.log", env)
         procs["controller"] = start("mml_field_controller", "controller", {
-            "waypoints": list(waypoints.reshape(-1)), **sim}, out / "controller.log", env)
+            "waypoints": list(waypoints.reshape(-1)), **({} if a.lockstep else sim)},
+            out / "controller.log", env)
         procs["field_generator"] = start("mml_field_controller", "field_generator", {
-            "mode": "steer", **sim}, out / "field_generator.log", env)
-        # paused until the recorder has subscribed: the recording starts with the swimmer
+            "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
+            out / "field_generator.log", env)
+        # paused until everyone has subscribed: the recording starts with the
+        # swimmer, and so does the loop
         procs["swimmer"] = start("mml_sim", "swimmer", {
-            "real_time_factor": a.rtf, "publish_rate_hz": 50.0, "start_paused": True},
+            "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
+            "run_until_s": a.sim_time, **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
             out / "swimmer.log", env)
-        sim_s = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / a.rtf, procs=procs,
-                              recorded=("/mml/head/odom", "/mml/segments", "/clock"))
+        need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
+                ("/clock", "recorder"), ("/mml/head/odom", "controller")]
+        need += [("/mml/frame", "field_generator"), ("/mml/field/samples", "swimmer"),
+                 ("/mml/heading/stamped", "field_generator")] if a.lockstep else \
+            [("/mml/field", "swimmer"), ("/mml/heading", "field_generator")]
+        sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
+                                        procs=procs, subscribed=need)
     finally:
         for name in ("swimmer", "field_generator", "controller", "recorder"):
             p = procs.get(name)
@@ -187,7 +238,7 @@ def main(argv=None):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
     wall = time.monotonic() - t0
-    s = summarise(bag_path, waypoints, out / "demo_path.png", wall, sim_s)
+    s = summarise(bag_path, waypoints, out / "demo_path.png", wall, sim_s, run_wall, mode)
     (out / "demo_summary.json").write_text(json.dumps(s, indent=2))
     print("\nsummary")
     for k, v in s.items():

@@ -96,14 +96,14 @@ class FieldGeneratorNode(Node):
         self._clock_seen = (None, time.monotonic())    # (ROS time ns, wall when it last moved)
         self.published = 0
         self.rejected_headings = 0
-        self.ignored_headings = 0
         self.late_frames = 0
         self.frames = 0
         self._frames: collections.deque = collections.deque()
         self.pub = self.create_publisher(Vector3, names.FIELD, qos.COMMAND)
         self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
+        if not self.lockstep:   # lockstep steer follows the stamped heading only
+            self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
         self.create_subscription(Vector3Stamped, names.HEADING_STAMPED, self._on_heading_stamped,
                                  qos.LOCKSTEP)
         self._steady = steady_clock()
@@ -149,11 +149,6 @@ class FieldGeneratorNode(Node):
         if math.isinf(th):
             self.rejected_headings += 1
             self.warn.warn("heading", f"heading {th} rejected (NaN means off; inf is invalid)")
-            return
-        if self.lockstep:
-            # steer follows mml/heading/stamped, which says what it answers;
-            # the controller sends both, so this is no error (counted)
-            self.ignored_headings += 1
             return
         self._set_heading(th)
 
@@ -272,7 +267,6 @@ class FieldGeneratorNode(Node):
              "late_frames": self.late_frames, "clamped": self.coils.clamped,
              "slew_limited": self.coils.slew_limited,
              "rejected_headings": self.rejected_headings,
-             "ignored_float64_headings": self.ignored_headings,
              "heading_rad": self.source.heading}))
 
 

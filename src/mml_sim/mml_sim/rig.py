@@ -15,8 +15,9 @@ Time is an integer nanosecond clock.  The input is either
   the generator knows when to send more.
 
 ``advance(limit_ns)`` integrates from event to event -- input changes,
-frames, outputs (state at ``publish_period_ns``, markers, camera exposures
-and deliveries) -- never across one, and returns what is due at each, in
+frames, outputs (state at ``publish_period_ns``, camera exposures and
+deliveries; markers go out with the first state at or after they are due,
+so the drawing rate never changes the numbers) -- never across one, and returns what is due at each, in
 time order.  Where the input is smooth the integration continues across
 events without a restart; a wall-clock ``deadline`` may end a call between
 two steps, and the next call resumes exactly where it stopped.
@@ -183,9 +184,8 @@ class SwimmerSim:
 
     # -------------------------------------------------------------- time
     def next_event_ns(self, limit_ns: int) -> int:
+        # (markers ride on state instants: drawing never cuts the integration)
         nxt = min(limit_ns, self._next_pub_ns)
-        if self.marker_period_ns:
-            nxt = min(nxt, self._next_marker_ns)
         if self.camera is not None:
             nxt = min(nxt, int(self.camera.next_event() * 1e9) + 1)
         if self._changes:
@@ -263,7 +263,7 @@ class SwimmerSim:
                 self.odom_stamp_ns = max(self.odom_stamp_ns, stamp)
                 out.append(Odometry(ns, stamp, m.xy, m.yaw, m.v, m.yaw_rate))
         pub_due = force or ns >= self._next_pub_ns
-        mark_due = bool(self.marker_period_ns) and (force or ns >= self._next_marker_ns)
+        mark_due = bool(self.marker_period_ns) and pub_due and (force or ns >= self._next_marker_ns)
         if pub_due or mark_due:
             starts = self.model.segment_starts(y)
             angles = self.model.segment_angles(y)

@@ -50,6 +50,8 @@ from .model.tracking import Camera
 
 # wall time one tick may spend integrating before it yields to the executor
 TICK_BUDGET_S = 0.05
+# lockstep: /clock at most once per this much simulated time (20 Hz)
+CLOCK_MIN_NS = 50_000_000
 CLOCK_MODES = ("wall", "lockstep")
 
 
@@ -139,6 +141,7 @@ class SwimmerNode(Node):
         self.paused = bool(v["start_paused"])
         self._started = False          # the first state and frame are out
         self._step_target = None
+        self._clock_ns = -1
         self._sync_clock()
         self._rtf_window = [(time.monotonic(), 0)]
         self.rtf_achieved = 0.0
@@ -146,8 +149,10 @@ class SwimmerNode(Node):
         self.waiting = False
 
         self.sub = self.create_subscription(Vector3, names.FIELD, self._on_field, qos.FIELD_IN)
+        # (samples are taken as they come, and in lockstep the physics runs on
+        # at once: the loop's latency, not the tick, sets its pace)
         self.sub_samples = self.create_subscription(JointTrajectory, names.FIELD_SAMPLES,
-                                                    self._on_samples, qos.LOCKSTEP)
+                                                    self._on_samples_now, qos.LOCKSTEP)
         self.pub_seg = self.create_publisher(PoseArray, names.SEGMENTS, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
         self.pub_mark = self.create_publisher(MarkerArray, names.MARKERS, qos.VIEW)
@@ -292,6 +297,11 @@ class SwimmerNode(Node):
             self.watchdog = False
             self.get_logger().info("field commands resumed")
 
+    def _on_samples_now(self, msg: JointTrajectory) -> None:
+        self._on_samples(msg)
+        if self.lockstep:
+            self._tick()
+
     def _on_samples(self, msg: JointTrajectory, info=None) -> None:
         """A batch of stamped samples; a bad batch is refused whole."""
         try:
@@ -435,7 +445,13 @@ class SwimmerNode(Node):
         if self.run_until_ns is not None and self.sim.t_ns >= self.run_until_ns and not self.paused:
             self.paused = True
             self.get_logger().info(f"paused at run_until_s = {self.run_until_ns * 1e-9:g} s")
-        if self.publish_clock:
+        # /clock when time moved; in lockstep at most every CLOCK_MIN_NS of
+        # simulated time while it runs (it goes ten times faster than real
+        # time), and always where it stops
+        if self.publish_clock and self.sim_ns != self._clock_ns and (
+                not self.lockstep or self.sim_ns - self._clock_ns >= CLOCK_MIN_NS
+                or self.sim_ns >= (lim or (0,))[0]):
+            self._clock_ns = self.sim_ns
             self.pub_clock.publish(Clock(clock=ns_to_time(self.sim_ns)))
         self._rtf_window.append((now, self.sim_ns))
         while len(self._rtf_window) > 2 and now - self._rtf_window[0][0] > 2.0:

@@ -26,7 +26,8 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
                                    (m.pose.pose.position.x, m.pose.pose.position.y)), qos.STATE)
     T = 20.0
     p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--lockstep",
-                          "--sim-time", str(T), "--out", str(tmp_path)], env=ros.env,
+                          "--sim-time", str(T), "--out", str(tmp_path), "--wait-for", "witness"],
+                         env=ros.env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     while p.poll() is None:
         ros.executor.spin_once(timeout_sec=0.01)

@@ -1,6 +1,7 @@
 """mml_msgs_py: the interface contract in code."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,14 +15,44 @@ from mml_msgs_py.convert import (make_odometry, np_to_vector3, odometry_to_np, p
 from mml_msgs_py.schema import SEPARATOR, dependencies, msg_text, schema_text
 
 
+DOC = Path(__file__).resolve().parents[1] / "docs" / "interfaces.md"
+
+
+def _doc_rows(heading: str) -> list[list[str]]:
+    """The table rows (cells, backticks stripped) under a heading of docs/interfaces.md."""
+    text = DOC.read_text()
+    part = text[text.index(heading) + len(heading):]
+    part = part[:part.find("\n#", 1)] if "\n#" in part[1:] else part
+    rows = []
+    for line in part.splitlines():
+        if line.startswith("|") and not set(line) <= set("|-: "):
+            rows.append([c.strip().strip("`") for c in line.strip("|").split("|")])
+    return rows[1:]                       # without the header row
+
+
 def test_names_follow_interfaces_md():
-    assert names.TOPIC_TYPES == {
-        "/mml/field": "geometry_msgs/msg/Vector3", "/mml/segments": "geometry_msgs/msg/PoseArray",
-        "/mml/head/odom": "nav_msgs/msg/Odometry", "/mml/markers": "visualization_msgs/msg/MarkerArray",
-        "/mml/heading": "std_msgs/msg/Float64", "/mml/waypoints": "nav_msgs/msg/Path",
-        "/clock": "rosgraph_msgs/msg/Clock", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
-    assert (names.RESET, names.PAUSE) == ("/mml/reset", "/mml/pause")
+    """docs/interfaces.md (the project's interface reference) and the code
+    name the same topics with the same types, and the same services."""
+    topics = {r[0]: r[1] for r in _doc_rows("## Topics")}
+    assert topics == names.TOPIC_TYPES
+    services = {r[0] for r in _doc_rows("## Services")}
+    assert services == {names.RESET, names.PAUSE, names.STEP}
     assert (names.WORLD_FRAME, names.HEAD_FRAME) == ("world", "head")
+
+
+@pytest.mark.parametrize("module,heading", [
+    ("mml_sim.swimmer_node", "### swimmer"),
+    ("mml_field_controller.field_generator_node", "### field_generator"),
+    ("mml_field_controller.controller_node", "### controller"),
+    ("mml_sim.recorder", "### recorder"),
+])
+def test_every_parameter_is_documented(module, heading):
+    import importlib
+    specs = importlib.import_module(module).SPECS
+    documented = set()
+    for r in _doc_rows(heading):
+        documented |= {p.strip().strip("`") for p in r[0].split(",")}
+    assert documented == set(specs)
 
 
 def test_qos_choices():

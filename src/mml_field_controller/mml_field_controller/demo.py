@@ -178,6 +178,9 @@ def main(argv=None):
     ap.add_argument("--out", default="out", help="folder for the MCAP, PNG and summary")
     ap.add_argument("--waypoints", type=float, nargs="*", default=None,
                     help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square)")
+    ap.add_argument("--wait-for", action="append", default=[], metavar="NODE",
+                    help="also wait until NODE subscribes to /mml/head/odom before the swimmer "
+                         "starts (e.g. a viewer); repeatable")
     a = ap.parse_args(argv)
     wp_um = a.waypoints if a.waypoints else SQUARE_UM
     if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
@@ -222,6 +225,7 @@ def main(argv=None):
             out / "swimmer.log", env)
         need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
                 ("/clock", "recorder"), ("/mml/head/odom", "controller")]
+        need += [("/mml/head/odom", who) for who in a.wait_for]
         need += [("/mml/frame", "field_generator"), ("/mml/field/samples", "swimmer"),
                  ("/mml/heading/stamped", "field_generator")] if a.lockstep else \
             [("/mml/field", "swimmer"), ("/mml/heading", "field_generator")]

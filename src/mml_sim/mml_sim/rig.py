@@ -145,7 +145,11 @@ class SwimmerSim:
             raise ValueError(f"samples: first time {int(t[0])} ns is before the clock "
                              f"{self.now_ns} ns")
         self.track.extend(t, b, d)
-        if not self.using_track or any(k == "hold" for _, _, k, _ in self._changes):
+        # switch to the track only where the held field would act otherwise:
+        # a switch is a stretch boundary, so one too many would make the
+        # numbers depend on when the batch arrived
+        last = self._changes[-1][2] if self._changes else ("track" if self.using_track else "hold")
+        if last == "hold":
             self._add_change(int(t[0]), "track", None)
         bisect.insort(self._frames, int(t[-1]))
 

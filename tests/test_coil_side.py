@@ -233,11 +233,14 @@ def test_offline_guidance_study_without_ros(tmp_path):
 def test_generator_parameters_change_at_run_time_with_continuous_phase(ros):
     gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
         Parameter("mode", value="oscillating")]))
-    t = gen._now()
-    before = gen.source(t)
+    import copy
+    old = copy.deepcopy(gen.source)
     r = gen.set_parameters([Parameter("frequency_hz", value=20.0)])[0]
     assert r.successful and gen.source.s.frequency_hz == 20.0
-    assert np.allclose(gen.source(gen._now()), before, atol=2e-4)   # within the ms since t
+    tc = gen.source._t_phase                  # the instant the change took effect
+    assert tc >= old._t_phase
+    assert np.allclose(gen.source(tc), old(tc), rtol=0, atol=1e-12)     # continuous there
+    assert np.allclose(gen.source(tc + 1 / 20.0), old(tc), rtol=0, atol=1e-12)  # at 20 Hz after
     assert not gen.set_parameters([Parameter("mode", value="spin")])[0].successful
     assert not gen.set_parameters([Parameter("frequency_hz", value=-1.0)])[0].successful
     assert gen.set_parameters([Parameter("mode", value="constant"),

@@ -106,3 +106,26 @@ def test_schema_text_has_every_dependency_once():
         [("std_msgs", "Header")]
     with pytest.raises(LookupError):
         schema_text("no_such_pkg/msg/Nope")
+
+
+def test_posearray_cdr_is_the_message_serialized():
+    """The swimmer's pre-serialized PoseArray decodes to the message that
+    poses_to_posearray builds (rclpy's own deserializer)."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import deserialize_message
+
+    from mml_msgs_py.convert import posearray_cdr
+    from mml_msgs_py.node_utils import ns_to_time
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 11, 41):
+        xy, yaw = rng.normal(0, 1e-4, (n, 2)), rng.uniform(-7, 7, n)
+        for frame in ("world", "ab", "rig_frame"):
+            got = deserialize_message(posearray_cdr(xy, yaw, 12_345_678_901, frame), PoseArray)
+            ref = poses_to_posearray(xy, yaw, stamp=ns_to_time(12_345_678_901), frame_id=frame)
+            assert got.header == ref.header
+            a, b = posearray_to_np(got), posearray_to_np(ref)
+            assert np.array_equal(a[0], b[0]) and np.allclose(a[1], b[1], rtol=0, atol=1e-15)
+            for p, q in zip(got.poses, ref.poses):
+                assert p.position == q.position
+                assert abs(p.orientation.z - q.orientation.z) < 1e-15
+                assert abs(p.orientation.w - q.orientation.w) < 1e-15

@@ -100,8 +100,8 @@ def test_fidelity_against_the_offline_core(ros):
     from mml_sim.fields import SampleTrack
     from lockstep_helpers import odom_arrays, run_until, start_rig
     T = 0.125
-    sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.02, mode="oscillating",
-                                 swimmer={"publish_rate_hz": 200.0})
+    sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.05, mode="oscillating",
+                                 swimmer={"publish_rate_hz": 40.0})   # a period: 5 samples
     log = []
     batches = []
     orig = sw.sim.samples
@@ -111,9 +111,10 @@ def test_fidelity_against_the_offline_core(ros):
         return orig(t, B, dB)
 
     sw.sim.samples = keep
-    run_until(ros, sw, 12 * T + 0.02)
+    run_until(ros, sw, 12 * T + 0.05)
     assert ros.spin_until(lambda: odom and time_to_ns(odom[-1].header.stamp) >= 12 * T * 1e9, 10)
     t_ns, xy = odom_arrays(odom)
+    assert np.array_equal(np.diff(t_ns[t_ns <= 12 * T * 1e9]), np.full(60, 25_000_000))  # none lost
     t = t_ns * 1e-9
     m = ChainModel(table1())
     track = SampleTrack()

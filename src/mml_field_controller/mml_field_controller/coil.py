@@ -160,8 +160,8 @@ class SampleEmitter:
     """
 
     def __init__(self, source: FieldSource, coils: CoilLimits, *,
-                 sample_period_ns: int = 10_000_000, lead_ns: int = 40_000_000,
-                 batch_ns: int = 20_000_000):
+                 sample_period_ns: int = 10_000_000, lead_ns: int = 160_000_000,
+                 batch_ns: int = 40_000_000):
         for name, v in (("sample_period_ns", sample_period_ns), ("lead_ns", lead_ns),
                         ("batch_ns", batch_ns)):
             if not (isinstance(v, (int, np.integer)) and v > 0):

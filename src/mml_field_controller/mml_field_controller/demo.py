@@ -34,9 +34,8 @@ SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
 # few hundred us each); these rates keep the loop's path as good as at
 # 50 Hz (offline: every waypoint within 5 um, the same arrival times to
 # 0.5 s) with half the messages.  Control latency: 160-200 ms.
-# The send-ahead is four batches, so the swimmer never waits while the
-# controller and the generator answer (RTF ~6 with two batches, ~9 with
-# four; benchmarks/bench_lockstep.py).
+# The generator's defaults (40 ms batches sent 160 ms ahead: four batches,
+# so the swimmer never waits while the controller and the generator answer).
 LOCKSTEP_SWIMMER = {"publish_rate_hz": 25.0, "marker_rate_hz": 10.0}
 LOCKSTEP_GENERATOR = {"batch_s": 0.04, "lead_s": 0.16}
 

@@ -56,9 +56,9 @@ SPECS = {
     "sample_rate_hz": Spec(100.0, "lockstep: sample rate in simulated time (Hz); the swimmer "
                            "interpolates cubic Hermite (100 Hz: drift within 2e-4 of the "
                            "continuous field at 8 Hz)", 1.0, 100000.0, read_only=True),
-    "lead_s": Spec(0.04, "lockstep: samples are sent this far ahead of the swimmer's clock (s); "
+    "lead_s": Spec(0.16, "lockstep: samples are sent this far ahead of the swimmer's clock (s); "
                    "in steer mode, the loop's control latency", 1e-5, 100.0, read_only=True),
-    "batch_s": Spec(0.02, "lockstep: one message per this much simulated time (s), a whole "
+    "batch_s": Spec(0.04, "lockstep: one message per this much simulated time (s), a whole "
                     "number of sample periods; each batch end is a swimmer frame",
                     1e-5, 100.0, read_only=True),
     "ack_timeout_s": Spec(2.0, "lockstep steer: serve a frame without the controller's answer "

@@ -31,16 +31,16 @@ from .guidance import Guidance, GuidanceSettings
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """The rig's settings that shape a closed-loop run (the node defaults)."""
+    """The rig's settings that shape a closed-loop run (the nodes' defaults)."""
     b_par_t: float = 0.01
     b_perp_t: float = 0.01
     frequency_hz: float = 8.0
     b_max_t: float = 0.05             # the generator's coil limit
     slew_rate_t_per_s: float = 100.0
     sample_rate_hz: float = 100.0     # generator samples (lockstep)
-    lead_s: float = 0.04              # generator send-ahead = the loop's control latency
-    batch_s: float = 0.02             # generator batch = the swimmer's frame spacing
-    publish_rate_hz: float = 50.0     # swimmer state (and ground-truth odometry) rate
+    lead_s: float = 0.16              # generator send-ahead = the loop's control latency
+    batch_s: float = 0.04             # generator batch = the swimmer's frame spacing
+    publish_rate_hz: float = 100.0    # swimmer state (and ground-truth odometry) rate
     rtol: float = 1e-4                # swimmer integrator tolerance
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, Vector3
@@ -44,6 +45,29 @@ def poses_to_posearray(xy: np.ndarray, yaw: np.ndarray, stamp=None,
         msg.header.stamp = stamp
     msg.poses = [make_pose(x, y, a) for (x, y), a in zip(xy, yaw)]
     return msg
+
+
+def posearray_cdr(xy: np.ndarray, yaw: np.ndarray, stamp_ns: int,
+                  frame_id: str = names.WORLD_FRAME) -> bytes:
+    """The serialized (CDR, little endian) ``geometry_msgs/PoseArray`` of
+    :func:`poses_to_posearray`, built in one numpy pass; a publisher sends
+    bytes as they are.  Building the message object pose by pose costs the
+    swimmer ~90 us per state, this ~10 us (it publishes one per state)."""
+    xy = np.asarray(xy, dtype=float)
+    yaw = np.asarray(yaw, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2 or yaw.shape != (xy.shape[0],):
+        raise ValueError(f"poses: expected (N, 2) and (N,), got {xy.shape} and {yaw.shape}")
+    fid = frame_id.encode() + b"\0"
+    body = bytearray(struct.pack("<iII", int(stamp_ns // 1_000_000_000),
+                                 int(stamp_ns % 1_000_000_000), len(fid)) + fid)
+    body += b"\0" * (-len(body) % 4)                 # the sequence length is 4-aligned
+    body += struct.pack("<I", xy.shape[0])
+    body += b"\0" * (-len(body) % 8)                 # float64 members are 8-aligned
+    poses = np.zeros((xy.shape[0], 7))
+    poses[:, :2] = xy
+    poses[:, 5] = np.sin(yaw / 2)
+    poses[:, 6] = np.cos(yaw / 2)
+    return b"\x00\x01\x00\x00" + bytes(body) + poses.astype("<f8").tobytes()
 
 
 def posearray_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:

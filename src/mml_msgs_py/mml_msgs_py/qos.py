@@ -2,9 +2,12 @@
 
 * Commands (field, heading): reliable, keep-last 10, volatile.  A dropped
   field sample is a wrong torque; a late one is replaced by the next.
-* State a controller relies on (odometry, segments): reliable, keep-last 10
+* State a controller relies on (odometry, segments): reliable, keep-last 100
   (turtlesim made its pose reliable after a dropped best-effort message hung
-  a client).
+  a client).  In lockstep the swimmer runs up to the generator's lead_s
+  ahead of its readers (16 messages at 100 Hz and 0.16 s): a reliable writer
+  keeps only ``depth`` unacknowledged, so the depth bounds what a reader may
+  lag without losing odometry.
 * Configuration (waypoints): reliable + transient-local, depth 1, so a
   controller started later still gets the last path (as nav2's map/amcl).
 * Visualisation (markers): reliable, depth 1 (only the newest body matters).
@@ -28,7 +31,7 @@ def _profile(depth: int, reliable: bool = True, transient: bool = False) -> QoSP
 
 
 COMMAND = _profile(10)
-STATE = _profile(10)
+STATE = _profile(100)
 CONFIG = _profile(1, transient=True)
 VIEW = _profile(1)
 CLOCK = _profile(1, reliable=False)

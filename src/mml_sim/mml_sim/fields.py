@@ -247,6 +247,9 @@ class SampleTrack(Waveform):
         self.B = np.zeros((0, 2))
         self.dB = np.zeros((0, 2))
         self.has_rate = np.zeros(0, dtype=bool)
+        # per interval i: B(t) = c0 + u (c1 + u (c2 + u c3)), u = (t - t_i) / h_i
+        self._coef = np.zeros((0, 4, 2))
+        self._inv_h = np.zeros(0)
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -283,11 +286,28 @@ class SampleTrack(Waveform):
         if self.t_ns.size and t[0] <= self.t_ns[-1]:
             raise ValueError(f"samples: first time {int(t[0])} ns is not after the horizon "
                              f"{int(self.t_ns[-1])} ns")
+        n0 = self.t_ns.size
         self.t_ns = np.concatenate([self.t_ns, t])
         self.t = self.t_ns * 1e-9
         self.B = np.concatenate([self.B, b])
         self.dB = np.concatenate([self.dB, np.zeros_like(b) if d is None else d])
         self.has_rate = np.concatenate([self.has_rate, np.full(t.size, d is not None)])
+        self._add_coefficients(max(n0 - 1, 0))
+
+    def _add_coefficients(self, i0: int) -> None:
+        """The cubic of every interval from i0 on (the older ones are kept)."""
+        i = np.arange(i0, self.t.size - 1)
+        h = (self.t[i + 1] - self.t[i])[:, None]
+        B0, B1 = self.B[i], self.B[i + 1]
+        # an interval without both rates is linear: Hermite with both end
+        # slopes equal to the chord reduces to it exactly
+        both = (self.has_rate[i] & self.has_rate[i + 1])[:, None]
+        chord = B1 - B0
+        m0 = np.where(both, self.dB[i] * h, chord)
+        m1 = np.where(both, self.dB[i + 1] * h, chord)
+        coef = np.stack([B0, m0, 3 * chord - 2 * m0 - m1, m0 + m1 - 2 * chord], 1)
+        self._coef = np.concatenate([self._coef[:i0], coef])
+        self._inv_h = np.concatenate([self._inv_h[:i0], 1.0 / h[:, 0]])
 
     def drop_before(self, t_ns: int) -> None:
         """Forget samples no longer needed for times >= t_ns (keeps the one at
@@ -296,6 +316,7 @@ class SampleTrack(Waveform):
         if i > 0:
             self.t_ns, self.t = self.t_ns[i:], self.t[i:]
             self.B, self.dB, self.has_rate = self.B[i:], self.dB[i:], self.has_rate[i:]
+            self._coef, self._inv_h = self._coef[i:], self._inv_h[i:]
 
     def values(self, ts):
         ts = np.asarray(ts, dtype=float).reshape(-1)
@@ -305,19 +326,9 @@ class SampleTrack(Waveform):
         if n == 1:
             return np.repeat(self.B[:1], ts.size, axis=0)
         i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, n - 2)
-        t0, t1 = self.t[i], self.t[i + 1]
-        h = (t1 - t0)[:, None]
-        u = np.clip((ts - t0) / (t1 - t0), 0.0, 1.0)[:, None]
-        B0, B1 = self.B[i], self.B[i + 1]
-        # an interval without both rates is linear: Hermite with both end
-        # slopes equal to the chord reduces to it exactly
-        both = (self.has_rate[i] & self.has_rate[i + 1])[:, None]
-        chord = (B1 - B0) / h
-        m0 = np.where(both, self.dB[i], chord)
-        m1 = np.where(both, self.dB[i + 1], chord)
-        u2, u3 = u * u, u * u * u
-        return ((2 * u3 - 3 * u2 + 1) * B0 + (u3 - 2 * u2 + u) * h * m0
-                + (3 * u2 - 2 * u3) * B1 + (u3 - u2) * h * m1)
+        u = np.clip((ts - self.t[i]) * self._inv_h[i], 0.0, 1.0)[:, None]
+        c = self._coef[i]
+        return c[:, 0] + u * (c[:, 1] + u * (c[:, 2] + u * c[:, 3]))
 
     def value(self, t):
         return self.values(np.array([t]))[0]

@@ -213,14 +213,17 @@ class SwimmerSim:
                 self.using_track = True
 
     def advance(self, limit_ns: int, *, start_before_ns: int | None = None,
-                deadline: float | None = None, max_steps: int = MAX_STEPS) -> list:
+                deadline: float | None = None, max_steps: int = MAX_STEPS,
+                until_frame: bool = False) -> list:
         """Integrate towards ``limit_ns``, event by event; returns the outputs
         due on the way (State, Odometry, Frame, Markers), in time order.
 
         A stretch starts only while the clock is before ``start_before_ns``
         (a rate cap that never cuts a stretch); past ``deadline``
         (time.monotonic s) the call returns between two steps and the next
-        one resumes.  SolverError (from the integrator, or after
+        one resumes.  ``until_frame``: return right after a frame, so that
+        it can go out at once (the loop answers while the swimmer goes on).
+        SolverError (from the integrator, or after
         ``max_steps`` steps without reaching the next event) leaves the clock
         where the stretch started.
         """
@@ -248,7 +251,10 @@ class SwimmerSim:
             self.t_ns = nxt
             if self.using_track:
                 self.track.drop_before(self.t_ns)
-            out += self.outputs()
+            new = self.outputs()
+            out += new
+            if until_frame and any(isinstance(o, Frame) for o in new):
+                break
         return out
 
     # ------------------------------------------------------------- outputs

@@ -39,7 +39,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.convert import make_odometry, make_pose, poses_to_posearray
+from mml_msgs_py.convert import make_odometry, make_pose, posearray_cdr
 from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic,
                                     drain, ns_to_time, run_node, steady_clock, time_to_ns)
 
@@ -405,9 +405,9 @@ class SwimmerNode(Node):
             if limit is None:
                 return None
             cap = self._sim_at(wall_ns)
-            if cap - sim.now_ns > self.max_advance_ns:     # idle credit does not pile up
-                self._wall0, self._sim0_ns = wall_ns, sim.now_ns
-                cap = sim.now_ns
+            if cap - sim.now_ns > self.max_advance_ns:     # idle credit: at most max_advance_s
+                self._wall0, self._sim0_ns = wall_ns, sim.now_ns + self.max_advance_ns
+                cap = self._sim0_ns
             cap += 1                       # a stretch may start at the cap
         else:
             limit = self._sim_at(wall_ns)
@@ -433,9 +433,13 @@ class SwimmerNode(Node):
         lim = self._limit(wall_ns) if self._started else None
         self.waiting = self.lockstep and not self.paused and (lim is None or lim[0] <= self.sim.t_ns)
         if lim is not None and lim[0] > self.sim.t_ns:
+            # lockstep: up to the next frame, published at once, then back to
+            # the executor (nodes composed in this process take their input,
+            # the generator and controller answer while the physics goes on;
+            # each batch that arrives runs the next frame)
             try:
                 outs = self.sim.advance(lim[0], start_before_ns=lim[1],
-                                        deadline=now + TICK_BUDGET_S)
+                                        deadline=now + TICK_BUDGET_S, until_frame=self.lockstep)
             except (SolverError, ValueError, np.linalg.LinAlgError) as exc:
                 self._solver_failure(exc)
                 outs = []
@@ -470,7 +474,7 @@ class SwimmerNode(Node):
         for o in outs:
             if isinstance(o, rig.State):
                 stamp = ns_to_time(o.t_ns)
-                self.pub_seg.publish(poses_to_posearray(o.starts, o.angles, stamp=stamp))
+                self.pub_seg.publish(posearray_cdr(o.starts, o.angles, o.t_ns))
                 if o.odometry:
                     self.pub_odom.publish(make_odometry(o.head, o.yaw, o.v, o.yaw_rate, stamp=stamp))
             elif isinstance(o, rig.Odometry):

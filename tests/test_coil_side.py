@@ -240,7 +240,9 @@ def test_generator_parameters_change_at_run_time_with_continuous_phase(ros):
     tc = gen.source._t_phase                  # the instant the change took effect
     assert tc >= old._t_phase
     assert np.allclose(gen.source(tc), old(tc), rtol=0, atol=1e-12)     # continuous there
-    assert np.allclose(gen.source(tc + 1 / 20.0), old(tc), rtol=0, atol=1e-12)  # at 20 Hz after
+    # one 20 Hz period later, the same value (tc + 0.05 is off by up to one
+    # ulp of the system clock, 2.4e-7 s: 3e-7 T of a 0.01 T, 20 Hz wave)
+    assert np.allclose(gen.source(tc + 1 / 20.0), old(tc), rtol=0, atol=1e-6)
     assert not gen.set_parameters([Parameter("mode", value="spin")])[0].successful
     assert not gen.set_parameters([Parameter("frequency_hz", value=-1.0)])[0].successful
     assert gen.set_parameters([Parameter("mode", value="constant"),

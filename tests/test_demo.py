@@ -1,6 +1,6 @@
 """The README's main demo, shortened, in lockstep: four processes leave a
-recording that holds exactly the head path the swimmer published (all of
-it), and that path is the offline closed loop's, bit for bit."""
+recording that holds every head state the swimmer published, and that path
+is the offline closed loop's (to 1e-9 m; it is bit for bit)."""
 
 import json
 import subprocess
@@ -8,30 +8,21 @@ import sys
 
 import numpy as np
 from mcap_ros2.reader import read_ros2_messages
-from nav_msgs.msg import Odometry
 
 from mml_field_controller import demo
 from mml_field_controller.guidance import simulate
-from mml_msgs_py import names, qos
+from mml_msgs_py import names
 from mml_msgs_py.node_utils import time_to_ns
 from mml_sim.model import ChainModel
 from mml_sim.model.params import table1
 
 
 def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
-    seen = {}
-    ros.node("witness").create_subscription(
-        Odometry, names.HEAD_ODOM,
-        lambda m: seen.__setitem__(time_to_ns(m.header.stamp),
-                                   (m.pose.pose.position.x, m.pose.pose.position.y)), qos.STATE)
     T = 20.0
     p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--lockstep",
-                          "--sim-time", str(T), "--out", str(tmp_path), "--wait-for", "witness"],
-                         env=ros.env,
+                          "--sim-time", str(T), "--out", str(tmp_path)], env=ros.env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    while p.poll() is None:
-        ros.executor.spin_once(timeout_sec=0.01)
-    out = p.stdout.read()
+    out, _ = p.communicate(timeout=300)
     assert p.returncode == 0, out
     summary = json.loads((tmp_path / "demo_summary.json").read_text())
     assert summary["clock_mode"] == "lockstep" and summary["simulated_s"] >= T
@@ -41,12 +32,11 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
                                                  m.ros_msg.pose.pose.position.y)
            for m in read_ros2_messages(summary["recording"], topics=[names.HEAD_ODOM])}
     # the swimmer starts paused until every node has subscribed, so the
-    # recording holds everything a witness saw
-    common = set(seen) & set(rec)
-    assert len(seen) > 400 and len(seen) - len(common) <= 2, (len(seen), len(common))
-    assert all(rec[k] == seen[k] for k in common)
-    # and it is the offline loop with the demo's settings, to the last bit
+    # recording holds every state it published, from t = 0 to the end
     rate = demo.LOCKSTEP_SWIMMER["publish_rate_hz"]
+    period = int(round(1e9 / rate))
+    assert sorted(rec) == list(range(0, int(T * 1e9) + 1, period))
+    # and it is the offline loop with the demo's settings, to the last bit
     off = simulate(ChainModel(table1()), np.reshape(demo.SQUARE_UM, (-1, 2)) * 1e-6, t_end=T,
                    stop_when_done=False, feedback_rate_hz=rate, **demo.LOCKSTEP_GENERATOR)
     offline = {s: tuple(xy) for s, xy, _ in off["odom"]}

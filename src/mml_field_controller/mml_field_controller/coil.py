@@ -61,7 +61,7 @@ class FieldSource:
 
     def update(self, settings: SourceSettings, t: float) -> None:
         if settings.frequency_hz != self.s.frequency_hz:
-            self._phase0 = self._phase(t)
+            self._phase0 = math.remainder(self._phase(t), 2 * math.pi)
             self._t_phase = t
         if settings.mode != self.s.mode:
             self._t_mode = t
@@ -72,20 +72,22 @@ class FieldSource:
         self.heading = float(theta)
 
     def _build(self):
+        """The mode's waveform in local time tau = t - t_phase (from the last
+        change of phase origin): with t on the system clock (~1.8e9 s) the
+        phase omega t would be ~1e11 rad, where sin keeps only ~1e-5 of it."""
         s = self.s
-        # phase offset so that sin(omega t + offset) = sin(accumulated phase)
-        off = self._phase0 - 2 * math.pi * s.frequency_hz * self._t_phase
-        tm = self._t_mode
+        ph = self._phase0
+        since_mode = self._t_phase - self._t_mode     # tau of the mode's start, negated
         if s.mode == "oscillating":
-            return fields.Steered(lambda t: s.heading_rad, s.b_par_t, s.b_perp_t, s.frequency_hz, off)
+            return fields.Steered(lambda tau: s.heading_rad, s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "rotating":
-            return fields.Steered(lambda t: fields.circle_heading(t - tm, s.t_max_s),
-                                  s.b_par_t, s.b_perp_t, s.frequency_hz, off)
+            return fields.Steered(lambda tau: fields.circle_heading(tau + since_mode, s.t_max_s),
+                                  s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "turn":
-            return fields.Steered(lambda t: fields.turn_heading(t - tm, s.t_max_s),
-                                  s.b_par_t, s.b_perp_t, s.frequency_hz, off)
+            return fields.Steered(lambda tau: fields.turn_heading(tau + since_mode, s.t_max_s),
+                                  s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "steer":
-            return fields.Steered(lambda t: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, off)
+            return fields.Steered(lambda tau: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "constant":
             c, sn = math.cos(s.heading_rad), math.sin(s.heading_rad)
             return fields.Constant(s.b_par_t * c - s.b_perp_t * sn, s.b_par_t * sn + s.b_perp_t * c)
@@ -94,13 +96,13 @@ class FieldSource:
     def __call__(self, t: float) -> np.ndarray:
         if self.s.mode == "steer" and not math.isfinite(self.heading):
             return np.zeros(2)
-        return np.asarray(self._wave(t), dtype=float)
+        return np.asarray(self._wave(t - self._t_phase), dtype=float)
 
     def rate(self, t: float) -> np.ndarray:
         """dB/dt (T/s) of the current mode at t (the heading held)."""
         if self.s.mode == "steer" and not math.isfinite(self.heading):
             return np.zeros(2)
-        return np.asarray(self._wave.rate(t), dtype=float)
+        return np.asarray(self._wave.rate(t - self._t_phase), dtype=float)
 
 
 class CoilLimits:

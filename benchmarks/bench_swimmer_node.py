@@ -3,10 +3,13 @@
 1. 100 Hz state output with eq. 11 field input at 1 kHz (wall), real-time
    factor 1: the real-time factor the node reaches (its diagnostics), its CPU
    use (/proc), and the output rate received.
-2. The highest field input rate taken without loss: bursts at increasing
-   rates; every command must be counted by the node.
+2. Field input rate against what the node does with it (3 s bursts): every
+   command must be counted, and each acts from its own receive instant
+   unless it comes closer than min_hold_s (0.1 ms of simulated time) to
+   the previous one, when the two merge (counted): the rate at which
+   commands start to merge.
 
-    python benchmarks/bench_swimmer_node.py   (run inside scripts/env.sh's environment)
+    python benchmarks/bench_swimmer_node.py [received|sent]   (inside scripts/env.sh's environment)
 """
 
 from __future__ import annotations
@@ -35,9 +38,11 @@ def cpu_s(pid):
 
 def main():
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    when = sys.argv[1] if len(sys.argv) > 1 else "received"
+    print(f"command_time:={when}")
     sw = subprocess.Popen([sys.executable, "-m", "mml_sim.swimmer_node", "--ros-args",
                            "-p", "publish_rate_hz:=100.0", "-p", "real_time_factor:=1.0",
-                           "-p", "field_timeout_s:=30.0"],
+                           "-p", "field_timeout_s:=30.0", "-p", f"command_time:={when}"],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     node = rclpy.create_node("bench")
@@ -85,19 +90,23 @@ def main():
         # 2. loss against input rate
         print("field input rate vs commands counted by the node (3 s bursts):")
         best = 0
-        for rate in (1000, 2000, 3000, 5000, 8000):
+        for rate in (500, 1000, 2000, 3000, 5000, 8000):
             end = time.monotonic() + 1.5
             while time.monotonic() < end:
                 rclpy.spin_once(node, timeout_sec=0.05)
             before = int(diag.get("commands", 0))
+            merged0 = int(diag.get("merged", 0))
             n = burst(rate, 3.0)
             end = time.monotonic() + 2.5
             while time.monotonic() < end:
                 rclpy.spin_once(node, timeout_sec=0.05)
             got = int(diag.get("commands", 0)) - before
+            merged = int(diag.get("merged", 0)) - merged0
             achieved = n / 3.0
             print(f"  requested {rate:5d} Hz, sent {achieved:6.0f} Hz: node counted {got} of {n}"
-                  + ("" if got == n else f"  (lost {n - got})"))
+                  + ("" if got == n else f"  (lost {n - got})")
+                  + f", merged {merged} ({100 * merged / max(n, 1):.1f} %), "
+                  f"real-time factor {float(diag.get('real_time_factor_achieved', 'nan')):.2f}")
             if got == n:
                 best = max(best, achieved)
         print(f"highest input rate without loss: {best:.0f} Hz")

@@ -288,7 +288,7 @@ def test_no_parameter_blocks_the_swimmer(ros):
     """Values the node cannot serve are refused; at the most demanding
     allowed ones (rtf 1000, max_advance_s 10, rtol 1e-7) the parameter
     service still answers each call (bound asserted: 2 s, a margin for a
-    loaded machine over the 0.05 s tick budget)."""
+    loaded machine over the 0.02 s tick budget)."""
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
         {"real_time_factor": 1000.0, "max_advance_s": 10.0, "rtol": 1e-7})))
     assert not sw.set_parameters([Parameter("rtol", value=1e-12)])[0].successful

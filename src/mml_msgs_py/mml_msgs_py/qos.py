@@ -37,8 +37,9 @@ VIEW = _profile(1)
 CLOCK = _profile(1, reliable=False)
 DIAGNOSTICS = _profile(10)
 LOCKSTEP = _profile(100, transient=True)
-# Field input at up to ~1 kHz: a deeper queue so bursts are not dropped.
-FIELD_IN = _profile(100)
+# Field input at kHz rates: a queue deep enough for what arrives while one
+# tick integrates (its budget, 20 ms), many times over.
+FIELD_IN = _profile(1000)
 
 from . import names as _n  # noqa: E402
 

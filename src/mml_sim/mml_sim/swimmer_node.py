@@ -49,7 +49,7 @@ from .model.params import PRESETS
 from .model.tracking import Camera
 
 # wall time one tick may spend integrating before it yields to the executor
-TICK_BUDGET_S = 0.05
+TICK_BUDGET_S = 0.02
 # lockstep: /clock at most once per this much simulated time (20 Hz)
 CLOCK_MIN_NS = 50_000_000
 CLOCK_MODES = ("wall", "lockstep")
@@ -98,7 +98,11 @@ SPECS = {
                     0.0, 10.0),
     "field_timeout_s": Spec(1.0, "watchdog: field set to zero after this long without a "
                             "command (wall s)", 0.01, 3600.0),
-    "min_hold_s": Spec(2.5e-4, "commands closer than this in simulated time merge (the later "
+    "command_time": Spec("received", "wall mode: a field command acts from when the middleware "
+                         "received it (received) or when its publisher sent it (sent: the "
+                         "sender's spacing, unbunched by delivery; a late one acts at once)",
+                         choices=("received", "sent")),
+    "min_hold_s": Spec(1e-4, "commands closer than this in simulated time merge (the later "
                        "replaces the earlier; counted as merged) (s)", 0.0, 1.0),
     "rtol": Spec(1e-4, "integrator tolerance (relative to body length / 1 rad); 1e-4 keeps the "
                  "drift per cycle within ~1e-4 of the offline core", 1e-7, 1e-2),
@@ -197,6 +201,7 @@ class SwimmerNode(Node):
         self.b_max = v["b_max_t"]
         self.timeout = v["field_timeout_s"]
         self.min_hold_ns = int(v["min_hold_s"] * 1e9)
+        self.command_sent = v["command_time"] == "sent"
         self.publish_clock = v["publish_clock"]
         self.run_until_ns = int(v["run_until_s"] * 1e9) if v["run_until_s"] >= 0 else None
         self.step_ns = max(1, int(round(v["step_s"] * 1e9)))
@@ -285,7 +290,8 @@ class SwimmerNode(Node):
         if self.lockstep or self.paused or info is None:
             at = now
         else:
-            at = self._sim_at(int(info["received_timestamp"]))
+            at = self._sim_at(int(info["source_timestamp" if self.command_sent else
+                                       "received_timestamp"]))
             if at < now:
                 self.stats["late"] += 1        # received before the stretch already integrated
         if self.sim.command(at, B, self.min_hold_ns):

@@ -174,27 +174,41 @@ def test_lockstep_is_bit_identical_with_both_cores_busy():
 # ------------------------------------------------------------ wall mode
 def test_wall_mode_commands_act_at_their_receive_instants(ros):
     """Free running at real-time factor 1: 120 alternating commands ~4 ms
-    apart each act from their own instant (none lost, none merged), and the
-    spacing of those instants follows the spacing of the sends (median
-    within 35%: the margin covers DDS delivery jitter under load; acting at
-    500 Hz tick boundaries instead would put several on one instant)."""
+    apart each act from their own instant -- the middleware's receive
+    timestamp mapped onto simulated time, to the nanosecond -- unless that
+    instant was already integrated when the command was taken (then at
+    once, counted as late); none is lost or merged.  (Acting at tick
+    boundaries instead would put every command on a tick's instant.)"""
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
         {"real_time_factor": 1.0, "marker_rate_hz": 0.0})))
     sw.sim.input_log = []
+    seen = []                                  # (expected instant, B) as the node took them
+    orig = sw._on_field
+
+    def spy(msg, info=None):
+        if info is not None:
+            seen.append((sw._sim_at(int(info["received_timestamp"])), sw.sim.now_ns, msg.y))
+        orig(msg, info)
+
+    sw._on_field = spy
     pub = ros.node("cmd").create_publisher(Vector3, names.FIELD, qos.COMMAND)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
-    sent = []
     for k in range(120):
         pub.publish(Vector3(x=0.01, y=0.01 if k % 2 else -0.01, z=0.0))
-        sent.append(time.monotonic())
         ros.spin_for(0.004)
     assert ros.spin_until(lambda: len([e for e in sw.sim.input_log if e[1] == "hold"]) >= 120, 5)
-    holds = [e for e in sw.sim.input_log if e[1] == "hold"]
-    inst = np.array([t for t, _, _ in holds])
-    assert sw.stats["merged"] == 0 and np.all(np.diff(inst) > 0)
-    assert [B[1] for _, _, B in holds[-120:]] == [0.01 if k % 2 else -0.01 for k in range(120)]
-    ratio = np.median(np.diff(inst[-120:])) * 1e-9 / np.median(np.diff(sent))
-    assert 0.65 < ratio < 1.35
+    holds = [(t, B[1]) for t, kind, B in sw.sim.input_log if kind == "hold"][-120:]
+    assert len(seen) == 120 and sw.stats["merged"] == 0
+    assert [b for _, b in holds] == [y for _, _, y in seen]      # each one acted, in order
+    late = 0
+    for (t_acted, _), (t_recv, now, _) in zip(holds, seen):
+        if t_recv >= now:
+            assert t_acted == t_recv                # at its receive instant, exactly
+        else:
+            late += 1
+            assert t_acted == now                   # already integrated: at once
+    assert late == sw.stats["late"] and late < 120
+    assert len({t for t, _ in holds}) == 120        # no two on one instant
 
 
 def test_step_and_run_until_are_exact(ros):

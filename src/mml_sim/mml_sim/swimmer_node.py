@@ -152,7 +152,12 @@ class SwimmerNode(Node):
         self.last_error = ""
         self.waiting = False
 
-        self.sub = self.create_subscription(Vector3, names.FIELD, self._on_field, qos.FIELD_IN)
+        # (a callback that takes two arguments gets the message info from the
+        # executor too -- rclpy passes it only then -- so a command acts at its
+        # receive instant whether the tick's drain or the executor took it)
+        self.sub = self.create_subscription(Vector3, names.FIELD,
+                                            lambda msg, info: self._on_field(msg, info),
+                                            qos.FIELD_IN)
         # (samples are taken as they come, and in lockstep the physics runs on
         # at once: the loop's latency, not the tick, sets its pace)
         self.sub_samples = self.create_subscription(JointTrajectory, names.FIELD_SAMPLES,

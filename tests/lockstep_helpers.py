@@ -39,11 +39,12 @@ def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1
         "marker_rate_hz": 0.0, "start_paused": True, "run_until_s": float(t_end),
         **(swimmer or {})})))
     gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=params({
-        "mode": mode, "clock_mode": "lockstep", **(generator or {})})))
+        "mode": mode, "clock_mode": "lockstep", "ack_timeout_s": 30.0, **(generator or {})})))
     ctl = None
     if controller and mode == "steer":
         ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=params({
-            "waypoints": [float(v) for v in np.asarray(waypoints).reshape(-1)]})))
+            "waypoints": [float(v) for v in np.asarray(waypoints).reshape(-1)],
+            "feedback_timeout_s": 30.0})))
     odom = []
     probe = ros.node("probe")
     probe.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)

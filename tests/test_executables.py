@@ -65,8 +65,11 @@ def test_colcon_built_swimmer_runs(ros):
                          stderr=subprocess.PIPE, text=True)
     try:
         probe = ros.node("probe")
-        assert ros.spin_until(lambda: "swimmer" in probe.get_node_names(), 20)
-        # it runs the workspace's copy of the package
+        diags = []
+        probe.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+        # up and spinning: its first diagnostics (the name alone shows up
+        # while the node is still being built, before it handles SIGINT)
+        assert ros.spin_until(lambda: any(d.status[0].name == "mml: swimmer" for d in diags), 60)
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=20)
     finally:

@@ -78,6 +78,9 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
     t0, a0 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
     assert ros.spin_until(lambda: sw.sim_ns * 1e-9 > t0 + 0.06, 10)
     t1, a1 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
+    # the listener has caught up with that instant (it shares the executor)
+    assert ros.spin_until(lambda: odom.msgs and time_to_ns(odom.msgs[-1].header.stamp) * 1e-9
+                          >= t1 - 0.02, 30)
     p = table1()
     l, eta = p.lengths, p.eta
     a = np.r_[0, np.cumsum(l)[:-1]]

@@ -87,12 +87,15 @@ def test_sim_resumes_exactly_after_a_deadline():
 def test_sim_merges_only_commands_closer_than_min_hold():
     m = ChainModel(table1())
     sim = rig.SwimmerSim(m)
-    assert not sim.command(1_000_000, [0.01, 0.0], 250_000)
-    assert sim.command(1_100_000, [0.02, 0.0], 250_000)        # merged into the pending one
-    assert not sim.command(1_400_000, [0.03, 0.0], 250_000)
+    assert sim.command(1_000_000, [0.01, 0.0], 250_000) == (1_000_000, False)
+    assert sim.command(1_100_000, [0.02, 0.0], 250_000) == (1_000_000, True)   # merged
+    assert sim.command(1_400_000, [0.03, 0.0], 250_000) == (1_400_000, False)
+    # an instant before one given earlier (a clock re-anchored) acts after it
+    assert sim.command(1_300_000, [0.04, 0.0], 0) == (1_400_000, False)
     sim.input_log = []
     sim.advance(2_000_000)
-    assert [(t, B[0]) for t, _, B in sim.input_log] == [(1_000_000, 0.02), (1_400_000, 0.03)]
+    assert [(t, B[0]) for t, _, B in sim.input_log] == [(1_000_000, 0.02), (1_400_000, 0.03),
+                                                        (1_400_000, 0.04)]
 
 
 def test_emitter_serves_a_frame_only_with_its_heading():
@@ -177,10 +180,13 @@ def test_wall_mode_commands_act_at_their_receive_instants(ros):
     apart each act from their own instant -- the middleware's receive
     timestamp mapped onto simulated time, to the nanosecond -- unless that
     instant was already integrated when the command was taken (then at
-    once, counted as late); none is lost or merged.  (Acting at tick
-    boundaries instead would put every command on a tick's instant.)"""
+    once, counted as late); none is lost.  (Merging is off here, so that
+    commands bunched by delivery under load still each act; the merge rule
+    has its own test.  Acting at tick boundaries instead would put every
+    command on a tick's instant.)"""
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
-        {"real_time_factor": 1.0, "marker_rate_hz": 0.0})))
+        {"real_time_factor": 1.0, "marker_rate_hz": 0.0, "min_hold_s": 0.0,
+         "field_timeout_s": 600.0})))
     sw.sim.input_log = []
     seen = []                                  # (expected instant, B) as the node took them
     orig = sw._on_field
@@ -196,19 +202,19 @@ def test_wall_mode_commands_act_at_their_receive_instants(ros):
     for k in range(120):
         pub.publish(Vector3(x=0.01, y=0.01 if k % 2 else -0.01, z=0.0))
         ros.spin_for(0.004)
-    assert ros.spin_until(lambda: len([e for e in sw.sim.input_log if e[1] == "hold"]) >= 120, 5)
-    holds = [(t, B[1]) for t, kind, B in sw.sim.input_log if kind == "hold"][-120:]
+    assert ros.spin_until(lambda: len([e for e in sw.sim.input_log if e[1] == "hold"]) >= 120, 60)
+    holds = [(t, B[1]) for t, kind, B in sw.sim.input_log if kind == "hold"][:120]
     assert len(seen) == 120 and sw.stats["merged"] == 0
     assert [b for _, b in holds] == [y for _, _, y in seen]      # each one acted, in order
-    late = 0
+    late, prev = 0, 0
     for (t_acted, _), (t_recv, now, _) in zip(holds, seen):
-        if t_recv >= now:
+        if t_recv >= max(now, prev):
             assert t_acted == t_recv                # at its receive instant, exactly
         else:
-            late += 1
-            assert t_acted == now                   # already integrated: at once
+            late += 1                               # integrated already (or an earlier one
+            assert t_acted == max(now, prev)        # is later): as soon as it can
+        prev = t_acted
     assert late == sw.stats["late"] and late < 120
-    assert len({t for t, _ in holds}) == 120        # no two on one instant
 
 
 def test_step_and_run_until_are_exact(ros):
@@ -301,8 +307,8 @@ def test_controller_goes_off_on_wall_time_when_the_clock_freezes(ros):
 def test_no_parameter_blocks_the_swimmer(ros):
     """Values the node cannot serve are refused; at the most demanding
     allowed ones (rtf 1000, max_advance_s 10, rtol 1e-7) the parameter
-    service still answers each call (bound asserted: 2 s, a margin for a
-    loaded machine over the 0.02 s tick budget)."""
+    service still answers each call within 0.5 s (measured: <= 0.07 s with
+    both cores loaded by two busy loops; a tick works at most 0.02 s)."""
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
         {"real_time_factor": 1000.0, "max_advance_s": 10.0, "rtol": 1e-7})))
     assert not sw.set_parameters([Parameter("rtol", value=1e-12)])[0].successful
@@ -317,7 +323,7 @@ def test_no_parameter_blocks_the_swimmer(ros):
         r = call(ros, cli, GetParameters.Request(names=["rtol"]))
         worst = max(worst, time.monotonic() - t0)
         assert r.values[0].double_value == 1e-7
-    assert worst < 2.0 and sw.sim_ns > 0
+    assert worst < 0.5 and sw.sim_ns > 0
 
 
 def test_a_solver_that_cannot_advance_fails_cleanly(ros, tmp_path):

@@ -72,6 +72,7 @@ class ControllerNode(Node):
             self.guidance.set_waypoints(np.reshape(wp, (-1, 2)))
         self.last_odom_t = None
         self.last_odom_wall = None
+        self._last_stamp = None
         self.stale = False
         self.rejected_paths = 0
         self.state = "idle" if len(self.guidance.waypoints) == 0 else "following"
@@ -122,6 +123,7 @@ class ControllerNode(Node):
             self.warn.warn("odom", "non-finite odometry ignored")
             return
         stamp = time_to_ns(msg.header.stamp)
+        self._last_stamp = msg.header.stamp
         self.last_odom_t = self._now()
         self.last_odom_wall = time.monotonic()
         if self.stale:
@@ -153,7 +155,9 @@ class ControllerNode(Node):
                 self.stale = True
                 self.get_logger().warn("no odometry: field off until feedback returns")
         if self.stale:
-            self._command(math.nan, self.get_clock().now().to_msg())
+            # stamped with the last odometry: "off" answers nothing new, so a
+            # lockstep generator never takes it for the answer to a later frame
+            self._command(math.nan, self._last_stamp)
 
     def _diagnostics(self):
         g = self.guidance

@@ -61,8 +61,10 @@ SPECS = {
     "batch_s": Spec(0.04, "lockstep: one message per this much simulated time (s), a whole "
                     "number of sample periods; each batch end is a swimmer frame",
                     1e-5, 100.0, read_only=True),
-    "ack_timeout_s": Spec(2.0, "lockstep steer: serve a frame without the controller's answer "
-                          "after this long (wall s; WARN: no longer deterministic)", 0.01, 3600.0),
+    "ack_timeout_s": Spec(10.0, "lockstep steer: serve a frame without the controller's answer "
+                          "after this long (wall s; WARN: no longer deterministic).  Longer "
+                          "than a DDS repair of a message dropped under load (seconds)",
+                          0.01, 3600.0),
     "b_max_t": Spec(0.05, "coil limit on |B| (T)", 0.0, 10.0),
     "slew_rate_t_per_s": Spec(100.0, "coil slew-rate limit on |dB/dt| (T/s)", 1e-6, 1e9),
     "heading_timeout_s": Spec(2.0, "steer mode: field off if no heading for this long (s, ROS "

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from time import monotonic as _monotonic
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,19 +123,20 @@ class SwimmerSim:
             return max(self.t_ns, int(math.ceil(self.stepper.t * 1e9)))
         return self.t_ns
 
-    def command(self, t_ns: int, B, min_gap_ns: int = 0) -> bool:
-        """Hold B (T, 2 components) from t_ns on (or from now_ns, if that is
-        later).  A command less than ``min_gap_ns`` after a held value that
-        has not acted yet replaces it (its instant kept); returns whether
-        it merged so."""
-        t = max(int(t_ns), self.now_ns)
-        B = np.asarray(B, dtype=float)[:2].copy()
+    def command(self, t_ns: int, B, min_gap_ns: int = 0) -> tuple[int, bool]:
+        """Hold B (T, 2 components) from t_ns on -- or from the earliest
+        instant still open: not before now_ns, nor before a command given
+        earlier (inputs act in the order they came).  A command less than
+        ``min_gap_ns`` after a held value that has not acted yet replaces it
+        (its instant kept).  Returns (the instant used, whether it merged)."""
         last = self._changes[-1] if self._changes else None
+        t = max(int(t_ns), self.now_ns, last[0] if last is not None else 0)
+        B = np.asarray(B, dtype=float)[:2].copy()
         if last is not None and last[2] == "hold" and t - last[0] < min_gap_ns:
             self._changes[-1] = (last[0], last[1], "hold", B)
-            return True
+            return last[0], True
         self._add_change(t, "hold", B)
-        return False
+        return t, False
 
     def samples(self, times_ns, B, dB=None) -> None:
         """Stamped samples after the horizon (ValueError, nothing changed, if
@@ -228,9 +230,15 @@ class SwimmerSim:
         where the stretch started.
         """
         out: list = [] if self._partial else self.outputs()     # what is due already
+        first = True
         while self.t_ns < limit_ns:
             if start_before_ns is not None and not self._partial and self.t_ns >= start_before_ns:
                 break
+            # the deadline between stretches too (a short stretch may take
+            # one step, and the integrator checks it only between steps)
+            if deadline is not None and not first and _monotonic() > deadline:
+                break
+            first = False
             self._apply_changes()
             nxt = self.next_event_ns(limit_ns)
             field = self.track if self.using_track else self.hold

@@ -291,15 +291,13 @@ class SwimmerNode(Node):
         B = self._check_field(msg.x, msg.y, msg.z)
         if B is None:
             return
-        now = self.sim.now_ns
-        if self.lockstep or self.paused or info is None:
-            at = now
-        else:
-            at = self._sim_at(int(info["source_timestamp" if self.command_sent else
-                                       "received_timestamp"]))
-            if at < now:
-                self.stats["late"] += 1        # received before the stretch already integrated
-        if self.sim.command(at, B, self.min_hold_ns):
+        timed = not (self.lockstep or self.paused or info is None)
+        at = self._sim_at(int(info["source_timestamp" if self.command_sent else
+                                   "received_timestamp"])) if timed else self.sim.now_ns
+        used, merged = self.sim.command(at, B, self.min_hold_ns)
+        if timed and used > at and not merged:
+            self.stats["late"] += 1            # its instant was integrated already: at once
+        if merged:
             self.stats["merged"] += 1
             self.warn.warn("merged", "field commands closer than min_hold_s merged "
                            f"({self.stats['merged']} so far)")

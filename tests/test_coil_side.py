@@ -127,13 +127,14 @@ def test_generator_steer_mode_and_heading_timeout(ros):
     hp.publish(Float64(data=math.pi / 2))
     assert ros.spin_until(lambda: gen.source.heading == math.pi / 2)
     got.clear()
-    ros.spin_for(0.1)
-    # mean axis now +y: Bx = -B_perp sin(wt), By = B_par = 0.01
-    assert np.allclose([m.y for m in got], 0.01)
+    # mean axis now +y: Bx = -B_perp sin(wt), By = B_par = 0.01 (samples in
+    # flight when the list was cleared may still be the old ones)
+    assert ros.spin_until(lambda: len(got) > 10 and np.allclose([m.y for m in got[-10:]], 0.01))
+    assert np.ptp([m.x for m in got[-10:]]) > 0
     assert ros.spin_until(lambda: gen.heading_stale, 3)      # controller went quiet
     got.clear()
-    ros.spin_for(0.05)
-    assert got and all(m.x == 0.0 and m.y == 0.0 for m in got)
+    assert ros.spin_until(lambda: len(got) > 10 and
+                          all(m.x == 0.0 and m.y == 0.0 for m in got[-10:]))
     hp.publish(Float64(data=math.inf))                      # invalid: refused
     assert ros.spin_until(lambda: gen.rejected_headings == 1)
 

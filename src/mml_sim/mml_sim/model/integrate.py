@@ -31,13 +31,13 @@ alone, never by the caller's tick.
 from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field
-from time import monotonic as _monotonic
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .chain import ChainModel
-from .stepping import SolverError, check_tolerances, error_scale, first_step, scaled_rms
+from .stepping import (SolverError, check_tolerances, error_scale, first_step, out_of_budget,
+                       scaled_rms)
 
 __all__ = ["ROS34PW2", "Solution", "integrate", "Stepper", "SolverError", "METHODS"]
 
@@ -152,10 +152,7 @@ class _Core:
         self.t_reached = t
         while t < t_end:
             attempts += 1
-            if max_steps is not None and attempts > max_steps:
-                raise SolverError(f"the solver stopped advancing: {max_steps} steps without "
-                                  f"reaching t={t_end:.6g} s (at t={t:.6g} s)")
-            if deadline is not None and attempts > 1 and _monotonic() > deadline:
+            if out_of_budget(attempts, max_steps, deadline, t, t_end):
                 break
             h = min(self.h, self.max_step, t_end - t)
             if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):

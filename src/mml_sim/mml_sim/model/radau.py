@@ -47,13 +47,13 @@ when the kernel is not built (``kernel=False`` chooses them).
 from __future__ import annotations
 
 from functools import lru_cache
-from time import monotonic as _monotonic
 
 import numpy as np
 from numpy.polynomial import Polynomial
 
 from .chain import KL, KU, ChainModel
-from .stepping import SolverError, check_tolerances, error_scale, first_step, scaled_rms
+from .stepping import (SolverError, check_tolerances, error_scale, first_step, out_of_budget,
+                       scaled_rms)
 
 try:                      # the compiled Newton iteration (_kernel.c), if built
     from . import _kernel
@@ -255,10 +255,7 @@ class RadauCore:
         self.t_reached = t
         while t < t_end:
             attempts += 1
-            if max_steps is not None and attempts > max_steps:
-                raise SolverError(f"the solver stopped advancing: {max_steps} steps without "
-                                  f"reaching t={t_end:.6g} s (at t={t:.6g} s, h={self.h:.3g} s)")
-            if deadline is not None and attempts > 1 and _monotonic() > deadline:
+            if out_of_budget(attempts, max_steps, deadline, t, t_end):
                 break
             h = min(self.h if self.fixed is None else self.fixed, self.max_step, t_end - t)
             if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):

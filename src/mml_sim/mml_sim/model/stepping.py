@@ -3,11 +3,14 @@ error scale (no rclpy, no integrator logic)."""
 
 from __future__ import annotations
 
+from time import monotonic
+
 import numpy as np
 
 from .chain import ChainModel
 
-__all__ = ["SolverError", "check_tolerances", "error_scale", "first_step", "scaled_rms"]
+__all__ = ["SolverError", "check_tolerances", "error_scale", "first_step", "scaled_rms",
+           "out_of_budget"]
 
 
 class SolverError(RuntimeError):
@@ -47,3 +50,15 @@ def error_scale(model: ChainModel, rtol: float, atol: float) -> np.ndarray:
     ref = np.ones(model.n_state)
     ref[:2] = model.params.total_length / model.units.L
     return atol + rtol * ref
+
+
+def out_of_budget(attempts: int, max_steps: int | None, deadline: float | None,
+                  t: float, t_end: float) -> bool:
+    """The integrators' work limits for one call, checked before each
+    attempted step: True to stop for the wall-clock ``deadline`` (after at
+    least one attempt, so every call makes progress), SolverError after
+    ``max_steps`` attempts (a solver that no longer advances is a failure)."""
+    if max_steps is not None and attempts > max_steps:
+        raise SolverError(f"the solver stopped advancing: {max_steps} steps without "
+                          f"reaching t={t_end:.6g} s (at t={t:.6g} s)")
+    return deadline is not None and attempts > 1 and monotonic() > deadline

@@ -30,9 +30,10 @@ def call(ros, client, req, timeout=10.0):
 
 
 def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1e-6,
-              swimmer=None, generator=None, controller=True):
+              swimmer=None, generator=None, controller=True, before_resume=None):
     """Swimmer (lockstep, paused until all match), generator (lockstep) and,
-    for steer mode, the controller; a probe records the odometry.
+    for steer mode, the controller; a probe records the odometry;
+    ``before_resume(swimmer)`` runs just before the swimmer is resumed.
     Returns (swimmer, generator, controller or None, odometry list)."""
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params({
         "clock_mode": "lockstep", "real_time_factor": 1000.0, "publish_rate_hz": 50.0,
@@ -53,6 +54,8 @@ def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1
                           and sw.pub_frame.get_subscription_count() >= 1
                           and gen.pub_samples.get_subscription_count() >= 1
                           and (ctl is None or ctl.pub_stamped.get_subscription_count() >= 1), 20)
+    if before_resume is not None:
+        before_resume(sw)                  # e.g. instrument the swimmer before t = 0
     pause = probe.create_client(SetBool, names.PAUSE)
     assert call(ros, pause, SetBool.Request(data=False)).success
     return sw, gen, ctl, odom

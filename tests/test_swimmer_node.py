@@ -103,17 +103,19 @@ def test_fidelity_against_the_offline_core(ros):
     from mml_sim.fields import SampleTrack
     from lockstep_helpers import odom_arrays, run_until, start_rig
     T = 0.125
-    sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.05, mode="oscillating",
-                                 swimmer={"publish_rate_hz": 40.0})   # a period: 5 samples
-    log = []
     batches = []
-    orig = sw.sim.samples
 
-    def keep(t, B, dB=None):
-        batches.append((np.array(t), np.array(B), None if dB is None else np.array(dB)))
-        return orig(t, B, dB)
+    def instrument(sw):                   # every batch the swimmer takes, from the first
+        orig = sw.sim.samples
 
-    sw.sim.samples = keep
+        def keep(t, B, dB=None):
+            batches.append((np.array(t), np.array(B), None if dB is None else np.array(dB)))
+            return orig(t, B, dB)
+        sw.sim.samples = keep
+
+    sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.05, mode="oscillating",
+                                 swimmer={"publish_rate_hz": 40.0},   # a period: 5 samples
+                                 before_resume=instrument)
     run_until(ros, sw, 12 * T + 0.05)
     assert ros.spin_until(lambda: odom and time_to_ns(odom[-1].header.stamp) >= 12 * T * 1e9, 10)
     t_ns, xy = odom_arrays(odom)

@@ -71,11 +71,15 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
     """Through the node: tan(a/2) decays as exp(-k t), k = m B / zeta_rot of the
     straight swimmer (the core's analytic limit), within 5%; odometry follows."""
     sw = make(ros, initial_theta_rad=0.5, real_time_factor=1.0)
+    sw.sim.input_log = []
     odom = Listener(ros, names.HEAD_ODOM, Odometry)
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
-    t0, a0 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
+    # the field acts from the command's receive instant; before it the field
+    # is zero and the straight swimmer at rest, at its initial angle
+    assert ros.spin_until(lambda: any(k == "hold" for _, k, _ in sw.sim.input_log), 10)
+    t0, a0 = next(t for t, k, _ in sw.sim.input_log if k == "hold") * 1e-9, 0.5
     assert ros.spin_until(lambda: sw.sim_ns * 1e-9 > t0 + 0.06, 10)
     t1, a1 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
     # the listener has caught up with that instant (it shares the executor)
@@ -144,6 +148,8 @@ def test_reset_and_pause(ros):
     pub = field_publisher(ros, n)
     pub.publish(Vector3(x=0.0, y=0.01, z=0.0))     # turns the swimmer
     assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    # from its receive instant (up to max_advance_s ahead when the node lags)
+    assert ros.spin_until(lambda: np.allclose(sw.B, [0.0, 0.01]), 10)
     t_cmd = sw.sim_ns
     assert ros.spin_until(lambda: sw.sim_ns > t_cmd + 0.1e9)
     assert abs(sw.stepper.y[2]) > 0.1

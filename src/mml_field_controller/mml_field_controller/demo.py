@@ -38,6 +38,7 @@ SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
 # so the swimmer never waits while the controller and the generator answer).
 LOCKSTEP_SWIMMER = {"publish_rate_hz": 25.0, "marker_rate_hz": 10.0}
 LOCKSTEP_GENERATOR = {"batch_s": 0.04, "lead_s": 0.16}
+LOCKSTEP_CONTROLLER = {"feedback_timeout_s": 30.0}
 
 
 def executable(pkg: str, exe: str) -> str:
@@ -210,9 +211,11 @@ def main(argv=None):
             else r"^/mml/.*|^/clock$|^/diagnostics$"
         procs["recorder"] = start("mml_sim", "recorder", {"output": str(bag_path), "pattern": pattern},
             out / "recorder.log", env)
+        # (lockstep: a delayed DDS message must not trip the controller's
+        # wall-clock safety mid-run; a stopped swimmer stops the loop anyway)
         procs["controller"] = start("mml_field_controller", "controller", {
-            "waypoints": list(waypoints.reshape(-1)), **({} if a.lockstep else sim)},
-            out / "controller.log", env)
+            "waypoints": list(waypoints.reshape(-1)),
+            **(LOCKSTEP_CONTROLLER if a.lockstep else sim)}, out / "controller.log", env)
         procs["field_generator"] = start("mml_field_controller", "field_generator", {
             "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
             out / "field_generator.log", env)

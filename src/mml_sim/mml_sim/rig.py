@@ -183,6 +183,13 @@ class SwimmerSim:
             self.camera.reset(self.t_ns * 1e-9)
         return self.outputs(force=True)
 
+    def set_rtol(self, rtol: float) -> None:
+        """A new integrator tolerance: the integrator restarts here."""
+        st = self.stepper
+        st.rtol, st.atol = rtol, rtol * 1e-3
+        st.reset(st.y, st.t)
+        self._jump = True
+
     def set_camera(self, camera: Camera | None) -> None:
         self.camera = camera
         if camera is not None:
@@ -246,10 +253,8 @@ class SwimmerSim:
                 self.stepper.advance_field(nxt * 1e-9, field, jump=self._jump,
                                            deadline=deadline, max_steps=max_steps)
             else:
-                if self._jump:
-                    self.stepper._held = None          # noqa: SLF001 - a declared jump
-                self.stepper.advance_to(nxt * 1e-9, field, deadline=deadline,
-                                        max_steps=max_steps)
+                self.stepper.advance_to(nxt * 1e-9, field, jump=self._jump or None,
+                                        deadline=deadline, max_steps=max_steps)
             self._jump = False
             if self.stepper.t < nxt * 1e-9:
                 self._partial = True               # the deadline: resume next call

@@ -218,10 +218,7 @@ class SwimmerNode(Node):
         sim = self.sim
         sim.publish_period_ns, sim.marker_period_ns = self.pub_period_ns, self.marker_period_ns
         if "rtol" in changed:
-            st = sim.stepper
-            st.rtol, st.atol = v["rtol"], v["rtol"] * 1e-3
-            st.reset(st.y, st.t)
-            sim._jump = True               # noqa: SLF001 - a fresh integrator restarts
+            sim.set_rtol(v["rtol"])
         if any(k.startswith("camera_") for k in changed):
             sim.set_camera(self._make_camera(v))
         if "tick_hz" in changed:

@@ -429,9 +429,10 @@ class Stepper:
             raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         return self.advance_to(self.t + dt, B)
 
-    def advance_to(self, t_end: float, B, **kw) -> np.ndarray:
+    def advance_to(self, t_end: float, B, *, jump: bool | None = None, **kw) -> np.ndarray:
         """Integrate up to the absolute time ``t_end`` (s) with B held; a jump
-        of the input wherever B differs from the last held value.
+        of the input wherever B differs from the last held value (or where
+        the caller says so: ``jump=True``).
 
         Prefer this with an integer clock (t_end = k * tick) so that time
         does not drift by accumulated rounding.
@@ -439,7 +440,8 @@ class Stepper:
         Bv = np.asarray(B, dtype=float).reshape(-1)[:2]
         if Bv.shape != (2,) or not np.all(np.isfinite(Bv)):
             raise ValueError(f"B: expected two finite components, got {B!r}")
-        jump = self._held is None or not np.array_equal(self._held.B, Bv)
+        if jump is None:
+            jump = self._held is None or not np.array_equal(self._held.B, Bv)
         if jump:
             self._held = _Hold(Bv.copy())
         return self.advance_field(t_end, self._held, jump=jump, **kw)

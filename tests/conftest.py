@@ -40,8 +40,13 @@ def pytest_sessionstart(session):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    time.sleep(0.2)
+    # a child process that a test stopped may still be exiting (on a loaded
+    # machine for seconds): give its files time to go before calling them left
+    deadline = time.monotonic() + 15.0
     left = _all_shm() - _SHM_BEFORE
+    while left and time.monotonic() < deadline:
+        time.sleep(0.2)
+        left = _all_shm() - _SHM_BEFORE
     # Fast DDS keeps port lock files while any participant of this process
     # lives; after every context is shut down none of ours may remain.
     if left:

@@ -70,7 +70,8 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"{name} exited early with code {p.returncode}")
 
 
-def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=()) -> tuple[float, float]:
+def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
+                  swimmer_matched=None) -> tuple[float, float]:
     """Resume the (paused) swimmer once every (topic, node) in ``subscribed``
     has that node subscribed (the recorder, so that the recording starts
     with the swimmer; the loop's nodes, so that lockstep starts whole); then
@@ -87,16 +88,30 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=()) -> tu
     last = {"t": 0.0}
     node.create_subscription(Clock, names.CLOCK, lambda m: last.__setitem__(
         "t", time_to_ns(m.clock) * 1e-9), qos.CLOCK)
+    seen: dict = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == "mml: swimmer":
+                seen.update({kv.key: kv.value for kv in st.values})
+    from diagnostic_msgs.msg import DiagnosticArray
+    node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
     t0 = time.monotonic()
     shown = -10.0
     try:
         def matched(topic, who):
             return any(i.node_name == who for i in node.get_subscriptions_info_by_topic(topic))
-        while not all(matched(t, who) for t, who in subscribed):
+        def swimmer_ready():
+            # the swimmer's own writers have matched them too (its odometry is
+            # volatile: a reader it has not matched yet would miss t = 0)
+            return not swimmer_matched or all(
+                int(seen.get(k, -1)) >= n for k, n in swimmer_matched.items())
+        while not (all(matched(t, who) for t, who in subscribed) and swimmer_ready()):
             rclpy.spin_once(node, timeout_sec=0.1)
             _check_alive(procs)
             if time.monotonic() - t0 > 60.0:
-                raise TimeoutError(f"not all of {list(subscribed)} subscribed")
+                raise TimeoutError(f"not all of {list(subscribed)} subscribed "
+                                   f"(swimmer reports {seen})")
         pause = node.create_client(SetBool, names.PAUSE)
         if not pause.wait_for_service(timeout_sec=30.0):
             raise TimeoutError("the swimmer's pause service did not appear")
@@ -231,8 +246,12 @@ def main(argv=None):
         need += [("/mml/frame", "field_generator"), ("/mml/field/samples", "swimmer"),
                  ("/mml/heading/stamped", "field_generator")] if a.lockstep else \
             [("/mml/field", "swimmer"), ("/mml/heading", "field_generator")]
+        # odometry readers: the recorder, the controller, and any --wait-for
+        matched = {"odometry_subscribers": 2 + len(a.wait_for)}
+        if a.lockstep:
+            matched["frame_subscribers"] = 1          # the generator (not recorded)
         sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
-                                        procs=procs, subscribed=need)
+                                        procs=procs, subscribed=need, swimmer_matched=matched)
     finally:
         for name in ("swimmer", "field_generator", "controller", "recorder"):
             p = procs.get(name)

@@ -538,6 +538,10 @@ class SwimmerNode(Node):
                   "real_time_factor_achieved": self.rtf_achieved, "paused": self.paused,
                   "waiting_for_input": self.waiting,
                   "input_horizon_s": (self.sim.horizon_ns or 0) * 1e-9,
+                  # readers this node's writers have matched (a harness starts a
+                  # paused lockstep run once everyone is matched on both sides)
+                  "odometry_subscribers": self.pub_odom.get_subscription_count(),
+                  "frame_subscribers": self.pub_frame.get_subscription_count(),
                   "watchdog_active": self.watchdog, "field_x_t": float(self.B[0]),
                   "field_y_t": float(self.B[1]), "solver_steps": self.stepper.nsteps,
                   **self.stats}

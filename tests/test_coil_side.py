@@ -177,7 +177,7 @@ def test_controller_feedback_timeout_and_bad_paths(ros):
 def run_square(ros, **swimmer_params):
     """Swimmer + generator (steer) + controller on one executor, in lockstep:
     the numbers do not depend on the machine's speed."""
-    from lockstep_helpers import run_until, start_rig
+    from lockstep_helpers import start_rig
     sw, gen, ctl, odom = start_rig(ros, t_end=200.0, swimmer=swimmer_params)
     assert ros.spin_until(lambda: ctl.state == "done", 300), \
         f"stopped at waypoint {ctl.guidance.index}, sim t={sw.sim_ns * 1e-9:.1f}s"

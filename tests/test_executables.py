@@ -5,7 +5,6 @@ colcon workspace provides the same layout."""
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest

@@ -31,7 +31,7 @@ from mml_msgs_py.convert import make_odometry
 from mml_msgs_py.node_utils import ns_to_time
 from mml_sim import rig
 from mml_sim.fields import SampleTrack
-from mml_sim.model import ChainModel, SolverError
+from mml_sim.model import ChainModel
 from mml_sim.model.params import table1
 from mml_sim.model.tracking import Camera
 from mml_sim.swimmer_node import SwimmerNode

@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray

@@ -5,10 +5,10 @@ MML_VENV=${MML_VENV:-$MML_ROOT/.venv}
 export PATH="$MML_VENV/bin:$PATH"
 export AMENT_PREFIX_PATH="$MML_VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
-# Keep all ROS traffic on this machine, on a domain of this run's own.
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-if [ -z "${ROS_DOMAIN_ID:-}" ]; then
-  export ROS_DOMAIN_ID=$(( ($$ % 80) + 10 ))
-fi
+# ROS traffic: a user's own ROS_DOMAIN_ID and discovery range are kept; the
+# default is domain 42 on this machine only, the same in every terminal (so a
+# second terminal sees the rig of the first).  The tests use domains 150-229.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-42}
 export MPLBACKEND=${MPLBACKEND:-Agg}
 export PYTHONDONTWRITEBYTECODE=1

@@ -20,13 +20,25 @@ if [ "$(cat "$MML_VENV/.mml-req" 2>/dev/null)" != "$req_hash" ]; then
 fi
 # (pip leaves build/ and *.egg-info in src/: not sources, not hashed)
 src_hash=$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' \
-             -not -path 'src/*/build/*' -not -path '*.egg-info/*' | sort | xargs cat | sha256sum | cut -c1-16)
+             -not -name '*.so' -not -path 'src/*/build/*' -not -path '*.egg-info/*' | sort | xargs cat | sha256sum | cut -c1-16)
 if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
-  echo "[setup] installing mml_msgs_py, mml_sim, mml_field_controller into the venv"
+  echo "[setup] installing mml_msgs_py, mml_sim, mml_field_controller into the venv (editable)"
+  # Editable: the venv imports src/ itself, so an edit is tested at once and
+  # there is no second copy of the sources.  (The core's C kernel is built in
+  # place, next to its source; rerun setup after editing it.)  Editable wheels
+  # carry no data files, so the ament index entries, package.xml and the
+  # `ros2 run` launchers (lib/<pkg>/<exe>) are installed next.
   # (setuptools warns that tests_require is unknown: colcon test needs it, pip does not)
-  "$MML_VENV/bin/python" -m pip install -q --no-deps --no-build-isolation --force-reinstall \
-      ./src/mml_msgs_py ./src/mml_sim ./src/mml_field_controller 2>&1 \
+  rm -rf src/*/build src/*/*.egg-info
+  "$MML_VENV/bin/python" -m pip install -q --no-deps --no-build-isolation --use-pep517 \
+      -e ./src/mml_msgs_py -e ./src/mml_sim -e ./src/mml_field_controller 2>&1 \
       | { grep -v -e "tests_require" -e "warnings.warn" || true; }
+  for pkg in mml_msgs_py mml_sim mml_field_controller; do
+    ( cd "src/$pkg" && "$MML_VENV/bin/python" setup.py -q install_data --install-dir "$MML_VENV" 2>&1 \
+        | { grep -v -e "tests_require" -e "warnings.warn" -e "!!" -e "^ *\*\*\*" -e "^$" \
+              -e "initialize_options" -e "^ *[A-Z][a-z].*setup.py" || true; } >/dev/null )
+  done
+  rm -rf src/*/build src/*/*.egg-info
   echo "$src_hash" > "$MML_VENV/.mml-src"
   rm -f "$MML_VENV/.mml-colcon"
 fi
@@ -35,5 +47,6 @@ if [ "${MML_SKIP_COLCON:-0}" != "1" ] && [ "$(cat "$MML_VENV/.mml-colcon" 2>/dev
   mkdir -p ros2_ws/log
   ( cd ros2_ws && colcon --log-base log build --base-paths ../src > log/last_build.txt 2>&1 ) || {
     echo "[setup] colcon build failed; see ros2_ws/log/last_build.txt"; tail -30 ros2_ws/log/last_build.txt; exit 1; }
+  rm -rf src/*/build src/*/*.egg-info
   echo "$src_hash" > "$MML_VENV/.mml-colcon"
 fi

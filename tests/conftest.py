@@ -4,7 +4,7 @@ Every test that uses the ``ros`` fixture gets its own ``Context`` (initialised
 with its own domain id, so tests never hear each other), a
 ``SingleThreadedExecutor`` on that context, and a clean teardown: nodes
 destroyed, executor shut down, context shut down.  Traffic stays on
-loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, set here if missing).
+loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, forced here).
 At the end of the session we check that the suite left no Fast DDS
 shared-memory files behind.
 """
@@ -18,17 +18,20 @@ import time
 
 import pytest
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-_BASE = int(os.environ.get("ROS_DOMAIN_ID", "37"))
+# test domains: 150..229, never used by the scripts or the demo by default
+# (scripts/env.sh: 42); a run starts at a place of its own in the range
+DOMAIN_LO, DOMAIN_N = 150, 80
+_BASE = os.getpid()
 _counter = itertools.count(1)
 _SHM_BEFORE: set[str] = set()
 
 
 def next_domain_id() -> int:
-    """A domain id for one test: 1..100, starting after the run's own id."""
-    return (_BASE + next(_counter)) % 100 + 1
+    """A domain id for one test, from DOMAIN_LO .. DOMAIN_LO + DOMAIN_N - 1."""
+    return DOMAIN_LO + (_BASE + next(_counter)) % DOMAIN_N
 
 
 def _all_shm() -> set[str]:

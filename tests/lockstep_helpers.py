@@ -30,24 +30,29 @@ def call(ros, client, req, timeout=10.0):
 
 
 def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1e-6,
-              swimmer=None, generator=None, controller=True, before_resume=None):
+              swimmer=None, generator=None, controller=True, before_resume=None,
+              namespace: str | None = None, controller_params=None):
     """Swimmer (lockstep, paused until all match), generator (lockstep) and,
     for steer mode, the controller; a probe records the odometry;
     ``before_resume(swimmer)`` runs just before the swimmer is resumed.
+    ``namespace``: every node of the rig in it (as ``-r __ns:=...``);
+    ``waypoints=None`` starts the controller without any.
     Returns (swimmer, generator, controller or None, odometry list)."""
+    ns = {"namespace": namespace} if namespace else {}
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params({
         "clock_mode": "lockstep", "real_time_factor": 1000.0, "publish_rate_hz": 50.0,
         "marker_rate_hz": 0.0, "start_paused": True, "run_until_s": float(t_end),
-        **(swimmer or {})})))
+        **(swimmer or {})}), **ns))
     gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=params({
-        "mode": mode, "clock_mode": "lockstep", "ack_timeout_s": 30.0, **(generator or {})})))
+        "mode": mode, "clock_mode": "lockstep", "ack_timeout_s": 30.0, **(generator or {})}), **ns))
     ctl = None
     if controller and mode == "steer":
+        wp = {} if waypoints is None else {
+            "waypoints": [float(v) for v in np.asarray(waypoints).reshape(-1)]}
         ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=params({
-            "waypoints": [float(v) for v in np.asarray(waypoints).reshape(-1)],
-            "feedback_timeout_s": 30.0})))
+            **wp, "feedback_timeout_s": 30.0, **(controller_params or {})}), **ns))
     odom = []
-    probe = ros.node("probe")
+    probe = ros.node("probe", **ns)
     probe.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
     want_odom = 2 if ctl is not None else 1
     assert ros.spin_until(lambda: sw.pub_odom.get_subscription_count() >= want_odom

@@ -146,7 +146,7 @@ def test_controller_feedback_timeout_and_bad_paths(ros):
     headings = []
     n.create_subscription(Float64, names.HEADING, lambda m: headings.append(m.data), qos.COMMAND)
     op = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
-    pp = n.create_publisher(Path, names.WAYPOINTS, qos.CONFIG)
+    pp = n.create_publisher(Path, names.WAYPOINTS, 10)      # rclpy's default profile
     assert ros.spin_until(lambda: op.get_subscription_count() > 0)
     for k in range(5):
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10_000_000)))
@@ -161,8 +161,12 @@ def test_controller_feedback_timeout_and_bad_paths(ros):
     # bad paths are refused and change nothing
     before = ctl.guidance.waypoints.copy()
     assert ros.spin_until(lambda: pp.get_subscription_count() > 0)
-    pp.publish(Path())
-    assert ros.spin_until(lambda: ctl.rejected_paths == 1)   # (depth-1 config QoS)
+    in_map = Path()
+    in_map.header.frame_id = "map"
+    in_map.poses = [PoseStamped()]
+    pp.publish(in_map)
+    assert ros.spin_until(lambda: ctl.rejected_paths == 1)
+    assert "frame 'map'" in ctl.last_rejection and "TF" in ctl.last_rejection
     bad = Path()
     ps = PoseStamped()
     ps.pose.position.x = math.nan

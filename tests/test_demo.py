@@ -30,7 +30,7 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     assert (tmp_path / "demo_path.png").stat().st_size > 20_000
     rec = {time_to_ns(m.ros_msg.header.stamp): (m.ros_msg.pose.pose.position.x,
                                                  m.ros_msg.pose.pose.position.y)
-           for m in read_ros2_messages(summary["recording"], topics=[names.HEAD_ODOM])}
+           for m in read_ros2_messages(summary["recording"], topics=[names.resolve(names.HEAD_ODOM)])}
     # the swimmer starts paused until every node has subscribed, so the
     # recording holds every state it published, from t = 0 to the end
     rate = demo.LOCKSTEP_SWIMMER["publish_rate_hz"]

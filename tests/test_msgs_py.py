@@ -56,10 +56,22 @@ def test_every_parameter_is_documented(module, heading):
 
 
 def test_qos_choices():
-    for t in (names.FIELD, names.HEADING, names.HEAD_ODOM, names.SEGMENTS):
+    for t in (names.FIELD, names.HEADING, names.HEAD_ODOM, names.SEGMENTS, names.WAYPOINTS):
         assert qos.BY_TOPIC[t].reliability == ReliabilityPolicy.RELIABLE
-    assert qos.BY_TOPIC[names.WAYPOINTS].durability == DurabilityPolicy.TRANSIENT_LOCAL
+    # announcements are latched; the readers' profiles match rclpy's default
+    for t in (names.DESIGN, names.WAVEFORM, names.STATUS):
+        assert qos.BY_TOPIC[t].durability == DurabilityPolicy.TRANSIENT_LOCAL
+    for p in (qos.READER, qos.LOCKSTEP_IN, qos.FIELD_IN, qos.STATE):
+        assert (p.reliability, p.durability) == (ReliabilityPolicy.RELIABLE,
+                                                 DurabilityPolicy.VOLATILE)
     assert set(qos.BY_TOPIC) == set(names.TOPIC_TYPES)
+
+
+def test_resolve():
+    assert names.resolve(names.FIELD) == "/mml/field"
+    assert names.resolve(names.FIELD, "/rig2") == "/rig2/mml/field"
+    assert names.resolve(names.FIELD, "/lab/rig2/") == "/lab/rig2/mml/field"
+    assert names.resolve(names.CLOCK, "/rig2") == "/clock"
 
 
 def test_vector3_round_trip_and_errors():

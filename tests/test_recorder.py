@@ -86,14 +86,14 @@ def test_round_trip_read_by_an_independent_decoder(ros, tmp_path):
     got = {}
     for m in read_ros2_messages(str(out)):
         got.setdefault(m.channel.topic, []).append(m.ros_msg)
-    assert [(v.x, v.y, v.z) for v in got[names.FIELD]] == [(v.x, v.y, v.z) for v in sent_f]
-    s = got[names.SEGMENTS][0]
+    assert [(v.x, v.y, v.z) for v in got[names.resolve(names.FIELD)]] == [(v.x, v.y, v.z) for v in sent_f]
+    s = got[names.resolve(names.SEGMENTS)][0]
     assert [(p.position.x, p.position.y, p.orientation.z, p.orientation.w) for p in s.poses] == \
            [(p.position.x, p.position.y, p.orientation.z, p.orientation.w) for p in sent_s.poses]
-    o = got[names.HEAD_ODOM][0]
+    o = got[names.resolve(names.HEAD_ODOM)][0]
     assert (o.pose.pose.position.x, o.twist.twist.linear.y, o.child_frame_id) == \
            (sent_o.pose.pose.position.x, sent_o.twist.twist.linear.y, "head")
-    mm = got[names.MARKERS][0].markers[0]
+    mm = got[names.resolve(names.MARKERS)][0].markers[0]
     assert (mm.ns, mm.id, mm.type, mm.color.b) == ("body", 3, Marker.LINE_STRIP, 1.0)
     # what rosbag2's MCAP storage writes
     with open(out, "rb") as f:
@@ -196,7 +196,7 @@ def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
     # at most 1 s of data (200 messages) lost: the 0.5 s flush period + slack
     assert n >= 500 and kept >= n - 200
     bi = mcap_io.info(fixed)
-    assert bi.indexed and bi.topics[names.FIELD]["count"] == kept
+    assert bi.indexed and bi.topics[names.resolve(names.FIELD)]["count"] == kept
     with open(fixed, "rb") as f:                    # the channel's QoS metadata survives
         ch = next(iter(make_reader(f).get_summary().channels.values()))
     assert "reliability: 1" in ch.metadata["offered_qos_profiles"]
@@ -223,16 +223,16 @@ def test_info_export_plot_and_play(ros, tmp_path):
         pf.publish(Vector3(x=1e-3 * k, y=math.sin(k / 5) * 1e-3, z=0.0))
         po.publish(make_odometry([k * 1e-6, 0.5e-6 * k], 0.0, [0, 0], 0.0))
         ros.spin_for(0.01)
-    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].written == 50 and
-                          rec.bag.counts[names.HEAD_ODOM].written == 50)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 50 and
+                          rec.bag.counts[names.resolve(names.HEAD_ODOM)].written == 50)
     rec.close()
     bi = mcap_io.info(out)
-    assert bi.topics[names.FIELD] == {"type": "geometry_msgs/msg/Vector3", "count": 50}
+    assert bi.topics[names.resolve(names.FIELD)] == {"type": "geometry_msgs/msg/Vector3", "count": 50}
     assert 0.3 < bi.duration_s < 5
-    arr = bag.to_numpy(out, names.HEAD_ODOM)
+    arr = bag.to_numpy(out, names.resolve(names.HEAD_ODOM))
     assert np.allclose(arr["pose.pose.position.x"], np.arange(50) * 1e-6, rtol=0, atol=1e-15)
     csv_path = tmp_path / "f.csv"
-    assert bag.export_csv(out, names.FIELD, csv_path) == 50
+    assert bag.export_csv(out, names.resolve(names.FIELD), csv_path) == 50
     assert csv_path.read_text().splitlines()[0].startswith("log_time_ns,publish_time_ns,x,y,z")
     png = bag.plot(out, tmp_path / "p.png")
     assert png.stat().st_size > 10_000
@@ -242,12 +242,12 @@ def test_info_export_plot_and_play(ros, tmp_path):
     deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     ros.node("listener").create_subscription(
         Vector3, names.FIELD, lambda m: (got.append(m.x), t_got.append(time.monotonic())), deep)
-    count = bag.play(out, rate=1.0, topics=[names.FIELD], context=ros.context,
+    count = bag.play(out, rate=1.0, topics=[names.resolve(names.FIELD)], context=ros.context,
                      executor_spin=lambda dt: ros.executor.spin_once(timeout_sec=dt))
     assert count == 50
     ros.spin_until(lambda: len(got) == 50, 5)
     assert got == [1e-3 * k for k in range(50)]
-    rec_t = bag.to_numpy(out, names.FIELD)["t"]
+    rec_t = bag.to_numpy(out, names.resolve(names.FIELD))["t"]
     assert (t_got[-1] - t_got[0]) == pytest.approx(rec_t[-1] - rec_t[0], abs=0.1)
 
 
@@ -263,7 +263,7 @@ def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     wait_matched(ros, [pf])
     pf.publish(Vector3(x=1.0, y=0.0, z=0.0))
-    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].written == 1)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 1)
     rec.bag._f.flush()
     full = open("/dev/full", "wb", buffering=0)
     rec.bag._f = full                      # the recorder's file object ...
@@ -275,9 +275,9 @@ def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
     assert "No space left" in rec.failed or "28" in rec.failed
     assert ros.spin_until(lambda: any(d.status[0].level == b"\x02" and
                                       d.status[0].name == "mml: recorder" for d in diags), 3)
-    received = rec.bag.counts[names.FIELD].received
+    received = rec.bag.counts[names.resolve(names.FIELD)].received
     pf.publish(Vector3(x=99.0, y=0.0, z=0.0))                     # still alive and counting
-    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].received == received + 1)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].received == received + 1)
     rec.bag.closed = True                                          # nothing more to finish
 
 
@@ -286,7 +286,7 @@ def test_compression_topic_list_and_times(ros, tmp_path, compression):
     out = tmp_path / f"{compression}.mcap"
     t_start = time.time_ns()
     rec = make_recorder(ros, out, compression=compression, chunk_size=4096,
-                        topics=[names.FIELD])
+                        topics=[names.resolve(names.FIELD)])
     n = ros.node("talker")
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     po = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
@@ -295,9 +295,9 @@ def test_compression_topic_list_and_times(ros, tmp_path, compression):
         pf.publish(Vector3(x=float(k), y=0.0, z=0.0))
         po.publish(make_odometry([0.0, 0.0], 0.0, [0, 0], 0.0))
         ros.spin_for(0.001)
-    assert ros.spin_until(lambda: rec.bag.counts[names.FIELD].written == 300)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 300)
     rec.close()
-    assert set(rec.bag.counts) == {names.FIELD}              # only the listed topic
+    assert set(rec.bag.counts) == {names.resolve(names.FIELD)}              # only the listed topic
     msgs = list(read_ros2_messages(str(out)))
     assert [m.ros_msg.x for m in msgs] == [float(k) for k in range(300)]
     t_end = time.time_ns()

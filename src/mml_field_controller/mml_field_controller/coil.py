@@ -142,6 +142,10 @@ class CoilLimits:
         return B.copy()
 
 
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
 class SampleEmitter:
     """The generator's output in lockstep: stamped samples sent ahead of the
     swimmer's clock, as a DAQ buffers its output waveform (no rclpy).
@@ -177,6 +181,7 @@ class SampleEmitter:
         self.sent_ns = -1                  # newest sample time sent
         self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading) not yet used
         self.answered_ns = -1             # newest odometry stamp a heading answered
+        self._last_answer = None
         self.samples_sent = 0
 
     @property

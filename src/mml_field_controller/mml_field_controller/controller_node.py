@@ -1,58 +1,73 @@
 """``ros2 run mml_field_controller controller``: closed-loop waypoint follower.
 
-Subscribes /mml/head/odom, takes waypoints from the ``waypoints`` parameter
-(flat [x0, y0, x1, y1, ...] in metres) or /mml/waypoints (nav_msgs/Path),
-and commands the field's mean axis on /mml/heading (std_msgs/Float64, rad)
-and /mml/heading/stamped (geometry_msgs/Vector3Stamped: the unit axis,
-stamped with the odometry it answers -- what the generator's lockstep waits
-for).  NaN / a zero axis means "field off": sent when there is nothing to do
-or feedback is stale (no odometry for feedback_timeout_s of ROS time or of
-wall time: a frozen clock cannot keep the field on).
+Subscribes mml/head/odom, takes waypoints from the ``waypoints`` parameter
+(flat [x0, y0, x1, y1, ...] in metres) or mml/waypoints (nav_msgs/Path in
+``world``; an empty one stops), and commands the field's mean axis on
+mml/heading (std_msgs/Float64, rad) and mml/heading/stamped
+(geometry_msgs/Vector3Stamped: the unit axis, stamped with the odometry it
+answers -- what the generator's lockstep waits for).  NaN / a zero axis
+means "field off": sent when there is nothing to do or feedback is stale
+(no odometry for feedback_timeout_s of ROS time or of wall time: a frozen
+clock cannot keep the field on).
+
+What the law needs to know about the rig it reads from the rig itself: the
+swimmer's pivot offset from its latched design (mml/swimmer/design) and the
+averaging window, one field period, from the generator's latched waveform
+(mml/field/waveform).  A value set by hand wins, with a warning when it
+disagrees.  Progress is latched on mml/controller/status.
 """
 
 from __future__ import annotations
 
+import json
 import math
-
-import numpy as np
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
 from mml_msgs_py.geometry import axis_of_heading
 from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
                                     steady_clock, time_to_ns)
+from mml_sim.model.params import pivot_offset, table1
 
 from .guidance import Guidance, GuidanceSettings, check_waypoints
 
+# used until the rig has announced itself (and said so): Table 1 at 8 Hz
+FALLBACK_PIVOT_M = pivot_offset(table1())
+FALLBACK_AVERAGE_S = 0.125
+# a hand-set value further than this (relative) from the announced one warns
+MISMATCH_REL = 0.02
+# frames a Path may be given in ("" = world: there is no TF here)
+ACCEPTED_FRAMES = (names.WORLD_FRAME, "")
 
-def _check_wp(v):
-    if len(v) == 0:
-        return None            # no waypoints: idle
-    if len(v) % 2:
-        return "needs an even number of values (x0, y0, x1, y1, ...)"
-    try:
-        check_waypoints(list(v))
-    except ValueError as exc:
-        return str(exc)
-    return None
+
+def _flat_waypoints(v) -> list:
+    return [] if list(v) == [0.0] else list(v)
 
 
 SPECS = {
-    "waypoints": Spec([0.0], "flat list x0, y0, x1, y1, ... (m, world frame); "
-                      "[0.0] placeholder = none", check=lambda v: None if list(v) == [0.0] else _check_wp(v)),
+    "waypoints": Spec([0.0], "flat list x0, y0, x1, y1, ... (m, world frame); [0.0] or an "
+                      "empty list = none (stops: field off, state idle)"),
+    "workspace_radius_m": Spec(5e-3, "coil workspace: waypoints farther than this from the "
+                               "world origin are refused (m)", 1e-6, 1.0),
     "tolerance_m": Spec(5e-6, "arrival tolerance on the cycle-averaged head position (m)", 1e-9, 1e-2),
     "lookahead_m": Spec(20e-6, "line-of-sight look-ahead along the leg (m)", 1e-9, 1e-2),
     "turn_rate_rad_s": Spec(0.5, "limit on the commanded heading's turn rate (rad/s)", 1e-3, 100.0),
-    "average_s": Spec(0.125, "window of the cycle average, one field period (s)", 1e-3, 100.0),
-    "pivot_offset_m": Spec(39e-6, "head centre -> swimmer's centre of rotation along the body "
-                           "(m); Table 1: 39e-6", 0.0, 1e-2),
+    "average_s": Spec(-1.0, "window of the cycle average (s); -1 = one period of the "
+                      "generator's frequency (mml/field/waveform)", -1.0, 100.0,
+                      check=lambda v: None if v == -1.0 or v >= 1e-3 else
+                      "must be -1 (from the generator) or >= 1e-3 s"),
+    "pivot_offset_m": Spec(-1.0, "head centre -> swimmer's centre of rotation along the body "
+                           "(m); -1 = from the swimmer's design (mml/swimmer/design)", -1.0, 1e-2,
+                           check=lambda v: None if v == -1.0 or v >= 0.0 else
+                           "must be -1 (from the swimmer) or >= 0 m"),
     "waypoint_timeout_s": Spec(120.0, "skip a waypoint not reached in this time (s)", 0.1, 1e6),
     "feedback_timeout_s": Spec(1.0, "field off when no odometry for this long (s, ROS time "
                                "or wall time, whichever passes first)", 0.01, 3600.0),
@@ -60,62 +75,179 @@ SPECS = {
 }
 
 
+def _check_wp_param(node):
+    def check(v):
+        wp = _flat_waypoints(v)
+        if not wp:
+            return None
+        if len(wp) % 2:
+            return "needs an even number of values (x0, y0, x1, y1, ...)"
+        try:
+            check_waypoints(wp, node.get_parameter("workspace_radius_m").value)
+        except ValueError as exc:
+            return str(exc)
+        return None
+    return check
+
+
 class ControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("controller", **kwargs)
-        self.params = Parameters(self, SPECS, self._on_change)
+        # (the waypoints' check reads the workspace radius: every parameter is
+        # declared before the start-up values are checked)
+        specs = dict(SPECS)
+        specs["waypoints"] = Spec(SPECS["waypoints"].default, SPECS["waypoints"].description,
+                                  check=_check_wp_param(self))
+        self.params = Parameters(self, specs, self._on_change)
         self.warn = RateLimited(self.get_logger())
+        self.design: dict | None = None
+        self.waveform: dict | None = None
+        self.mismatch = ""
         self.guidance = Guidance(self._settings())
-        wp = list(self.params.value("waypoints"))
-        if wp != [0.0]:
-            self.guidance.set_waypoints(np.reshape(wp, (-1, 2)))
+        self.state = "idle"
+        self.paths = 0                 # paths accepted (parameter or topic)
+        self.rejected_paths = 0
+        self.last_rejection = ""
+        wp = _flat_waypoints(self.params.value("waypoints"))
+        if wp:
+            self._follow(np.reshape(wp, (-1, 2)), None, "parameter")
         self.last_odom_t = None
         self.last_odom_wall = None
         self._last_stamp = None
+        self._last_answer = None       # the newest stamped heading, repeated for late readers
+        self._heading_readers = 0
         self.stale = False
-        self.rejected_paths = 0
-        self.state = "idle" if len(self.guidance.waypoints) == 0 else "following"
         self.pub = self.create_publisher(Float64, names.HEADING, qos.COMMAND)
         self.pub_stamped = self.create_publisher(Vector3Stamped, names.HEADING_STAMPED,
                                                  qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.LATCHED)
         self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
-        self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.CONFIG)
+        self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.READER)
+        self.create_subscription(String, names.DESIGN, self._on_design, qos.LATCHED)
+        self.create_subscription(String, names.WAVEFORM, self._on_waveform, qos.LATCHED)
         self._steady = steady_clock()
         self.timer = self.create_timer(1.0 / self.params.value("rate_hz"), self._check,
                                        clock=self._steady)
         self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=self._steady)
+        self._status()
 
+    # ------------------------------------------------------------ settings
     def _settings(self) -> GuidanceSettings:
         v = self.params.values()
         return GuidanceSettings(v["tolerance_m"], v["lookahead_m"], v["turn_rate_rad_s"],
-                                v["average_s"], v["waypoint_timeout_s"], v["pivot_offset_m"])
+                                self._average_s(v), v["waypoint_timeout_s"], self._pivot_m(v))
+
+    def _pivot_m(self, v) -> float:
+        told = self.design.get("pivot_offset_m") if self.design else None
+        if v["pivot_offset_m"] >= 0:
+            self._compare("pivot_offset_m", v["pivot_offset_m"], told, "the swimmer's design")
+            return v["pivot_offset_m"]
+        return float(told) if told is not None else FALLBACK_PIVOT_M
+
+    def _average_s(self, v) -> float:
+        f = self.waveform.get("frequency_hz") if self.waveform else None
+        told = 1.0 / float(f) if f else None
+        if v["average_s"] > 0:
+            self._compare("average_s", v["average_s"], told, "one period of the generator's field")
+            return v["average_s"]
+        return told if told is not None else FALLBACK_AVERAGE_S
+
+    def _compare(self, name, given, told, what) -> None:
+        if told is None:
+            return
+        if abs(given - told) > MISMATCH_REL * abs(told):
+            self.mismatch = f"{name} = {given:.6g} differs from {what} ({told:.6g})"
+            self.get_logger().warn(f"{self.mismatch}: steering with the value set by hand")
+        elif self.mismatch.startswith(name):
+            self.mismatch = ""
+
+    def _retune(self) -> None:
+        self.guidance.s = self._settings()
+
+    def _on_design(self, msg: String) -> None:
+        try:
+            d = json.loads(msg.data)
+            pv = float(d["pivot_offset_m"])
+            if not (math.isfinite(pv) and pv >= 0):
+                raise ValueError("pivot_offset_m must be finite and >= 0")
+        except (ValueError, KeyError, TypeError) as exc:
+            self.warn.warn("design", f"swimmer design ignored: {exc}")
+            return
+        self.design = d
+        self._retune()
+        self.get_logger().info(f"swimmer design: {d.get('name', '?')}, pivot offset "
+                               f"{self.guidance.s.pivot_offset_m * 1e6:.2f} um")
+
+    def _on_waveform(self, msg: String) -> None:
+        try:
+            w = json.loads(msg.data)
+            f = float(w["frequency_hz"])
+            if not (math.isfinite(f) and f > 0):
+                raise ValueError("frequency_hz must be finite and > 0")
+        except (ValueError, KeyError, TypeError) as exc:
+            self.warn.warn("waveform", f"field waveform ignored: {exc}")
+            return
+        self.waveform = w
+        self._retune()
+        if w.get("mode") != "steer":
+            self.warn.warn("mode", f"the field generator is in mode {w.get('mode')!r}: it does "
+                           "not follow this controller (set its mode to steer)")
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    # ------------------------------------------------------------ waypoints
+    def _follow(self, pts, t, source: str) -> None:
+        self.guidance.set_waypoints(pts, t)
+        self.paths += 1
+        self.state = "following"
+        self.get_logger().info(f"new path of {len(pts)} waypoints ({source})")
+        self._status()
+
+    def _stop(self, why: str) -> None:
+        self.guidance.waypoints = np.zeros((0, 2))
+        self.guidance.index = 0
+        self.paths += 1
+        self.state = "idle"
+        self.get_logger().info(f"stopped ({why}): field off")
+        self._command(math.nan, self._last_stamp)
+        self._status()
+
+    def _refuse(self, why: str) -> None:
+        self.rejected_paths += 1
+        self.last_rejection = why
+        self.warn.warn("path", f"rejected {names.WAYPOINTS}: {why}")
+        self._status()
+
     def _on_change(self, changed):
-        self.guidance.s = self._settings()
+        self._retune()
         if "waypoints" in changed:
-            wp = list(changed["waypoints"])
-            if wp == [0.0]:
-                self.guidance.waypoints = np.zeros((0, 2))
+            wp = _flat_waypoints(changed["waypoints"])
+            if wp:
+                self._follow(np.reshape(wp, (-1, 2)), self._now(), "parameter")
             else:
-                self.guidance.set_waypoints(np.reshape(wp, (-1, 2)), self._now())
-            self.state = "following" if len(self.guidance.waypoints) else "idle"
+                self._stop("empty waypoints parameter")
 
     def _on_path(self, msg: Path):
+        frames = {msg.header.frame_id} | {p.header.frame_id for p in msg.poses}
+        bad = sorted(f for f in frames if f not in ACCEPTED_FRAMES)
+        if bad:
+            self._refuse(f"frame {bad[0]!r}: waypoints must be in {names.WORLD_FRAME!r} "
+                         "(there is no TF here)")
+            return
+        if not msg.poses:
+            self._stop("empty path")
+            return
         pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
         try:
-            check_waypoints(pts)
+            check_waypoints(pts, self.params.value("workspace_radius_m"))
         except ValueError as exc:
-            self.rejected_paths += 1
-            self.warn.warn("path", f"rejected /mml/waypoints: {exc}")
+            self._refuse(str(exc))
             return
-        self.guidance.set_waypoints(pts, self._now())
-        self.state = "following"
-        self.get_logger().info(f"new path of {len(pts)} waypoints")
+        self._follow(pts, self._now(), "topic")
 
+    # ------------------------------------------------------------ the loop
     def _on_odom(self, msg: Odometry):
         o = odometry_to_np(msg)
         if not (np.all(np.isfinite(o["xy"])) and math.isfinite(o["yaw"])):
@@ -128,54 +260,95 @@ class ControllerNode(Node):
         if self.stale:
             self.stale = False
             self.get_logger().info("feedback back: resuming")
+        before = (self.guidance.index, self.state)
         h = self.guidance.update(stamp * 1e-9, o["xy"], o["yaw"])
         if h is None and self.state == "following" and self.guidance.done:
             self.state = "done"
             self.get_logger().info(f"all waypoints done: reached {len(self.guidance.reached)}, "
                                    f"skipped {len(self.guidance.skipped)}")
+        if (self.guidance.index, self.state) != before:
+            self._status()
         self._command(math.nan if h is None else float(h), msg.header.stamp)
 
     def _command(self, heading: float, stamp) -> None:
         """The heading on both topics (NaN / zero axis = off)."""
         self.pub.publish(Float64(data=heading))
         m = Vector3Stamped()
-        m.header.stamp = stamp
+        if stamp is not None:
+            m.header.stamp = stamp
         m.header.frame_id = names.WORLD_FRAME
         m.vector.x, m.vector.y = axis_of_heading(heading)
         self.pub_stamped.publish(m)
+        self._last_answer = m
 
     def _check(self):
         """On the steady clock: stale when either ROS time or wall time has
-        gone feedback_timeout_s without odometry."""
+        gone feedback_timeout_s without odometry; the newest answer again
+        for a heading reader that matched since (its reader is volatile)."""
+        n = self.pub_stamped.get_subscription_count()
+        if n > self._heading_readers and self._last_answer is not None:
+            self.pub_stamped.publish(self._last_answer)
+        self._heading_readers = n
         if self.last_odom_t is not None and not self.stale:
             limit = self.params.value("feedback_timeout_s")
             if self._now() - self.last_odom_t > limit or \
                     time.monotonic() - self.last_odom_wall > limit:
                 self.stale = True
                 self.get_logger().warn("no odometry: field off until feedback returns")
+                self._status()
         if self.stale:
             # stamped with the last odometry: "off" answers nothing new, so a
             # lockstep generator never takes it for the answer to a later frame
             self._command(math.nan, self._last_stamp)
 
-    def _diagnostics(self):
+    # ------------------------------------------------------------ reporting
+    def _values(self) -> dict:
         g = self.guidance
-        lvl, msg = OK, self.state
-        if self.stale:
-            lvl, msg = WARN, "stale feedback: field off"
         avg = g.averaged()
-        self.pub_diag.publish(diagnostic(
-            "mml: controller", self.get_fully_qualified_name(), lvl, msg,
-            {"state": self.state, "waypoint_index": g.index, "waypoints": len(g.waypoints),
-             "reached": len(g.reached), "skipped": len(g.skipped),
-             "rejected_paths": self.rejected_paths,
-             "x_avg_m": float(avg[0]) if avg is not None else math.nan,
-             "y_avg_m": float(avg[1]) if avg is not None else math.nan}))
+        target = g.waypoints[g.index] if g.index < len(g.waypoints) else None
+        dist = float(np.hypot(*(avg - target))) if avg is not None and target is not None \
+            else math.nan
+        return {"state": self.state, "paths": self.paths, "waypoint_index": g.index,
+                "waypoints": len(g.waypoints), "reached": len(g.reached),
+                "skipped": len(g.skipped), "distance_m": dist,
+                "rejected_paths": self.rejected_paths, "last_rejection": self.last_rejection,
+                "x_avg_m": float(avg[0]) if avg is not None else math.nan,
+                "y_avg_m": float(avg[1]) if avg is not None else math.nan,
+                "pivot_offset_m": g.s.pivot_offset_m, "average_s": g.s.average_s,
+                "design": (self.design or {}).get("name", ""),
+                "feedback": "stale" if self.stale else "ok"}
+
+    def _level(self):
+        if self.stale:
+            return WARN, "stale feedback: field off"
+        if self.mismatch:
+            return WARN, self.mismatch
+        return OK, self.state
+
+    def _status(self) -> None:
+        """The latched progress (mml/controller/status): on every change and
+        once a second."""
+        if not hasattr(self, "pub_status"):
+            return
+        lvl, msg = self._level()
+        st = DiagnosticStatus(level=bytes([lvl]), name="mml: controller", message=msg,
+                              hardware_id=self.get_fully_qualified_name())
+        st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v))
+                     for k, v in self._values().items()]
+        self.pub_status.publish(st)
+
+    def _diagnostics(self):
+        lvl, msg = self._level()
+        self.pub_diag.publish(diagnostic("mml: controller", self.get_fully_qualified_name(),
+                                         lvl, msg, self._values()))
+        self._status()
 
 
 def main(args=None):
-    run_node(ControllerNode, args)
+    return run_node(ControllerNode, args, specs=SPECS,
+                    about="Closed-loop waypoint follower: steers the field's mean axis.")
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

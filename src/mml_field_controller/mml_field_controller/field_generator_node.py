@@ -22,6 +22,7 @@ turns the field off.
 from __future__ import annotations
 
 import collections
+import json
 import math
 import time
 
@@ -30,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import TimeReference
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from mml_msgs_py import names, qos
@@ -101,16 +102,19 @@ class FieldGeneratorNode(Node):
         self.late_frames = 0
         self.frames = 0
         self._frames: collections.deque = collections.deque()
+        self._served_ns = -1
         self.pub = self.create_publisher(Vector3, names.FIELD, qos.COMMAND)
         self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.LATCHED)
+        self._announce()
         if not self.lockstep:   # lockstep steer follows the stamped heading only
             self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
         self.create_subscription(Vector3Stamped, names.HEADING_STAMPED, self._on_heading_stamped,
-                                 qos.LOCKSTEP)
+                                 qos.LOCKSTEP_IN)
         self._steady = steady_clock()
         if self.lockstep:
-            self.create_subscription(TimeReference, names.FRAME, self._on_frame, qos.LOCKSTEP)
+            self.create_subscription(TimeReference, names.FRAME, self._on_frame, qos.LOCKSTEP_IN)
             self.timer = None
         else:
             self.timer = self.create_timer(1.0 / v["output_rate_hz"], self._tick)
@@ -131,8 +135,19 @@ class FieldGeneratorNode(Node):
         return SourceSettings(v["mode"], v["b_par_t"], v["b_perp_t"], v["frequency_hz"],
                               v["t_max_s"], v["heading_rad"])
 
+    def _announce(self) -> None:
+        """The waveform's settings, latched on mml/field/waveform (JSON): the
+        controller takes its averaging window, one period, from them."""
+        v = self.params.values()
+        self.pub_waveform.publish(String(data=json.dumps({
+            "mode": v["mode"], "clock_mode": v["clock_mode"], "frequency_hz": v["frequency_hz"],
+            "period_s": 1.0 / v["frequency_hz"], "b_par_t": v["b_par_t"],
+            "b_perp_t": v["b_perp_t"], "t_max_s": v["t_max_s"], "heading_rad": v["heading_rad"],
+            "b_max_t": v["b_max_t"], "slew_rate_t_per_s": v["slew_rate_t_per_s"]})))
+
     def _on_change(self, changed):
         v = self.params.values()
+        self._announce()
         self.source.update(self._settings(v), self._source_now())
         self.coils.set(v["b_max_t"], v["slew_rate_t_per_s"])
         if "output_rate_hz" in changed and self.timer is not None:
@@ -170,13 +185,19 @@ class FieldGeneratorNode(Node):
 
     # ------------------------------------------------------------- lockstep
     def _on_frame(self, msg: TimeReference):
+        t_ns = time_to_ns(msg.header.stamp)
+        newest = self._frames[-1][0] if self._frames else self._served_ns
+        if t_ns <= newest:
+            return          # a frame repeated for a late reader: already had
         stamp = time_to_ns(msg.time_ref) if msg.source == "odometry" else -1
-        self._frames.append((time_to_ns(msg.header.stamp), stamp, time.monotonic()))
+        self._frames.append((t_ns, stamp, time.monotonic()))
         self._serve()
 
     def _serve(self) -> None:
         """Answer the waiting frames in order, each once its heading is in."""
         timeout = self.params.value("ack_timeout_s")
+        if self._frames and self.pub_samples.get_subscription_count() == 0:
+            return          # the swimmer's (volatile) sample reader has not matched yet
         while self._frames:
             t_ns, stamp, wall = self._frames[0]
             if not self.emitter.ready(stamp):
@@ -187,6 +208,7 @@ class FieldGeneratorNode(Node):
                                f"within {timeout} s: frame served with the last heading "
                                "(the run is no longer deterministic)")
             self._frames.popleft()
+            self._served_ns = t_ns
             self.frames += 1
             for times, B, dB in self.emitter.on_frame(t_ns, stamp):
                 self.pub_samples.publish(self._batch(times, B, dB))
@@ -273,8 +295,9 @@ class FieldGeneratorNode(Node):
 
 
 def main(args=None):
-    run_node(FieldGeneratorNode, args)
+    return run_node(FieldGeneratorNode, args, specs=SPECS, about="The coil system's waveform source (mml/field, or mml/field/samples in lockstep).")
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

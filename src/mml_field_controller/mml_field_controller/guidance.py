@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mml_sim.model.params import pivot_offset  # noqa: F401 - part of this API
+
 
 @dataclass(frozen=True)
 class GuidanceSettings:
@@ -49,19 +51,17 @@ class GuidanceSettings:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
 
-
-def pivot_offset(params) -> float:
-    """Distance (m) from the head's centre to the straight swimmer's centre of
-    rotation (where a pure torque turns it: m1/m0 from x_1), along the body."""
-    l, eta = params.lengths, params.eta
-    a = np.r_[0.0, np.cumsum(l)[:-1]]
-    m0 = float(np.sum(eta * l))
-    m1 = float(np.sum(eta * ((a + l) ** 2 - a ** 2) / 2))
-    return m1 / m0 - l[0] / 2
+    @classmethod
+    def for_rig(cls, params, frequency_hz: float, **kw) -> "GuidanceSettings":
+        """The settings the controller node derives from what the rig
+        announces: the swimmer's pivot offset and one period of the field."""
+        return cls(pivot_offset_m=pivot_offset(params), average_s=1.0 / frequency_hz, **kw)
 
 
-def check_waypoints(points) -> np.ndarray:
-    """(K, 2) finite array, or ValueError saying what is wrong."""
+def check_waypoints(points, radius_m: float | None = None) -> np.ndarray:
+    """(K, 2) finite array, or ValueError saying what is wrong; with
+    ``radius_m``, every waypoint within that distance of the workspace
+    centre (the origin of ``world``)."""
     try:
         w = np.asarray(points, dtype=float)
     except (TypeError, ValueError):
@@ -73,6 +73,13 @@ def check_waypoints(points) -> np.ndarray:
         raise ValueError(f"waypoints: expected (x, y) pairs, got shape {w.shape}")
     if not np.all(np.isfinite(w)):
         raise ValueError("waypoints: contain NaN or inf")
+    if radius_m is not None:
+        r = np.hypot(w[:, 0], w[:, 1])
+        if np.any(r > radius_m):
+            i = int(np.argmax(r > radius_m))
+            raise ValueError(f"waypoints: #{i} ({w[i, 0]:.6g}, {w[i, 1]:.6g}) m is "
+                             f"{r[i]:.6g} m from the workspace centre, outside its radius "
+                             f"{radius_m:.6g} m")
     return w
 
 
@@ -202,12 +209,15 @@ class Guidance:
         return a + u * min(max(0.0, s) + self.s.lookahead_m, L + self.s.pivot_offset_m)
 
 
-def simulate(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(), *,
+def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
              frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
              feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, **rig):
     """Offline closed loop without ROS: the rig in lockstep (see
     :func:`.loop.closed_loop`; the same swimmer, generator and law as the
     nodes, so a ROS run in lockstep gives the same path).
+
+    ``guidance`` None: derived from the swimmer and the frequency, as the
+    controller node does (:meth:`GuidanceSettings.for_rig`).
 
     Returns dict(t, xy (head centre at each state instant), reached,
     skipped, guidance, ...).  Feedback is the ground truth at

@@ -58,7 +58,7 @@ def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad:
                          batch_ns=ns(s.batch_s))
 
 
-def closed_loop(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(),
+def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
                 settings: LoopSettings = LoopSettings(), *, t_end: float = 200.0,
                 camera=None, y0=None, stop_when_done: bool = True) -> dict:
     """Run swimmer, generator (steer) and controller in lockstep to ``t_end``
@@ -66,9 +66,12 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings = GuidanceSettings(
 
     Returns dict(t (K,) s and xy (K, 2) m: the head at every state
     instant; odom: list of (stamp_ns, xy, yaw) as the controller saw it;
-    reached, skipped, guidance, sim).
+    reached, skipped, guidance, sim).  ``guidance`` None: derived from the
+    swimmer and the frequency, as the controller node does.
     """
     s = settings
+    if guidance is None:
+        guidance = GuidanceSettings.for_rig(model.params, s.frequency_hz)
     sim = rig.SwimmerSim(model, y0, rtol=s.rtol, publish_period_ns=ns(1.0 / s.publish_rate_hz),
                          camera=camera)
     em = make_emitter("steer", s)

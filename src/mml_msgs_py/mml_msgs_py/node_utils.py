@@ -145,23 +145,78 @@ def time_to_ns(t: Time) -> int:
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
-def run_node(factory, args=None, on_exit=None) -> int:
+def usage(prog: str, specs: dict[str, Spec], about: str = "") -> str:
+    """``--help`` text: every parameter with its default, range and meaning."""
+    lines = [f"usage: {prog} [--ros-args -p NAME:=VALUE ... -r __ns:=/NAMESPACE ...]", ""]
+    if about:
+        lines += [about.strip(), ""]
+    lines.append("parameters (set at start with -p NAME:=VALUE, later with ros2 param set;")
+    lines.append("write SI micro-values with a decimal point, 1.0e-5, not 1e-5):")
+    for name, s in specs.items():
+        extra = []
+        if s.lo is not None:
+            extra.append(f"[{s.lo:g}, {s.hi:g}]")
+        if s.choices:
+            extra.append("one of " + "|".join(map(str, s.choices)))
+        if s.read_only:
+            extra.append("read-only after start")
+        lines.append(f"  {name} (default {s.default!r}{'; ' if extra else ''}{'; '.join(extra)})")
+        lines.append(f"      {s.description}")
+    return "\n".join(lines)
+
+
+def _wants_help(argv) -> bool:
+    """-h / --help among the program's own arguments (before --ros-args)."""
+    own = []
+    for a in argv[1:]:
+        if a == "--ros-args":
+            break
+        own.append(a)
+    return "-h" in own or "--help" in own
+
+
+class StartupError(Exception):
+    """A start-up value that cannot work: reported in one line, exit 2."""
+
+
+def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
+             prog: str | None = None, about: str = "") -> int:
     """The one ``main`` of every mml node (the pattern of ros2/demos' talker).
 
+    ``-h`` / ``--help`` prints the parameters (``specs``) and returns 0.
     init, spin until Ctrl-C / SIGTERM / external shutdown, destroy, shut down.
+    An invalid start-up value (range, choice, type, file) is one line on
+    stderr naming the parameter, and exit code 2, never a traceback.
     A callback caught by the shutdown half-way (its publisher's context just
     became invalid) is part of a normal stop, not a crash.
     """
+    import os
     import signal
+    import sys
 
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
-    rclpy.init(args=args)
+    argv = sys.argv if args is None else list(args)
+    prog = prog or os.path.basename(argv[0] if argv else "node")
+    if specs is not None and _wants_help(argv):
+        print(usage(prog, specs, about))
+        return 0
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # noqa: BLE001 - malformed --ros-args
+        print(f"{prog}: bad arguments: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None
     code = 0
     try:
-        node = factory()
+        try:
+            node = factory()
+        except (StartupError, ValueError, TypeError, ParameterException) as exc:
+            print(f"{prog}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+                  file=sys.stderr)
+            return 2
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -1,5 +1,7 @@
 """QoS of every topic, chosen on purpose, in one place.
 
+Writers (what each node offers):
+
 * Commands (field, heading): reliable, keep-last 10, volatile.  A dropped
   field sample is a wrong torque; a late one is replaced by the next.
 * State a controller relies on (odometry, segments): reliable, keep-last 100
@@ -8,16 +10,30 @@
   ahead of its readers (16 messages at 100 Hz and 0.16 s): a reliable writer
   keeps only ``depth`` unacknowledged, so the depth bounds what a reader may
   lag without losing odometry.
-* Configuration (waypoints): reliable + transient-local, depth 1, so a
-  controller started later still gets the last path (as nav2's map/amcl).
+* Announcements (the swimmer's design, the generator's waveform, the
+  controller's status): reliable + transient-local, depth 1 -- latched, as
+  robot_state_publisher's /robot_description: whoever joins later gets the
+  newest.
 * Visualisation (markers): reliable, depth 1 (only the newest body matters).
 * /clock: best effort keep-last 1, as ROS 2's own clock publisher.
 * /diagnostics: reliable, depth 10 (diagnostic_updater's default).
 * Lockstep (field samples, frames, stamped heading): reliable +
-  transient-local, depth 100: every message matters and a reader that
-  matches late still gets what was sent before it matched (the generator
-  answers the first frame however the processes start); the loop keeps
-  only a few in flight.
+  transient-local, depth 100: every message matters; the loop keeps only a
+  few in flight.
+
+Readers: every subscription is reliable + volatile (rclpy's default
+profile, what ``ros2 topic pub`` and RViz's tools publish with), which
+matches volatile and transient-local writers alike, reliable ones for
+certain.  A volatile reader gets nothing sent before it matched, so the
+lockstep loop never relies on history: the swimmer repeats its pending
+frame when a new frame reader matches, the generator serves frames only
+once its samples have a reader, the controller repeats its newest answer
+when a new heading reader matches.  Waypoints sent before the controller
+started are not seen by it (send them again, or use its ``waypoints``
+parameter).  The one exception: the readers of announcements are
+transient-local, since getting the newest on joining is their point (our
+own writers of them are transient-local; a hand-made volatile publisher of
+a design or waveform is not heard).
 """
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -32,7 +48,7 @@ def _profile(depth: int, reliable: bool = True, transient: bool = False) -> QoSP
 
 COMMAND = _profile(10)
 STATE = _profile(100)
-CONFIG = _profile(1, transient=True)
+LATCHED = _profile(1, transient=True)
 VIEW = _profile(1)
 CLOCK = _profile(1, reliable=False)
 DIAGNOSTICS = _profile(10)
@@ -40,6 +56,13 @@ LOCKSTEP = _profile(100, transient=True)
 # Field input at kHz rates: a queue deep enough for what arrives while one
 # tick integrates (its budget, 20 ms), many times over.
 FIELD_IN = _profile(1000)
+# every other subscription: rclpy's default profile (reliable, volatile)
+READER = _profile(10)
+# lockstep readers: volatile as every reader, deep as the writers
+LOCKSTEP_IN = _profile(100)
+# services: a request queue deep enough for a burst from a test harness or a
+# script firing calls without waiting (each is answered in order)
+SERVICE = _profile(1000)
 
 from . import names as _n  # noqa: E402
 
@@ -52,7 +75,10 @@ BY_TOPIC = {
     _n.SEGMENTS: STATE,
     _n.HEAD_ODOM: STATE,
     _n.MARKERS: VIEW,
-    _n.WAYPOINTS: CONFIG,
+    _n.WAYPOINTS: COMMAND,
+    _n.STATUS: LATCHED,
+    _n.DESIGN: LATCHED,
+    _n.WAVEFORM: LATCHED,
     _n.CLOCK: CLOCK,
     _n.DIAGNOSTICS: DIAGNOSTICS,
 }

@@ -1,8 +1,8 @@
 """``ros2 run mml_sim recorder``: records topics to MCAP without rosbag2.
 
 Raw (serialized) subscriptions: the CDR bytes go to the file untouched.
-Topics are picked up as they appear (every /mml/* topic and /clock by
-default, or ``topics`` / ``pattern``).  log time = receive time, publish
+Topics are picked up as they appear (every <ns>/mml/* topic and /clock by
+default -- of the rig in this node's namespace -- or ``topics`` / ``pattern``).  log time = receive time, publish
 time = the sender's source timestamp.  SIGINT / SIGTERM close the file
 with its summary and index; a crash loses at most ``flush_period_s``.
 """
@@ -37,8 +37,9 @@ SPECS = {
                    "existing file is never overwritten", read_only=True),
     "topics": Spec([""], "explicit topic list (overrides pattern); [''] = use pattern",
                    read_only=True),
-    "pattern": Spec(r"^/mml/.*|^/clock$", "regular expression of topics to record",
-                    read_only=True, check=_check_pattern),
+    "pattern": Spec("", "regular expression of topics to record; empty = the rig of this "
+                    "node's namespace: ^<ns>/mml/ and /clock", read_only=True,
+                    check=_check_pattern),
     "compression": Spec("zstd", "chunk compression", read_only=True, choices=("zstd", "lz4", "none")),
     "chunk_size": Spec(262144, "chunk size (bytes)", 1024, 1 << 30, read_only=True),
     "flush_period_s": Spec(0.5, "close the open chunk at least this often: the most a crash "
@@ -57,7 +58,8 @@ class RecorderNode(Node):
         # OSError (unwritable path, exists, full disk) reaches the caller as is
         self.bag = BagWriter(path, v["compression"], v["chunk_size"], v["flush_period_s"])
         self.topics = [t for t in v["topics"] if t]
-        self.pattern = re.compile(v["pattern"])
+        ns = self.get_namespace().rstrip("/")
+        self.pattern = re.compile(v["pattern"] or rf"^{re.escape(ns)}/mml/.*|^/clock$")
         self.subs = {}
         self.failed = ""
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
@@ -177,7 +179,8 @@ def _finish(node) -> int:
 
 def main(args=None):
     try:
-        code = run_node(RecorderNode, args, on_exit=_finish)
+        code = run_node(RecorderNode, args, on_exit=_finish, specs=SPECS,
+                        about="Records the rig's topics to MCAP (no rosbag2 needed).")
     except OSError as exc:   # unwritable path, existing file, full disk at open
         print(f"recorder: cannot record: {exc}", file=sys.stderr)
         code = 2

@@ -21,6 +21,7 @@ refused: this node is the clock.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -33,7 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import TimeReference
-from std_msgs.msg import ColorRGBA
+from std_msgs.msg import ColorRGBA, String
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
@@ -45,7 +46,7 @@ from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Sp
 
 from . import rig
 from .model import ChainModel, SolverError, load_params, preset
-from .model.params import PRESETS
+from .model.params import PRESETS, pivot_offset
 from .model.tracking import Camera
 
 # wall time one tick may spend integrating before it yields to the executor
@@ -93,7 +94,6 @@ SPECS = {
     "tick_hz": Spec(500.0, "wall-clock rate of the simulation timer (Hz)", 10.0, 5000.0),
     "publish_rate_hz": Spec(100.0, "state output rate in simulated time (Hz)", 0.1, 2000.0),
     "marker_rate_hz": Spec(20.0, "marker output rate in simulated time (Hz)", 0.0, 200.0),
-    "marker_scale": Spec(1000.0, "scale of the drawn body (the real one is ~100 um)", 1.0, 1e7),
     "b_max_t": Spec(0.05, "coil workspace field limit |B| (T); larger commands are clamped",
                     0.0, 10.0),
     "field_timeout_s": Spec(1.0, "watchdog: field set to zero after this long without a "
@@ -113,7 +113,9 @@ SPECS = {
                            0.0, 1000.0),
     "camera_latency_s": Spec(0.0, "camera latency (s)", 0.0, 10.0),
     "camera_noise_m": Spec(0.0, "camera position noise, std dev per axis (m)", 0.0, 1e-3),
-    "publish_clock": Spec(True, "publish /clock (this node owns simulated time)"),
+    "publish_clock": Spec(True, "publish /clock (this node owns simulated time).  /clock is "
+                          "global: of several swimmers that publish it, the one whose full "
+                          "name sorts first keeps it, the others stop (WARN)"),
 }
 
 
@@ -151,6 +153,8 @@ class SwimmerNode(Node):
         self.rtf_achieved = 0.0
         self.last_error = ""
         self.waiting = False
+        self._frame_msg = None         # the newest frame, repeated for a reader that matches late
+        self._frame_readers = 0
 
         # (a callback that takes two arguments gets the message info from the
         # executor too -- rclpy passes it only then -- so a command acts at its
@@ -161,16 +165,24 @@ class SwimmerNode(Node):
         # (samples are taken as they come, and in lockstep the physics runs on
         # at once: the loop's latency, not the tick, sets its pace)
         self.sub_samples = self.create_subscription(JointTrajectory, names.FIELD_SAMPLES,
-                                                    self._on_samples_now, qos.LOCKSTEP)
+                                                    self._on_samples_now, qos.LOCKSTEP_IN)
         self.pub_seg = self.create_publisher(PoseArray, names.SEGMENTS, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
         self.pub_mark = self.create_publisher(MarkerArray, names.MARKERS, qos.VIEW)
         self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK)
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.srv_reset = self.create_service(Trigger, names.RESET, self._on_reset)
-        self.srv_pause = self.create_service(SetBool, names.PAUSE, self._on_pause)
-        self.srv_step = self.create_service(Trigger, names.STEP, self._on_step)
+        self.pub_design = self.create_publisher(String, names.DESIGN, qos.LATCHED)
+        self.pub_design.publish(String(data=json.dumps(self._design(v, p))))
+        self.owns_clock = True
+        self.clock_owner = self.get_fully_qualified_name()
+        self._check_clock_owner()
+        self.srv_reset = self.create_service(Trigger, names.RESET, self._on_reset,
+                                              qos_profile=qos.SERVICE)
+        self.srv_pause = self.create_service(SetBool, names.PAUSE, self._on_pause,
+                                              qos_profile=qos.SERVICE)
+        self.srv_step = self.create_service(Trigger, names.STEP, self._on_step,
+                                              qos_profile=qos.SERVICE)
         self._steady = steady_clock()
         self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
         self.diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
@@ -202,7 +214,6 @@ class SwimmerNode(Node):
         self.max_advance_ns = int(v["max_advance_s"] * 1e9)
         self.pub_period_ns = int(1e9 / v["publish_rate_hz"])
         self.marker_period_ns = int(1e9 / v["marker_rate_hz"]) if v["marker_rate_hz"] > 0 else 0
-        self.marker_scale = v["marker_scale"]
         self.b_max = v["b_max_t"]
         self.timeout = v["field_timeout_s"]
         self.min_hold_ns = int(v["min_hold_s"] * 1e9)
@@ -226,6 +237,34 @@ class SwimmerNode(Node):
             self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
         if old_rtf != self.rtf or "run_until_s" in changed:
             self._sync_clock()
+
+    @staticmethod
+    def _design(v: dict, p) -> dict:
+        """What the rest of the rig needs to know about this swimmer (latched
+        on mml/swimmer/design as JSON)."""
+        return {"name": p.name, "source": f"params_file {v['params_file']}" if v["params_file"]
+                else f"preset {v['preset']}", "n_segments": int(p.n_segments),
+                "total_length_m": float(p.total_length), "head_length_m": float(p.lengths[0]),
+                "pivot_offset_m": float(pivot_offset(p)), "params": p.to_dict()}
+
+    def _check_clock_owner(self) -> None:
+        """/clock is one per domain: of the swimmers publishing it, the one
+        whose fully qualified name sorts first owns it; the others stop
+        publishing theirs (and say so) until it is gone."""
+        me = self.get_fully_qualified_name()
+        others = sorted(names.resolve(i.node_name, i.node_namespace)
+                        for i in self.get_publishers_info_by_topic(names.CLOCK)
+                        if names.resolve(i.node_name, i.node_namespace) != me)
+        want = bool(self.params.value("publish_clock"))
+        owner = min([me] + others) if want else (others[0] if others else "")
+        owns = want and owner == me
+        if owns != self.owns_clock and want:
+            if owns:
+                self.get_logger().info("/clock: no other owner any more, publishing it")
+            else:
+                self.get_logger().warn(f"/clock is owned by {owner}: not publishing it (one "
+                                       "clock per domain; this swimmer's stamps are its own)")
+        self.owns_clock, self.clock_owner = owns, owner
 
     @staticmethod
     def _make_camera(v) -> Camera | None:
@@ -438,6 +477,8 @@ class SwimmerNode(Node):
                 f"no field command for {self.timeout} s: coils to zero (safe state)")
         lim = self._limit(wall_ns) if self._started else None
         self.waiting = self.lockstep and not self.paused and (lim is None or lim[0] <= self.sim.t_ns)
+        if self.waiting:
+            self._repeat_frame()
         if lim is not None and lim[0] > self.sim.t_ns:
             # lockstep: up to the next frame, published at once, then back to
             # the executor (nodes composed in this process take their input,
@@ -458,7 +499,7 @@ class SwimmerNode(Node):
         # /clock when time moved; in lockstep at most every CLOCK_MIN_NS of
         # simulated time while it runs (it goes ten times faster than real
         # time), and always where it stops
-        if self.publish_clock and self.sim_ns != self._clock_ns and (
+        if self.publish_clock and self.owns_clock and self.sim_ns != self._clock_ns and (
                 not self.lockstep or self.sim_ns - self._clock_ns >= CLOCK_MIN_NS
                 or self.sim_ns >= (lim or (0,))[0]):
             self._clock_ns = self.sim_ns
@@ -466,6 +507,16 @@ class SwimmerNode(Node):
         self._rtf_window.append((now, self.sim_ns))
         while len(self._rtf_window) > 2 and now - self._rtf_window[0][0] > 2.0:
             self._rtf_window.pop(0)
+
+    def _repeat_frame(self) -> None:
+        """Frame readers are volatile (they get nothing sent before they
+        matched): while waiting for input, a frame reader that has matched
+        since the newest frame went out gets it again.  A generator ignores
+        a frame it has served, so repeating one never changes the run."""
+        n = self.pub_frame.get_subscription_count()
+        if n > self._frame_readers and self._frame_msg is not None:
+            self.pub_frame.publish(self._frame_msg)
+        self._frame_readers = n
 
     def _solver_failure(self, exc) -> None:
         self.stats["solver_failures"] += 1
@@ -495,29 +546,33 @@ class SwimmerNode(Node):
                 msg.header.frame_id = names.WORLD_FRAME
                 msg.time_ref = ns_to_time(max(o.odom_stamp_ns, 0))
                 self.pub_frame.publish(msg)
+                self._frame_msg = msg
+                self._frame_readers = self.pub_frame.get_subscription_count()
 
     def _markers(self, starts, angles, stamp) -> MarkerArray:
-        s = self.marker_scale
+        """The body at true scale in ``world``, where the poses and odometry
+        are (zoom in: it is ~110 um long)."""
         ends = starts + self.model.params.lengths[:, None] * np.stack([np.cos(angles),
                                                                         np.sin(angles)], 1)
         body = Marker(ns="mml_body", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
         body.header.frame_id = names.WORLD_FRAME
         body.header.stamp = stamp
         body.pose = make_pose(0.0, 0.0, 0.0)
-        body.scale.x = 1e-6 * s
+        body.scale.x = 2e-6                 # line width (m)
         body.color = ColorRGBA(r=0.2, g=0.5, b=1.0, a=1.0)
-        pts = np.vstack([starts, ends[-1:]]) * s
+        pts = np.vstack([starts, ends[-1:]])
         body.points = [Point(x=float(px), y=float(py), z=0.0) for px, py in pts]
         head = Marker(ns="mml_body", id=1, type=Marker.SPHERE, action=Marker.ADD)
         head.header = body.header
-        c = (starts[0] + ends[0]) / 2 * s
+        c = (starts[0] + ends[0]) / 2
         head.pose = make_pose(c[0], c[1], float(angles[0]))
-        d = self.model.params.lengths[0] * s
+        d = float(self.model.params.lengths[0])
         head.scale.x = head.scale.y = head.scale.z = d
         head.color = ColorRGBA(r=1.0, g=0.6, b=0.1, a=1.0)
         return MarkerArray(markers=[body, head])
 
     def _publish_diagnostics(self) -> None:
+        self._check_clock_owner()
         (w0, s0), (w1, s1) = self._rtf_window[0], self._rtf_window[-1]
         self.rtf_achieved = (s1 - s0) * 1e-9 / (w1 - w0) if w1 > w0 else 0.0
         level, msg = OK, "running"
@@ -531,6 +586,8 @@ class SwimmerNode(Node):
         elif not self.lockstep and self.rtf_achieved < 0.9 * self.rtf and w1 - w0 > 1.0:
             level, msg = WARN, f"falling behind: real-time factor {self.rtf_achieved:.3g} of {self.rtf}"
             self.warn.warn("behind", msg)
+        if level == OK and self.publish_clock and not self.owns_clock:
+            level, msg = WARN, f"/clock owned by {self.clock_owner}: not publishing it"
         if level == OK and self.stats["merged"]:
             level, msg = WARN, f"{self.stats['merged']} field commands merged (closer than min_hold_s)"
         values = {"clock_mode": "lockstep" if self.lockstep else "wall",
@@ -542,6 +599,7 @@ class SwimmerNode(Node):
                   # paused lockstep run once everyone is matched on both sides)
                   "odometry_subscribers": self.pub_odom.get_subscription_count(),
                   "frame_subscribers": self.pub_frame.get_subscription_count(),
+                  "clock_owner": self.clock_owner,
                   "watchdog_active": self.watchdog, "field_x_t": float(self.B[0]),
                   "field_y_t": float(self.B[1]), "solver_steps": self.stepper.nsteps,
                   **self.stats}
@@ -550,8 +608,9 @@ class SwimmerNode(Node):
 
 
 def main(args=None):
-    run_node(SwimmerNode, args)
+    return run_node(SwimmerNode, args, specs=SPECS, about='The simulated magneto-elastic swimmer; owns simulated time (/clock).')
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

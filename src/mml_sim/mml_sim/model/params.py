@@ -325,13 +325,40 @@ def preset(name: str, **kwargs: Any) -> SwimmerParams:
     return factory(**kwargs)
 
 
+# a swimmer file is a few kB; anything this large is not one (e.g. /dev/zero)
+MAX_PARAMS_FILE_BYTES = 1 << 20
+
+
 def load_params(path: str | Path) -> SwimmerParams:
-    """Read a swimmer from a JSON parameter file (the format of ``to_dict``)."""
+    """Read a swimmer from a JSON parameter file (the format of ``to_dict``),
+    at most MAX_PARAMS_FILE_BYTES."""
     p = Path(path)
     try:
-        data = json.loads(p.read_text())
+        with open(p, "rb") as f:
+            raw = f.read(MAX_PARAMS_FILE_BYTES + 1)
+        if len(raw) > MAX_PARAMS_FILE_BYTES:
+            raise ValueError(f"parameter file {p}: larger than {MAX_PARAMS_FILE_BYTES} bytes, "
+                             "not a swimmer file")
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"parameter file {p}: not UTF-8 text") from None
     except OSError as exc:
         raise ValueError(f"parameter file {p}: cannot read ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"parameter file {p}: not valid JSON ({exc})") from None
     return SwimmerParams.from_dict(data)
+
+
+def pivot_offset(params: SwimmerParams) -> float:
+    """Distance (m) from the head's centre to the straight swimmer's centre of
+    rotation, along the body: where a pure torque turns it.  With drag
+    eta_i per unit length on segment i (x from the head's free end x_1, the
+    segment spanning [a_i, a_i + l_i]), a rigid rotation about x_1 + c is
+    force-free for c = m1 / m0, m0 = sum eta_i l_i, m1 = sum eta_i
+    ((a_i + l_i)^2 - a_i^2) / 2 (the first moment of the normal drag, eqs. 3-4
+    with the straight body); minus l_head / 2 from the head's centre."""
+    l, eta = params.lengths, params.eta
+    a = np.r_[0.0, np.cumsum(l)[:-1]]
+    m0 = float(np.sum(eta * l))
+    m1 = float(np.sum(eta * ((a + l) ** 2 - a ** 2) / 2))
+    return m1 / m0 - float(l[0]) / 2

@@ -57,9 +57,16 @@ def test_colcon_install_layout():
         assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists()
 
 
-def test_colcon_built_swimmer_runs(ros):
+def test_colcon_built_swimmer_runs_whatever_python3_is_first(ros, tmp_path):
+    """The colcon-installed launcher, with a python3 first on PATH that is
+    not ours (as after sourcing another ROS environment), in a namespace."""
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "python3").write_text("#!/bin/sh\necho 'not the rig python' >&2\nexit 97\n")
+    (fake / "python3").chmod(0o755)
     install = ROOT / "ros2_ws" / "install"
-    cmd = f"source '{install}/setup.bash' && exec '{install}/mml_sim/lib/mml_sim/swimmer'"
+    cmd = (f"source '{install}/setup.bash' && export PATH='{fake}':$PATH && "
+           f"exec '{install}/mml_sim/lib/mml_sim/swimmer' --ros-args -r __ns:=/rig7")
     p = subprocess.Popen(["bash", "-c", cmd], env=ros.env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
@@ -68,7 +75,69 @@ def test_colcon_built_swimmer_runs(ros):
         probe.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         # up and spinning: its first diagnostics (the name alone shows up
         # while the node is still being built, before it handles SIGINT)
-        assert ros.spin_until(lambda: any(d.status[0].name == "mml: swimmer" for d in diags), 60)
+        assert ros.spin_until(lambda: any(d.status[0].name == "mml: swimmer" for d in diags) or
+                              p.poll() is not None, 60), "no diagnostics"
+        assert p.poll() is None, p.communicate()[1][-2000:]
+        st = next(d.status[0] for d in diags if d.status[0].name == "mml: swimmer")
+        assert st.hardware_id == "/rig7/swimmer"
+        topics = dict(probe.get_topic_names_and_types())
+        assert "/rig7/mml/head/odom" in topics and "/mml/head/odom" not in topics
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=20)
+    finally:
+        p.kill()
+    assert p.returncode == 0
+
+
+@pytest.mark.parametrize("pkg,exe,node", EXECUTABLES)
+def test_help_lists_every_parameter(tmp_path, pkg, exe, node):
+    import importlib
+    module = {"swimmer": "mml_sim.swimmer_node", "recorder": "mml_sim.recorder",
+              "field_generator": "mml_field_controller.field_generator_node",
+              "controller": "mml_field_controller.controller_node"}[exe]
+    r = subprocess.run([str(ros2_run_path(pkg, exe)), "--help"], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in importlib.import_module(module).SPECS:
+        assert f"  {name} (default" in r.stdout
+    assert list(tmp_path.iterdir()) == []          # the recorder did not start recording
+
+
+@pytest.mark.parametrize("exe,arg,words", [
+    ("swimmer", "real_time_factor:=0.0", ["real_time_factor", "range"]),
+    ("swimmer", "preset:=foo", ["preset", "'foo' is not one of"]),
+    ("swimmer", "params_file:=/dev/zero", ["params_file", "larger than"]),
+    ("swimmer", "params_file:=/no/such/file.json", ["params_file", "cannot read"]),
+    ("swimmer", "real_time_factor:=fast", ["real_time_factor", "expecting type"]),
+    ("field_generator", "mode:=spin", ["mode", "not one of"]),
+    ("controller", "waypoints:=[1.0,0.0]", ["waypoints", "outside its radius"]),
+    ("controller", "waypoints:=[1.0e-5]", ["waypoints", "even number"]),
+    ("recorder", "pattern:=(", ["pattern", "regular expression"]),
+])
+def test_bad_start_up_values_give_one_line_and_exit_2(ros, exe, arg, words):
+    pkg = "mml_sim" if exe in ("swimmer", "recorder") else "mml_field_controller"
+    r = subprocess.run([str(ros2_run_path(pkg, exe)), "--ros-args", "-p", arg],
+                       capture_output=True, text=True, timeout=60, env=ros.env)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"{exe}: "), lines
+    assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_empty_waypoints_at_start_up_mean_none(ros):
+    """``-p waypoints:=[]`` starts an idle controller (rclpy cannot type an
+    empty list; it used to be a traceback)."""
+    p = subprocess.Popen([str(ros2_run_path("mml_field_controller", "controller")), "--ros-args",
+                          "-p", "waypoints:=[]"], env=ros.env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        probe = ros.node("probe")
+        states = []
+        probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: states.extend(
+            s.message for s in m.status if s.name == "mml: controller"), 10)
+        assert ros.spin_until(lambda: bool(states) or p.poll() is not None, 30)
+        assert states and states[0] == "idle", p.communicate()[1] if p.poll() is not None else ""
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=20)
     finally:

@@ -345,7 +345,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    return run_node(ControllerNode, args, specs=SPECS,
+    return run_node(ControllerNode, args, specs=SPECS, prog="controller",
                     about="Closed-loop waypoint follower: steers the field's mean axis.")
 
 

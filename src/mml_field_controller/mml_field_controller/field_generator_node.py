@@ -295,7 +295,9 @@ class FieldGeneratorNode(Node):
 
 
 def main(args=None):
-    return run_node(FieldGeneratorNode, args, specs=SPECS, about="The coil system's waveform source (mml/field, or mml/field/samples in lockstep).")
+    return run_node(FieldGeneratorNode, args, specs=SPECS, prog="field_generator",
+                    about="The coil system's waveform source (mml/field, or mml/field/samples "
+                          "in lockstep).")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,7 @@ class Parameters:
         self.node = node
         self.specs = specs
         self.on_change = on_change
+        self._empty_lists(node, specs)
         for name, s in specs.items():
             desc = ParameterDescriptor(description=s.description, read_only=s.read_only)
             if s.lo is not None and isinstance(s.default, float):
@@ -58,6 +59,22 @@ class Parameters:
                 raise ValueError(f"parameter {name}: {reason}")
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._applied)
+
+    @staticmethod
+    def _empty_lists(node, specs) -> None:
+        """``-p name:=[]`` gives rclpy an override without a type, which it
+        then refuses to declare (nor can it hold an empty typed array as an
+        override).  Every list parameter here has a placeholder default that
+        means "none" ([0.0], [""]), so an empty list at start-up is taken as
+        that default.  (rclpy keeps the start-up overrides in
+        ``_parameter_overrides``; nothing public reaches them.)"""
+        from rclpy.parameter import Parameter
+        overrides = getattr(node, "_parameter_overrides", {})
+        for name, s in specs.items():
+            ov = overrides.get(name)
+            if isinstance(s.default, list) and ov is not None and \
+                    ov.type_ == Parameter.Type.NOT_SET:
+                del overrides[name]
 
     def value(self, name: str):
         return self.node.get_parameter(name).value

@@ -179,7 +179,7 @@ def _finish(node) -> int:
 
 def main(args=None):
     try:
-        code = run_node(RecorderNode, args, on_exit=_finish, specs=SPECS,
+        code = run_node(RecorderNode, args, on_exit=_finish, specs=SPECS, prog="recorder",
                         about="Records the rig's topics to MCAP (no rosbag2 needed).")
     except OSError as exc:   # unwritable path, existing file, full disk at open
         print(f"recorder: cannot record: {exc}", file=sys.stderr)

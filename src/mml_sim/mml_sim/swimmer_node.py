@@ -608,7 +608,8 @@ class SwimmerNode(Node):
 
 
 def main(args=None):
-    return run_node(SwimmerNode, args, specs=SPECS, about='The simulated magneto-elastic swimmer; owns simulated time (/clock).')
+    return run_node(SwimmerNode, args, specs=SPECS, prog="swimmer",
+                    about="The simulated magneto-elastic swimmer; owns simulated time (/clock).")
 
 
 if __name__ == "__main__":

@@ -36,11 +36,13 @@ def test_compose_runs_the_four_nodes_on_one_domain_with_a_recordings_volume():
     c = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
     svc = c["services"]
     assert set(svc) == {"swimmer", "field_generator", "controller", "recorder"}
-    cmds = {k: v["command"][:4] for k, v in svc.items()}
-    assert cmds["swimmer"] == ["ros2", "run", "mml_sim", "swimmer"]
-    assert cmds["recorder"] == ["ros2", "run", "mml_sim", "recorder"]
-    assert cmds["field_generator"] == ["ros2", "run", "mml_field_controller", "field_generator"]
-    assert cmds["controller"] == ["ros2", "run", "mml_field_controller", "controller"]
+    # each node's launcher (what ros2 run starts) as PID 1, so a stop signals
+    # the node itself (ros2 run would not pass it on)
+    for name, pkg in (("swimmer", "mml_sim"), ("recorder", "mml_sim"),
+                      ("field_generator", "mml_field_controller"),
+                      ("controller", "mml_field_controller")):
+        assert svc[name]["command"][0] == f"/ws/install/{pkg}/lib/{pkg}/{name}"
+        assert svc[name]["stop_signal"] == "SIGINT"
     doms = {v["environment"]["ROS_DOMAIN_ID"] for v in svc.values()}
     assert len(doms) == 1
     assert all(v["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" for v in svc.values())

@@ -143,3 +143,14 @@ def test_empty_waypoints_at_start_up_mean_none(ros):
     finally:
         p.kill()
     assert p.returncode == 0
+
+
+def test_the_tests_run_the_sources_themselves():
+    """The venv imports src/ (editable installs): an edit is what the next
+    test run tests, and setup leaves no build/ copy of the sources in src/."""
+    import mml_field_controller
+    import mml_msgs_py
+    import mml_sim
+    for m in (mml_msgs_py, mml_sim, mml_field_controller):
+        assert Path(m.__file__).resolve().is_relative_to(ROOT / "src"), m.__file__
+    assert not list((ROOT / "src").glob("*/build")), "a build/ copy is left in src/"

@@ -141,6 +141,11 @@ def test_two_namespaced_rigs_on_one_domain(ros):
     sw2._check_clock_owner()
     assert (sw1.owns_clock, sw2.owns_clock) == (True, False)
     assert sw2.clock_owner == "/rig1/swimmer"
+    # publish_clock false: no /clock writer at all, so the graph shows the one owner
+    assert sw2.set_parameters([Parameter("publish_clock", value=False)])[0].successful
+    assert ros.spin_until(lambda: [(p.node_namespace, p.node_name) for p in
+                                   probe.get_publishers_info_by_topic("/clock")] ==
+                          [("/rig1", "swimmer")], 10)
 
 
 # ----------------------------------------------------- what the rig announces
@@ -176,7 +181,12 @@ def test_announcements_and_what_the_controller_derives(ros):
     assert ctl.guidance.s.pivot_offset_m == 20e-6
     assert "pivot_offset_m" in ctl.mismatch and ctl._level()[0] == 1   # WARN
     assert ctl.set_parameters([Parameter("pivot_offset_m", value=-1.0)])[0].successful
-    assert ctl.guidance.s.pivot_offset_m == d["pivot_offset_m"]
+    assert ctl.guidance.s.pivot_offset_m == d["pivot_offset_m"] and not ctl.mismatch
+    # a generator that does not steer: following a path is reported as WARN
+    assert ctl.set_parameters([Parameter("waypoints", value=[1e-4, 0.0])])[0].successful
+    assert ctl._level()[0] == 0
+    gen.set_parameters([Parameter("mode", value="oscillating")])
+    assert ros.spin_until(lambda: ctl._level()[0] == 1 and "not steer" in ctl._level()[1])
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))

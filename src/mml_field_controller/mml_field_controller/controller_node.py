@@ -103,6 +103,7 @@ class ControllerNode(Node):
         self.design: dict | None = None
         self.waveform: dict | None = None
         self.mismatch = ""
+        self.mode_warning = ""
         self.guidance = Guidance(self._settings())
         self.state = "idle"
         self.paths = 0                 # paths accepted (parameter or topic)
@@ -143,6 +144,7 @@ class ControllerNode(Node):
         if v["pivot_offset_m"] >= 0:
             self._compare("pivot_offset_m", v["pivot_offset_m"], told, "the swimmer's design")
             return v["pivot_offset_m"]
+        self._clear("pivot_offset_m")
         return float(told) if told is not None else FALLBACK_PIVOT_M
 
     def _average_s(self, v) -> float:
@@ -151,6 +153,7 @@ class ControllerNode(Node):
         if v["average_s"] > 0:
             self._compare("average_s", v["average_s"], told, "one period of the generator's field")
             return v["average_s"]
+        self._clear("average_s")
         return told if told is not None else FALLBACK_AVERAGE_S
 
     def _compare(self, name, given, told, what) -> None:
@@ -159,7 +162,11 @@ class ControllerNode(Node):
         if abs(given - told) > MISMATCH_REL * abs(told):
             self.mismatch = f"{name} = {given:.6g} differs from {what} ({told:.6g})"
             self.get_logger().warn(f"{self.mismatch}: steering with the value set by hand")
-        elif self.mismatch.startswith(name):
+        else:
+            self._clear(name)
+
+    def _clear(self, name) -> None:
+        if self.mismatch.startswith(name):
             self.mismatch = ""
 
     def _retune(self) -> None:
@@ -190,9 +197,11 @@ class ControllerNode(Node):
             return
         self.waveform = w
         self._retune()
-        if w.get("mode") != "steer":
-            self.warn.warn("mode", f"the field generator is in mode {w.get('mode')!r}: it does "
-                           "not follow this controller (set its mode to steer)")
+        self.mode_warning = "" if w.get("mode") == "steer" else (
+            f"the field generator is in mode {w.get('mode')!r}, not steer: it does not "
+            "follow this controller")
+        if self.mode_warning:
+            self.warn.warn("mode", self.mode_warning)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -323,6 +332,8 @@ class ControllerNode(Node):
             return WARN, "stale feedback: field off"
         if self.mismatch:
             return WARN, self.mismatch
+        if self.mode_warning and self.state == "following":
+            return WARN, self.mode_warning
         return OK, self.state
 
     def _status(self) -> None:

@@ -4,9 +4,10 @@
 
 Starts the four executables the way ``ros2 run`` finds them
 (<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
-(steer mode), controller (a 100 um square by default) and recorder.  The
+(steer mode), controller and recorder, and sends the controller its
+waypoints (a 100 um square by default) with the scripting client.  The
 swimmer starts paused and resumes once every node has subscribed to what it
-needs; it pauses itself at ``--sim-time`` (run_until_s), then the demo
+needs and the controller has the path; it pauses itself at ``--sim-time`` (run_until_s), then the demo
 stops them with SIGINT (the recorder closes its file), reads the recording
 back and writes a PNG of the head path against the waypoints and a summary.
 
@@ -71,12 +72,14 @@ def _check_alive(procs) -> None:
 
 
 def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
-                  swimmer_matched=None) -> tuple[float, float]:
+                  swimmer_matched=None, waypoints=None) -> tuple[float, float]:
     """Resume the (paused) swimmer once every (topic, node) in ``subscribed``
     has that node subscribed (the recorder, so that the recording starts
-    with the swimmer; the loop's nodes, so that lockstep starts whole); then
-    listen to /clock until it reaches target.  Returns (the last sim time,
-    the wall seconds from the resume)."""
+    with the swimmer; the loop's nodes, so that lockstep starts whole) and
+    the controller has taken ``waypoints`` (sent with the scripting client,
+    :class:`.client.RigNavigator`); then listen to /clock until it reaches
+    target, printing the client's feedback.  Returns (the last sim time, the
+    wall seconds from the resume)."""
     import rclpy
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import SetBool
@@ -112,6 +115,10 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
             if time.monotonic() - t0 > 60.0:
                 raise TimeoutError(f"not all of {list(subscribed)} subscribed "
                                    f"(swimmer reports {seen})")
+        from .client import RigNavigator
+        nav = RigNavigator(node=node, spin=lambda dt: rclpy.spin_once(node, timeout_sec=dt))
+        if waypoints is not None:
+            nav.follow_waypoints([tuple(w) for w in waypoints], timeout_s=60.0)
         pause = node.create_client(SetBool, names.PAUSE)
         if not pause.wait_for_service(timeout_sec=30.0):
             raise TimeoutError("the swimmer's pause service did not appear")
@@ -127,8 +134,12 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
             _check_alive(procs)
             if last["t"] - shown >= 10.0:
                 shown = last["t"]
+                f = nav.feedback()
                 print(f"  simulated {last['t']:6.1f} / {target_s:.0f} s "
-                      f"(wall {time.monotonic() - t0:5.1f} s)", flush=True)
+                      f"(wall {time.monotonic() - t0:5.1f} s): {f['state']}, waypoint "
+                      f"{f['waypoint_index'] + 1}/{f['waypoints']}, "
+                      f"{f['distance_m'] * 1e6:.1f} um to go", flush=True)
+        print(f"  controller: {nav.result()} ({nav.feedback()['reached']} reached)", flush=True)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -228,8 +239,8 @@ def main(argv=None):
             out / "recorder.log", env)
         # (lockstep: a delayed DDS message must not trip the controller's
         # wall-clock safety mid-run; a stopped swimmer stops the loop anyway)
+        # (no waypoints yet: the demo sends them with the scripting client)
         procs["controller"] = start("mml_field_controller", "controller", {
-            "waypoints": list(waypoints.reshape(-1)),
             **(LOCKSTEP_CONTROLLER if a.lockstep else sim)}, out / "controller.log", env)
         procs["field_generator"] = start("mml_field_controller", "field_generator", {
             "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
@@ -251,7 +262,8 @@ def main(argv=None):
         if a.lockstep:
             matched["frame_subscribers"] = 1          # the generator (not recorded)
         sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
-                                        procs=procs, subscribed=need, swimmer_matched=matched)
+                                        procs=procs, subscribed=need, swimmer_matched=matched,
+                                        waypoints=waypoints)
     finally:
         for name in ("swimmer", "field_generator", "controller", "recorder"):
             p = procs.get(name)

@@ -169,7 +169,10 @@ class SwimmerNode(Node):
         self.pub_seg = self.create_publisher(PoseArray, names.SEGMENTS, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
         self.pub_mark = self.create_publisher(MarkerArray, names.MARKERS, qos.VIEW)
-        self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK)
+        # (a /clock writer exists only while publish_clock is true, so that the
+        # graph shows who would own the clock)
+        self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK) \
+            if v["publish_clock"] else None
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_design = self.create_publisher(String, names.DESIGN, qos.LATCHED)
@@ -232,6 +235,13 @@ class SwimmerNode(Node):
             sim.set_rtol(v["rtol"])
         if any(k.startswith("camera_") for k in changed):
             sim.set_camera(self._make_camera(v))
+        if "publish_clock" in changed:
+            if v["publish_clock"] and self.pub_clock is None:
+                self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK)
+            elif not v["publish_clock"] and self.pub_clock is not None:
+                self.destroy_publisher(self.pub_clock)
+                self.pub_clock = None
+            self._check_clock_owner()
         if "tick_hz" in changed:
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
@@ -499,7 +509,7 @@ class SwimmerNode(Node):
         # /clock when time moved; in lockstep at most every CLOCK_MIN_NS of
         # simulated time while it runs (it goes ten times faster than real
         # time), and always where it stops
-        if self.publish_clock and self.owns_clock and self.sim_ns != self._clock_ns and (
+        if self.pub_clock is not None and self.owns_clock and self.sim_ns != self._clock_ns and (
                 not self.lockstep or self.sim_ns - self._clock_ns >= CLOCK_MIN_NS
                 or self.sim_ns >= (lim or (0,))[0]):
             self._clock_ns = self.sim_ns

@@ -29,9 +29,25 @@ _counter = itertools.count(1)
 _SHM_BEFORE: set[str] = set()
 
 
-def next_domain_id() -> int:
-    """A domain id for one test, from DOMAIN_LO .. DOMAIN_LO + DOMAIN_N - 1."""
-    return DOMAIN_LO + (_BASE + next(_counter)) % DOMAIN_N
+def next_domain_id() -> tuple[int, object]:
+    """A domain id for one test, from DOMAIN_LO .. DOMAIN_LO + DOMAIN_N - 1,
+    held with a lock file for as long as the test runs: two test runs on one
+    machine (or a test run and a second one's demo) never share a domain.
+    Returns (id, the open lock file: closing it frees the id)."""
+    import fcntl
+    import tempfile
+    lock_dir = os.path.join(tempfile.gettempdir(), "mml-test-domains")
+    os.makedirs(lock_dir, exist_ok=True)
+    for _ in range(DOMAIN_N):
+        dom = DOMAIN_LO + (_BASE + next(_counter)) % DOMAIN_N
+        f = open(os.path.join(lock_dir, f"{dom}.lock"), "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()              # in use by another run: try the next one
+            continue
+        return dom, f
+    raise RuntimeError(f"all test domains {DOMAIN_LO}..{DOMAIN_LO + DOMAIN_N - 1} are in use")
 
 
 def _all_shm() -> set[str]:
@@ -113,7 +129,7 @@ class RosHarness:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        self.domain_id = next_domain_id()
+        self.domain_id, self._domain_lock = next_domain_id()
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -160,7 +176,7 @@ class RosHarness:
                 pass
         self.executor.shutdown()
         rclpy.try_shutdown(context=self.context)
-
+        self._domain_lock.close()          # the domain id is free again
 
 
 @pytest.fixture

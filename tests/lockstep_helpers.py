@@ -76,3 +76,21 @@ def odom_arrays(odom):
     t = np.array([time_to_ns(m.header.stamp) for m in odom], dtype=np.int64)
     xy = np.array([odometry_to_np(m)["xy"] for m in odom]).reshape(-1, 2)
     return t, xy
+
+
+def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None) -> None:
+    """The rig's recorded odometry is the offline loop's (guidance.simulate,
+    the same cores and law in one process) at every stamp, to 1e-9 m."""
+    from mml_field_controller.guidance import simulate
+    from mml_sim.model import ChainModel
+    from mml_sim.model.params import table1
+    off = simulate(ChainModel(table1()), waypoints, t_end=t_end, stop_when_done=False,
+                   camera=camera)
+    if ros is not None:
+        assert ros.spin_until(lambda: len(odom) >= len(off["odom"]) - 1, 10)
+    t, xy = odom_arrays(odom)
+    ot = np.array([o[0] for o in off["odom"]])
+    oxy = np.array([o[1] for o in off["odom"]])
+    n = min(len(t), len(ot))
+    assert n > 300 and np.array_equal(t[:n], ot[:n])
+    assert np.abs(xy[:n] - oxy[:n]).max() <= 1e-9

@@ -92,7 +92,7 @@ def test_generator_publishes_the_waveform_samples(ros, mode, ref):
     """In simulated time driven by the test's /clock: every published sample
     equals the core's formula at one of the published clock times."""
     from rosgraph_msgs.msg import Clock
-    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+    ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
         Parameter("mode", value=mode), Parameter("t_max_s", value=0.5),
         Parameter("output_rate_hz", value=500.0), Parameter("use_sim_time", value=True)]))
     got = []

@@ -4,7 +4,6 @@ Files are read back with mcap's own ros2 decoder (mcap-ros2-support), an
 implementation independent of rclpy."""
 
 import math
-import os
 import signal
 import subprocess
 import sys

@@ -21,7 +21,8 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import MarkerArray
 
-from lockstep_helpers import SQUARE_UM, call, odom_arrays, params, run_until, start_rig
+from lockstep_helpers import (SQUARE_UM, assert_equals_offline, call, odom_arrays, params,
+                              run_until, start_rig)
 from mml_field_controller.client import RigNavigator
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
@@ -116,14 +117,7 @@ def test_two_namespaced_rigs_on_one_domain(ros):
     run_until(ros, r1[0], T)
     run_until(ros, r2[0], T)
     for (sw, gen, ctl, odom), wp in ((r1, wp1), (r2, wp2)):
-        off = simulate(ChainModel(table1()), wp, t_end=T, stop_when_done=False)
-        assert ros.spin_until(lambda: len(odom) >= len(off["odom"]) - 1, 10)
-        t, xy = odom_arrays(odom)
-        ot = np.array([o[0] for o in off["odom"]])
-        oxy = np.array([o[1] for o in off["odom"]])
-        n = min(len(t), len(ot))
-        assert n > 300 and np.array_equal(t[:n], ot[:n])
-        assert np.abs(xy[:n] - oxy[:n]).max() <= 1e-9
+        assert_equals_offline(odom, wp, T, ros=ros)
         assert gen.late_frames == 0
     # the two runs differ: rig2 turned towards -y, rig1 swims along +x
     y1, y2 = odom_arrays(r1[3])[1][-25:, 1].mean(), odom_arrays(r2[3])[1][-25:, 1].mean()
@@ -154,7 +148,7 @@ def test_announcements_and_what_the_controller_derives(ros):
     reader that joins later gets them); the controller takes its pivot
     offset and averaging window from them, and a hand-set value that
     disagrees is used but reported."""
-    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
+    ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
         {"preset": "two_link", "start_paused": True})))
     gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=params(
         {"mode": "steer", "frequency_hz": 5.0})))

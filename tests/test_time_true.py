@@ -21,11 +21,11 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from conftest import RosHarness
-from lockstep_helpers import SQUARE_UM, call, odom_arrays, params, run_until, start_rig
+from lockstep_helpers import (SQUARE_UM, assert_equals_offline, call, odom_arrays, params,
+                              run_until, start_rig)
 from mml_field_controller.coil import CoilLimits, FieldSource, SampleEmitter, SourceSettings
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
-from mml_field_controller.guidance import simulate
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
 from mml_msgs_py.node_utils import ns_to_time
@@ -130,16 +130,10 @@ def test_lockstep_ros_loop_equals_the_offline_loop(ros, camera):
     cam = dict(camera_rate_hz=30.0, camera_latency_s=0.05, camera_noise_m=1e-6) if camera else {}
     sw, gen, ctl, odom = start_rig(ros, t_end=T, swimmer=cam)
     run_until(ros, sw, T)
-    off = simulate(ChainModel(table1()), SQUARE_UM * 1e-6, t_end=T, stop_when_done=False,
-                   camera=Camera(30.0, 0.05, 1e-6) if camera else None)
-    assert ros.spin_until(lambda: len(odom) >= len(off["odom"]) - 1, 10)
-    t, xy = odom_arrays(odom)
-    ot = np.array([o[0] for o in off["odom"]])
-    oxy = np.array([o[1] for o in off["odom"]])
-    n = min(len(t), len(ot))
-    assert n > 300 and np.array_equal(t[:n], ot[:n])
-    assert np.abs(xy[:n] - oxy[:n]).max() <= 1e-9
+    assert_equals_offline(odom, SQUARE_UM * 1e-6, T, ros=ros,
+                          camera=Camera(30.0, 0.05, 1e-6) if camera else None)
     assert gen.late_frames == 0
+    xy = odom_arrays(odom)[1]
     assert xy[-1, 0] - xy[0, 0] > 15e-6        # it swam towards the first waypoint
 
 

@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from .fields import Oscillating
 from .model import ChainModel, SwimmerParams, load_params, preset
-from .model.analysis import cycle_stats, default_periods
+from .model.analysis import cycle_stats
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
 

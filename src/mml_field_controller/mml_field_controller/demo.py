@@ -99,6 +99,10 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
                 seen.update({kv.key: kv.value for kv in st.values})
     from diagnostic_msgs.msg import DiagnosticArray
     node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
+    # the client's publisher exists before the wait, so the recorder has
+    # subscribed to the path too when it goes out
+    from .client import RigNavigator
+    nav = RigNavigator(node=node, spin=lambda dt: rclpy.spin_once(node, timeout_sec=dt))
     t0 = time.monotonic()
     shown = -10.0
     try:
@@ -115,8 +119,6 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
             if time.monotonic() - t0 > 60.0:
                 raise TimeoutError(f"not all of {list(subscribed)} subscribed "
                                    f"(swimmer reports {seen})")
-        from .client import RigNavigator
-        nav = RigNavigator(node=node, spin=lambda dt: rclpy.spin_once(node, timeout_sec=dt))
         if waypoints is not None:
             nav.follow_waypoints([tuple(w) for w in waypoints], timeout_s=60.0)
         pause = node.create_client(SetBool, names.PAUSE)
@@ -252,7 +254,8 @@ def main(argv=None):
             "run_until_s": a.sim_time, **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
             out / "swimmer.log", env)
         need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
-                ("/clock", "recorder"), ("/mml/head/odom", "controller")]
+                ("/clock", "recorder"), ("/mml/waypoints", "recorder"),
+                ("/mml/head/odom", "controller")]
         need += [("/mml/head/odom", who) for who in a.wait_for]
         need += [("/mml/frame", "field_generator"), ("/mml/field/samples", "swimmer"),
                  ("/mml/heading/stamped", "field_generator")] if a.lockstep else \

@@ -42,6 +42,18 @@ if [ "$(cat "$MML_VENV/.mml-src" 2>/dev/null)" != "$src_hash" ]; then
   echo "$src_hash" > "$MML_VENV/.mml-src"
   rm -f "$MML_VENV/.mml-colcon"
 fi
+# Foxglove's own ROS 2 parser and CDR reader (npm, pinned by package-lock.json):
+# the tests decode every recorded channel with it
+fox=tools/foxglove_check
+fox_hash=$(stamp "$fox/package-lock.json")
+if [ "$(cat "$fox/node_modules/.mml-lock" 2>/dev/null)" != "$fox_hash" ]; then
+  if command -v npm >/dev/null 2>&1; then
+    echo "[setup] npm ci in $fox (Foxglove's decoder, for the tests)"
+    ( cd "$fox" && npm ci --no-audit --no-fund --loglevel=error >/dev/null ) && echo "$fox_hash" > "$fox/node_modules/.mml-lock"
+  else
+    echo "[setup] npm not found: the recording tests need Node.js >= 18 with npm (Debian: apt-get install nodejs npm)"
+  fi
+fi
 if [ "${MML_SKIP_COLCON:-0}" != "1" ] && [ "$(cat "$MML_VENV/.mml-colcon" 2>/dev/null)" != "$src_hash" ]; then
   echo "[setup] colcon build in ros2_ws"
   mkdir -p ros2_ws/log

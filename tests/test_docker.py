@@ -48,3 +48,16 @@ def test_compose_runs_the_four_nodes_on_one_domain_with_a_recordings_volume():
     assert all(v["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" for v in svc.values())
     assert "recordings:/recordings" in svc["recorder"]["volumes"] and "recordings" in c["volumes"]
     assert svc["recorder"]["stop_signal"] == "SIGINT"        # the file is closed cleanly
+
+
+def test_every_imported_ros_package_is_a_package_xml_dependency():
+    """rosdep in the image installs what package.xml names: every ROS
+    package a module imports must be there."""
+    import re
+    for pkg in ("mml_sim", "mml_field_controller"):
+        xml = (ROOT / "src" / pkg / "package.xml").read_text()
+        deps = set(re.findall(r"<exec_depend>([^<]+)</exec_depend>", xml))
+        used = set()
+        for f in (ROOT / "src" / pkg / pkg).rglob("*.py"):
+            used |= set(re.findall(r"^\s*from ([a-z_]+_(?:msgs|srvs))\.", f.read_text(), re.M))
+        assert used <= deps, (pkg, sorted(used - deps))

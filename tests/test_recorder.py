@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 from geometry_msgs.msg import PoseArray, Vector3
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
@@ -21,10 +22,12 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, poses_to_posearray
+from mml_msgs_py.node_utils import ns_to_time
 from mml_sim import bag, mcap_io
 from mml_sim.recorder import RecorderNode
 
 from conftest import mapped_shm, remove_orphaned_shm
+from foxglove import foxglove_decode, leaves
 
 TALKER = """
 import sys, time, rclpy
@@ -102,12 +105,42 @@ def test_round_trip_read_by_an_independent_decoder(ros, tmp_path):
     assert header.profile == "ros2"
     assert all(s.encoding == "ros2msg" for s in summary.schemas.values())
     assert all(c.message_encoding == "cdr" for c in summary.channels.values())
-    assert all("offered_qos_profiles" in c.metadata and "reliability:" in
-               c.metadata["offered_qos_profiles"] for c in summary.channels.values())
+    # QoS as jazzy writes it: policies as words (as the graph reports them)
+    for c in summary.channels.values():
+        q = yaml.safe_load(c.metadata["offered_qos_profiles"])
+        assert q and q[0]["reliability"] == "reliable" and q[0]["history"] in ("unknown",
+                                                                               "keep_last")
+        assert q[0]["deadline"] == {"sec": 9223372036, "nsec": 854775807}     # infinite
+        assert c.metadata["topic_type_hash"].startswith("RIHS01_")
+    # dependencies named as the fields spell them (rosbag2 jazzy; Foxglove needs it)
     marker_schema = next(s for s in summary.schemas.values()
                          if s.name == "visualization_msgs/msg/MarkerArray").data.decode()
-    assert "=" * 80 + "\nMSG: visualization_msgs/msg/Marker" in marker_schema
-    assert "MSG: builtin_interfaces/msg/Time" in marker_schema
+    assert marker_schema.startswith("Marker[] markers")
+    assert "\n\n" + "=" * 80 + "\nMSG: visualization_msgs/Marker\n" in marker_schema
+    assert "\nMSG: builtin_interfaces/Time\n" in marker_schema
+    assert "/msg/" not in "".join(l for l in marker_schema.splitlines() if l.startswith("MSG:"))
+    # the rosbag2 metadata record: what `ros2 bag info` reads
+    with open(out, "rb") as f:
+        metas = [m for m in make_reader(f).iter_metadata() if m.name == "rosbag2"]
+    md = yaml.safe_load(metas[-1].metadata["serialized_metadata"])
+    assert (md["version"], md["storage_identifier"], md["ros_distro"]) == (9, "mcap", "jazzy")
+    assert md["message_count"] == 8 == summary.statistics.message_count
+    assert md["duration"]["nanoseconds"] == \
+        summary.statistics.message_end_time - summary.statistics.message_start_time
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in md["topics_with_message_count"]}
+    assert counts == {names.resolve(names.FIELD): 5, names.resolve(names.SEGMENTS): 1,
+                      names.resolve(names.HEAD_ODOM): 1, names.resolve(names.MARKERS): 1}
+    assert md["relative_file_paths"] == [out.name] and md["files"][0]["message_count"] == 8
+    # Foxglove's own parser and CDR reader decode every message, to the same values
+    fx_schemas, fx = foxglove_decode(out)
+    assert set(fx_schemas.values()) == {"ok"}, fx_schemas
+    assert all(ok for _, ok, _ in fx), [v for _, ok, v in fx if not ok][:3]
+    fx_field = [v for t, _, v in fx if t == names.resolve(names.FIELD)]
+    assert [(v["x"], v["y"], v["z"]) for v in fx_field] == [(v.x, v.y, v.z) for v in sent_f]
+    fo = leaves(next(v for t, _, v in fx if t == names.resolve(names.HEAD_ODOM)))
+    assert fo["pose.pose.position.x"] == sent_o.pose.pose.position.x
+    assert fo["twist.twist.linear.y"] == sent_o.twist.twist.linear.y
 
 
 def start_recorder(ros, out, *extra):
@@ -171,34 +204,52 @@ def test_1khz_for_10s_nothing_lost(ros, tmp_path):
 
 
 def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
-    """Recorder and publisher both in subprocesses (so this process never maps
-    the killed recorder's shared memory, which is then cleaned up)."""
+    """SIGKILL mid-stream: after ``recover``, everything the recorder took up
+    to one flush period before the kill is in the file, in order, with the
+    file's own schema bytes and channel metadata.  Recorder and publisher
+    both in subprocesses (so this process never maps the killed recorder's
+    shared memory, which is then cleaned up)."""
     out = tmp_path / "crash.mcap"
-    p = start_recorder(ros, out, "-p", "flush_period_s:=0.5")
-    talker = subprocess.Popen([sys.executable, "-c", TALKER, "3.0", "200"], env=ros.env,
+    flush = 0.5
+    p = start_recorder(ros, out, "-p", f"flush_period_s:={flush}")
+    talker = subprocess.Popen([sys.executable, "-c", TALKER, "6.0", "200"], env=ros.env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        t_out, t_err = talker.communicate(timeout=60)
-        n = int(t_out.split()[-1])
+        # kill once the recording has run a while (the file grows at each flush)
+        t0 = time.monotonic()
+        while (not out.exists() or out.stat().st_size < 20000) and time.monotonic() - t0 < 30:
+            time.sleep(0.05)
+        time.sleep(1.2)
         leftovers = mapped_shm(p.pid)
-        p.send_signal(signal.SIGKILL)        # right after the last message
+        t_kill = time.time_ns()
+        p.send_signal(signal.SIGKILL)
         p.communicate(timeout=10)
+        talker.communicate(timeout=60)
     finally:
         p.kill()
         talker.kill()
     remove_orphaned_shm(leftovers)          # what a SIGKILLed participant leaves
     with pytest.raises(Exception):
         list(read_ros2_messages(str(out)))          # torn: no summary, open chunk lost
-    fixed, kept = mcap_io.recover(out)
-    xs = [m.ros_msg.x for m in read_ros2_messages(str(fixed))]   # a valid, indexed file
-    assert xs == [float(k) for k in range(len(xs))]
-    # at most 1 s of data (200 messages) lost: the 0.5 s flush period + slack
-    assert n >= 500 and kept >= n - 200
-    bi = mcap_io.info(fixed)
-    assert bi.indexed and bi.topics[names.resolve(names.FIELD)]["count"] == kept
-    with open(fixed, "rb") as f:                    # the channel's QoS metadata survives
-        ch = next(iter(make_reader(f).get_summary().channels.values()))
-    assert "reliability: 1" in ch.metadata["offered_qos_profiles"]
+    torn_schemas = {s.name: s.data for s, _, _ in mcap_io.iter_messages(out, tolerate_torn=True)}
+    r = mcap_io.recover(out)
+    kept = list(read_ros2_messages(str(r.path)))      # a valid, indexed file
+    xs = [m.ros_msg.x for m in kept]
+    assert len(xs) > 200 and xs == [float(k) for k in range(len(xs))] and r.messages == len(xs)
+    # the loss bound: the newest kept message was taken within one flush
+    # period (+ 0.25 s of scheduling slack) of the kill
+    assert (t_kill - kept[-1].log_time_ns) * 1e-9 <= flush + 0.25
+    bi = mcap_io.info(r.path)
+    assert bi.indexed and bi.topics[names.resolve(names.FIELD)]["count"] == len(xs)
+    with open(r.path, "rb") as f:                   # the stored schema and QoS survive as they were
+        summary = make_reader(f).get_summary()
+    ch = next(iter(summary.channels.values()))
+    assert "reliability: reliable" in ch.metadata["offered_qos_profiles"]
+    assert {s.name: s.data for s in summary.schemas.values()} == torn_schemas
+    assert not r.rebuilt_schemas and not r.lost_channels
+    with pytest.raises(mcap_io.RefusedError, match="--force"):
+        mcap_io.recover(out)                        # never over an earlier result
+    assert mcap_io.recover(out, force=True).messages == len(xs)
 
 
 def test_bad_paths_give_a_clear_error(ros, tmp_path):
@@ -250,34 +301,63 @@ def test_info_export_plot_and_play(ros, tmp_path):
     assert (t_got[-1] - t_got[0]) == pytest.approx(rec_t[-1] - rec_t[0], abs=0.1)
 
 
-def test_full_disk_stops_recording_clearly_and_the_node_survives(ros, tmp_path):
-    """A write that fails (here the file is swapped for /dev/full: ENOSPC) stops
-    the recording with an error in the log and diagnostics; the node lives on."""
+def _limit_file_size(limit_bytes):
+    """preexec_fn: a file-size limit for the child, so its disk is 'full' at
+    that size (writes beyond fail with EFBIG, as with ENOSPC; Python ignores
+    SIGXFSZ).  Needs no privileges, so the test always runs."""
+    import resource
+
+    def apply():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return apply
+
+
+def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros, tmp_path):
+    """The disk fills mid-recording: the recorder stops by itself with an
+    ERROR, prints its per-topic counts, exits 1, and what it flushed before
+    is all there (recover gives a valid file of consecutive messages)."""
     from diagnostic_msgs.msg import DiagnosticArray
     out = tmp_path / "full.mcap"
-    rec = make_recorder(ros, out, flush_period_s=0.05)
-    diags = []
+    p = subprocess.Popen([sys.executable, "-m", "mml_sim.recorder", "--ros-args", "-p",
+                          f"output:={out}", "-p", "flush_period_s:=0.05", "-p",
+                          "compression:=none", "-p", "min_free_mb:=0.0"], env=ros.env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_limit_file_size(60_000))
     n = ros.node("talker")
+    diags = []
     n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, qos.DIAGNOSTICS)
     pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
-    wait_matched(ros, [pf])
-    pf.publish(Vector3(x=1.0, y=0.0, z=0.0))
-    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 1)
-    rec.bag._f.flush()
-    full = open("/dev/full", "wb", buffering=0)
-    rec.bag._f = full                      # the recorder's file object ...
-    rec.bag._w._Writer__stream = full      # ... and the mcap writer's (name-mangled) one
-    for k in range(20):
-        pf.publish(Vector3(x=float(k), y=0.0, z=0.0))
-        ros.spin_for(0.01)
-    assert ros.spin_until(lambda: bool(rec.failed), 5)
-    assert "No space left" in rec.failed or "28" in rec.failed
-    assert ros.spin_until(lambda: any(d.status[0].level == b"\x02" and
-                                      d.status[0].name == "mml: recorder" for d in diags), 3)
-    received = rec.bag.counts[names.resolve(names.FIELD)].received
-    pf.publish(Vector3(x=99.0, y=0.0, z=0.0))                     # still alive and counting
-    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].received == received + 1)
-    rec.bag.closed = True                                          # nothing more to finish
+    try:
+        assert ros.spin_until(lambda: pf.get_subscription_count() > 0, 30)
+        k = 0
+        while p.poll() is None and k < 20000:
+            pf.publish(Vector3(x=float(k), y=0.0, z=0.0))
+            k += 1
+            ros.spin_for(0.001)
+        out_s, err = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == 1, err[-2000:]
+    assert "recording stopped:" in err and "File too large" in err
+    assert "/mml/field" in out_s and "written" in out_s and "ERROR" in out_s   # the counts
+    assert any(st.level == b"\x02" and st.name == "mml: recorder"
+               for d in diags for st in d.status)
+    written = int(out_s.split("written")[1].split()[0])
+    r = mcap_io.recover(out)
+    topics = {m.channel.topic for m in read_ros2_messages(str(r.path))}
+    assert topics == {names.resolve(names.FIELD)}, topics
+    xs = [m.ros_msg.x for m in read_ros2_messages(str(r.path))]
+    assert len(xs) > 100 and xs == [float(i) for i in range(len(xs))]
+    assert written - len(xs) <= 200          # at most the unflushed tail (0.05 s) is lost
+
+
+def test_a_nearly_full_disk_is_refused_at_start(ros, tmp_path):
+    out = tmp_path / "x.mcap"
+    free_mb = __import__("shutil").disk_usage(tmp_path).free / (1 << 20)
+    p = start_recorder(ros, out, "-p", f"min_free_mb:={free_mb + 1e6:.1f}")
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 2 and "refusing to start" in err and "MiB free" in err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])
@@ -306,3 +386,180 @@ def test_compression_topic_list_and_times(ros, tmp_path, compression):
         chunks = make_reader(f).get_summary().chunk_indexes
     assert len(chunks) > 1                                     # chunk_size honoured
     assert {c.compression for c in chunks} == {"" if compression == "none" else "lz4"}
+
+
+# ------------------------------------------------ files are never destroyed
+def _small_bag(ros, tmp_path, name="src.mcap", k=30):
+    out = tmp_path / name
+    rec = make_recorder(ros, out)
+    n = ros.node("talker_" + name.split(".")[0])
+    pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    wait_matched(ros, [pf])
+    for i in range(k):
+        pf.publish(Vector3(x=float(i), y=math.sin(i) * 1e-3, z=0.0))
+        ros.spin_for(0.002)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == k)
+    rec.close()
+    return out
+
+
+def test_export_plot_recover_refuse_to_overwrite_and_absent_topics_fail(ros, tmp_path):
+    src = _small_bag(ros, tmp_path)
+    before = src.read_bytes()
+    field = names.resolve(names.FIELD)
+    run = lambda *a: bag.main([str(x) for x in a])              # noqa: E731
+    # never over the input, with or without --force
+    assert run("export", src, field, "-o", src) == 2
+    assert run("export", src, field, "-o", src, "--force") == 2
+    assert run("plot", src, "-o", src, "--force") == 2
+    assert run("recover", src, "-o", src, "--force") == 2
+    assert src.read_bytes() == before
+    # never over an existing file without --force
+    keep = tmp_path / "keep.csv"
+    keep.write_text("precious\n")
+    assert run("export", src, field, "-o", keep) == 2 and keep.read_text() == "precious\n"
+    assert run("export", src, field, "-o", keep, "--force") == 0
+    text = keep.read_bytes()
+    assert b"\r" not in text and text.count(b"\n") == 31          # LF, header + 30 rows
+    png = tmp_path / "p.png"
+    png.write_bytes(b"x")
+    assert run("plot", src, "-o", png) == 2 and png.read_bytes() == b"x"
+    assert run("plot", src, "-o", png, "--force") == 0 and png.stat().st_size > 10_000
+    # an absent topic is an error, and writes nothing
+    assert run("export", src, "/mml/nope", "-o", tmp_path / "n.csv") == 2
+    assert not (tmp_path / "n.csv").exists()
+    assert run("play", src, "--topics", "/mml/nope") == 2
+    assert src.read_bytes() == before
+
+
+def test_the_field_plot_draws_an_envelope():
+    t = np.linspace(0, 10, 5000)
+    y = np.sin(2 * np.pi * 8 * t)
+    tm, lo, hi = bag.envelope(t, y, bins=100)
+    assert len(tm) == 100 and np.all(lo <= hi)
+    assert lo.min() == pytest.approx(-1, abs=1e-3) and hi.max() == pytest.approx(1, abs=1e-3)
+    assert bag.envelope(t[:50], y[:50])[0] is t[:50] or len(bag.envelope(t[:50], y[:50])[0]) == 50
+
+
+def test_play_offers_the_recorded_qos_and_one_clock(ros, tmp_path):
+    """A transient-local topic is replayed transient-local (a late
+    transient-local reader gets all of it); with --clock the player's
+    /clock is the only one, from the log time, and the recorded /clock is
+    not replayed; start offset skips the beginning."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+    out = tmp_path / "tl.mcap"
+    rec = make_recorder(ros, out, topics=["/mml/tl", "/clock"])
+    n = ros.node("talker")
+    tl = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pt = n.create_publisher(String, "/mml/tl", tl)
+    pc = n.create_publisher(Clock, "/clock", qos.CLOCK)
+    wait_matched(ros, [pt, pc])
+    for i in range(5):
+        pc.publish(Clock(clock=ns_to_time(10**9 * (100 + i))))
+        pt.publish(String(data=f"m{i}"))
+        ros.spin_for(0.05)
+    assert ros.spin_until(lambda: rec.bag.counts["/mml/tl"].written == 5)
+    rec.close()
+    with open(out, "rb") as f:
+        ch = next(c for c in make_reader(f).get_summary().channels.values()
+                  if c.topic == "/mml/tl")
+    q = bag.recorded_qos(ch.metadata["offered_qos_profiles"])
+    assert q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert q.reliability == ReliabilityPolicy.RELIABLE
+    for node in list(ros.nodes):                    # the recording's publishers go away
+        if node.get_name() == "talker":
+            ros.executor.remove_node(node)
+            node.destroy_node()
+            ros.nodes.remove(node)
+    clocks, got = [], []
+    listener = ros.node("listener")
+    listener.create_subscription(Clock, "/clock", lambda m: clocks.append(m), qos.CLOCK)
+    # a transient-local reader (a volatile replay would not even match it)
+    listener.create_subscription(String, "/mml/tl", lambda m: got.append(m.data), tl)
+    count = bag.play(out, rate=5.0, clock=True, context=ros.context,
+                     executor_spin=lambda dt: ros.executor.spin_once(timeout_sec=dt))
+    assert count == 5                               # /mml/tl only: the recorded /clock is not replayed
+    assert ros.spin_until(lambda: len(got) == 5, 5) and got == [f"m{i}" for i in range(5)]
+    ros.spin_for(0.2)
+    stamps = [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks]
+    assert len(stamps) == 5 and stamps == sorted(stamps)          # one clock, never backwards
+    assert all(s > 10**15 for s in stamps)          # the player's: log (wall) time, not 100 s
+    # start offset: skip the first 0.12 s of the recording
+    bi = mcap_io.info(out)
+    rest = [m for _, c, m in mcap_io.iter_messages(out) if c.topic == "/mml/tl"
+            and m.log_time >= bi.start_ns + int(0.12e9)]
+    assert bag.play(out, rate=10.0, topics=["/mml/tl"], start_offset_s=0.12,
+                    context=ros.context, wait_s=0.2,
+                    executor_spin=lambda dt: ros.executor.spin_once(timeout_sec=dt)) == len(rest)
+    assert 0 < len(rest) < 5
+
+
+def test_use_sim_time_logs_the_rig_time(ros, tmp_path):
+    """With use_sim_time the log time is ROS time from /clock (as rosbag2's
+    --use-sim-time), so the file's timeline is simulated time."""
+    from rosgraph_msgs.msg import Clock
+    out = tmp_path / "sim.mcap"
+    rec = make_recorder(ros, out, use_sim_time=True, topics=[names.resolve(names.FIELD)])
+    n = ros.node("rig")
+    pc = n.create_publisher(Clock, "/clock", qos.CLOCK)
+    pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    wait_matched(ros, [pf])
+    for i in range(20):
+        pc.publish(Clock(clock=ns_to_time(i * 500_000_000)))      # 0.5 s of sim time each
+        ros.spin_for(0.03)
+        pf.publish(Vector3(x=float(i)))
+        ros.spin_for(0.01)
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 20)
+    rec.close()
+    bi = mcap_io.info(out)
+    assert bi.start_ns < 2 * 500_000_000 and bi.duration_s == pytest.approx(9.5, abs=1.0)
+    md = mcap_io.bag_metadata(out)
+    assert md["duration"]["nanoseconds"] == bi.end_ns - bi.start_ns
+
+
+def test_split_by_size_and_the_message_size_cap(ros, tmp_path):
+    from std_msgs.msg import String
+    out = tmp_path / "split.mcap"
+    rec = make_recorder(ros, out, topics=["/mml/big"], max_bytes=20_000, compression="none",
+                        max_message_bytes=5000, flush_period_s=0.05)
+    n = ros.node("talker")
+    pb = n.create_publisher(String, "/mml/big", qos.COMMAND)
+    wait_matched(ros, [pb])
+    for i in range(60):
+        pb.publish(String(data=f"{i:04d}" + "x" * 1000))
+        ros.spin_for(0.005)
+    pb.publish(String(data="y" * 10_000))                         # over the cap
+    assert ros.spin_until(lambda: rec.totals["/mml/big"][0] == 61)
+    rec.close()
+    assert len(rec.files) >= 3 and all(f.exists() for f in rec.files)
+    assert rec.files[1].name == "split_1.mcap"
+    seen = []
+    for f in rec.files:                          # each file a complete, valid recording
+        assert mcap_io.info(f).indexed and mcap_io.bag_metadata(f)["ros_distro"] == "jazzy"
+        seen += [m.ros_msg.data[:4] for m in read_ros2_messages(str(f))]
+    assert seen == [f"{i:04d}" for i in range(60)]             # nothing lost across splits
+    assert rec.too_large == 1 and "over max_message_bytes" in rec.summary()
+
+
+def test_a_recorder_started_after_its_publisher_catches_up_fast(ros, tmp_path):
+    """Started 1 s after a 200 Hz publisher: recording begins within 0.5 s of
+    the recorder's start (its first discovery passes are 50 ms apart)."""
+    n = ros.node("talker")
+    pf = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    ros.spin_for(1.0)
+    out = tmp_path / "late.mcap"
+    t_start = time.time_ns()
+    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+        Parameter("output", value=str(out))]))            # default discovery period (0.5 s)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < 1.5:
+        pf.publish(Vector3(x=float(k)))
+        k += 1
+        ros.spin_for(0.005)
+    rec.close()
+    first = next(iter(mcap_io.iter_messages(out)))[2]
+    assert (first.log_time - t_start) * 1e-9 <= 0.5

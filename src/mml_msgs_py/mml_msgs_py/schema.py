@@ -1,8 +1,19 @@
-"""ros2msg schema text of a message type, built from the installed .msg files.
+"""ros2msg schema text of a message type, built from the installed .msg files,
+exactly as rosbag2 (jazzy) writes it into MCAP (its local message
+definition source):
 
-The text rosbag2's MCAP storage writes: the type's own ``.msg`` text, then
-every type it depends on (recursively, each once), each after a line of 80
-``=`` and ``MSG: pkg/msg/Type``.
+* the type's own ``.msg`` file, as it is on disk;
+* then each type it depends on, depth first, each once: a newline, a line of
+  80 ``=``, ``MSG: <name>`` and that type's text (with its own dependencies
+  after it).  A dependency is named as the field spells it (``std_msgs/Header``;
+  a bare ``Point`` inside geometry_msgs is ``geometry_msgs/Point``), and the
+  dependencies of one text come in sorted order of those names;
+* the field types are found the way rosbag2 finds them: the first word of a
+  line (skipping leading blanks), with an optional ``[...]`` after it and
+  then whitespace; primitive types are not dependencies.
+
+Foxglove's and Lichtblick's parsers look dependencies up by the name the
+field uses, so the ``MSG:`` lines must spell it the same way.
 """
 
 from __future__ import annotations
@@ -60,50 +71,36 @@ def msg_text(pkg: str, name: str) -> str:
     return msg_path(pkg, name).read_text()
 
 
-def dependencies(pkg: str, text: str) -> list[tuple[str, str]]:
-    """Non-primitive field types of a .msg text, in order of appearance."""
-    out = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if not line:
+# a field's type: first word of a line, optional array suffix, then whitespace
+FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+
+
+def dependencies(pkg: str, text: str) -> list[str]:
+    """The non-primitive field types of a .msg text, named as rosbag2 names
+    them, in sorted order."""
+    deps = set()
+    for m in FIELD_TYPE.finditer(text):
+        t = m.group(1)
+        if t in PRIMITIVES:
             continue
-        tokens = line.split()
-        if len(tokens) < 2 or "=" in tokens[1]:
-            continue  # not a field, or a constant (TYPE NAME=VALUE)
-        ftype = tokens[0]
-        base = re.sub(r"\[.*\]$", "", ftype)
-        base = re.sub(r"<=\d+$", "", base)
-        if base in PRIMITIVES or base.startswith("string<=") or base.startswith("wstring<="):
-            continue
-        if base == "Header":
-            dep = ("std_msgs", "Header")
-        elif "/" in base:
-            dep = normalise(base)
-        else:
-            dep = (pkg, base)
-        if dep not in out:
-            out.append(dep)
-    return out
+        deps.add(t if "/" in t else f"{pkg}/{t}")
+    return sorted(deps)
 
 
 @lru_cache(maxsize=None)
 def schema_text(type_name: str) -> str:
     """The ros2msg schema text of ``type_name`` ('pkg/msg/Type')."""
-    pkg, name = normalise(type_name)
-    top = msg_text(pkg, name)
-    seen = {(pkg, name)}
-    order: list[tuple[str, str]] = []
+    seen: set[str] = set()
 
-    def visit(p: str, n: str, text: str) -> None:
-        for dep in dependencies(p, text):
+    def expand(pkg: str, name: str) -> str:
+        text = msg_text(pkg, name)
+        out = [text]
+        for dep in dependencies(pkg, text):
             if dep in seen:
                 continue
             seen.add(dep)
-            order.append(dep)
-            visit(dep[0], dep[1], msg_text(*dep))
+            out.append(f"\n{SEPARATOR}\nMSG: {dep}\n")
+            out.append(expand(*normalise(dep)))
+        return "".join(out)
 
-    visit(pkg, name, top)
-    parts = [top.rstrip("\n")]
-    for p, n in order:
-        parts.append(f"{SEPARATOR}\nMSG: {p}/msg/{n}\n{msg_text(p, n).rstrip(chr(10))}")
-    return "\n".join(parts) + "\n"
+    return expand(*normalise(type_name))

@@ -1,12 +1,13 @@
 """``mml-bag`` (``ros2 run mml_sim bag``): look at and use MCAP recordings.
 
-    mml-bag info FILE                    topics, types, counts, duration
-    mml-bag export FILE TOPIC [-o CSV]   one topic to CSV (flattened fields)
-    mml-bag plot FILE [-o PNG]           head path and field, to PNG
-    mml-bag play FILE [--rate R] [--clock] [--topics T ...]
-    mml-bag recover FILE [-o OUT]        rewrite a torn file into a valid one
+    mml-bag info FILE                              as ros2 bag info: distro, duration, counts
+    mml-bag export FILE TOPIC [-o CSV] [--force]   one topic to CSV (flattened fields)
+    mml-bag plot FILE [-o PNG] [--force]           head path and field, to PNG
+    mml-bag play FILE [--rate R] [--clock] [--start-offset S] [--topics T ...]
+    mml-bag recover FILE [-o OUT] [--force]        rewrite a torn file into a valid one
 
-From Python: ``to_numpy(path, topic)`` gives the flattened fields as arrays.
+Nothing is ever overwritten without ``--force``, and an output is never the
+input.  From Python: ``to_numpy(path, topic)`` gives the flattened fields.
 """
 
 from __future__ import annotations
@@ -42,6 +43,27 @@ def flatten(msg, prefix: str = "") -> dict:
     return out
 
 
+class BagError(ValueError):
+    """A request the file cannot answer, or an output that would destroy
+    data (exit 2)."""
+
+
+def check_topic(path, topic) -> None:
+    topics = mcap_io.info(path).topics
+    if topic not in topics:
+        raise BagError(f"topic {topic} is not in {path} (it has: {', '.join(sorted(topics))})")
+
+
+def check_output(src, out, force: bool) -> Path:
+    """The output path, refused if it is the input, or exists without force."""
+    out = Path(out)
+    if out.exists() and out.resolve() == Path(src).resolve():
+        raise BagError(f"the output {out} is the input: refused")
+    if out.exists() and not force:
+        raise BagError(f"{out} exists: refused (use --force to replace it)")
+    return out
+
+
 def rows(path, topic):
     for sch, ch, m in mcap_io.iter_messages(path, topics=[topic], tolerate_torn=True):
         row = {"log_time_ns": m.log_time, "publish_time_ns": m.publish_time}
@@ -65,48 +87,141 @@ def to_numpy(path, topic) -> dict[str, np.ndarray]:
     return out
 
 
-def export_csv(path, topic, out) -> int:
+def export_csv(path, topic, out, force: bool = False) -> int:
+    """CSV (LF line ends) of every message of ``topic``; the number written."""
+    check_topic(path, topic)
+    out = check_output(path, out, force)
     data = list(rows(path, topic))
     keys: list[str] = []
     for r in data:
         for k in r:
             if k not in keys:
                 keys.append(k)
-    with open(out, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
+    tmp = out.with_name(f".{out.name}.part")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, lineterminator="\n")
         w.writeheader()
         for r in data:
             w.writerow(r)
+    tmp.replace(out)
     return len(data)
 
 
-def plot(path, out) -> Path:
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = 1500):
+    """(t, min, max) over ``bins`` equal time bins: a fast oscillation drawn
+    as its band instead of a solid block of lines."""
+    if len(t) <= 2 * bins:
+        return t, y, y
+    edges = np.linspace(t[0], t[-1], bins + 1)
+    k = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
+    lo = np.full(bins, np.nan)
+    hi = np.full(bins, np.nan)
+    np.fmin.at(lo, k, y)
+    np.fmax.at(hi, k, y)
+    mid = (edges[:-1] + edges[1:]) / 2
+    ok = np.isfinite(lo)
+    return mid[ok], lo[ok], hi[ok]
+
+
+def plot(path, out, force: bool = False) -> Path:
+    """PNG: the head path, and each field component as its envelope."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    od = to_numpy(path, "/mml/head/odom")
-    fl = to_numpy(path, "/mml/field")
+    out = check_output(path, out, force)
+    topics = mcap_io.info(path).topics
+    odom = next((t for t in topics if t.endswith("/mml/head/odom")), None)
+    field = next((t for t in topics if t.endswith("/mml/field")), None)
+    if odom is None and field is None:
+        raise BagError(f"{path} has neither <ns>/mml/head/odom nor <ns>/mml/field")
+    od = to_numpy(path, odom) if odom else {}
+    fl = to_numpy(path, field) if field else {}
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
     if od:
         a.plot(od["pose.pose.position.x"] * 1e6, od["pose.pose.position.y"] * 1e6, lw=0.8)
         a.set_aspect("equal")
-    a.set(xlabel="x (um)", ylabel="y (um)", title="head path (/mml/head/odom)")
+    a.set(xlabel="x (um)", ylabel="y (um)", title=f"head path ({odom})")
     if fl:
         t = fl["t"] - fl["t"][0]
-        b.plot(t, fl["x"] * 1e3, lw=0.6, label="Bx")
-        b.plot(t, fl["y"] * 1e3, lw=0.6, label="By")
+        for comp, color in (("x", "C0"), ("y", "C1")):
+            tm, lo, hi = envelope(t, fl[comp] * 1e3)
+            if tm is t:
+                b.plot(t, lo, lw=0.6, color=color, label=f"B{comp}")
+            else:
+                b.fill_between(tm, lo, hi, color=color, alpha=0.45, lw=0,
+                               label=f"B{comp} (envelope)")
         b.legend()
-    b.set(xlabel="receive time (s)", ylabel="B (mT)", title="field (/mml/field)")
+    b.set(xlabel="log time (s)", ylabel="B (mT)", title=f"field ({field})")
     fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=120)
+    tmp = out.with_name(f".{out.name}.part.png")
+    fig.savefig(tmp, dpi=120)
     plt.close(fig)
+    tmp.replace(out)
     return out
 
 
+def recorded_qos(offered_yaml: str, depth: int = 100):
+    """The profile ``play`` offers a topic: what its recorded publishers
+    offered (rosbag2's metadata, version 9 words or version 8 numbers) --
+    reliable / transient-local only if every one of them was, as rosbag2's
+    player adapts it; keep-last ``depth``; deadline, lifespan and lease as
+    recorded when all publishers agree."""
+    import yaml
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    try:
+        profiles = yaml.safe_load(offered_yaml) or []
+    except yaml.YAMLError:
+        profiles = []
+    rel = [str(p.get("reliability")) for p in profiles]
+    dur = [str(p.get("durability")) for p in profiles]
+    q = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth)
+    q.reliability = ReliabilityPolicy.RELIABLE if profiles and all(
+        r in ("reliable", "1") for r in rel) else ReliabilityPolicy.BEST_EFFORT
+    q.durability = DurabilityPolicy.TRANSIENT_LOCAL if profiles and all(
+        d in ("transient_local", "1") for d in dur) else DurabilityPolicy.VOLATILE
+    def ns(d):
+        return int(d["sec"]) * 1_000_000_000 + int(d["nsec"]) if isinstance(d, dict) else None
+
+    for key in ("deadline", "lifespan", "liveliness_lease_duration"):
+        vals = {ns(p.get(key)) for p in profiles}
+        if len(vals) == 1 and None not in vals and next(iter(vals)) < mcap_io.INFINITE_NS:
+            setattr(q, key, Duration(nanoseconds=next(iter(vals))))
+    return q
+
+
+def _messages_in_log_time_order(path, topics):
+    """Stream (schema, channel, message) in log-time order from an indexed
+    file (chunk by chunk, never the whole file in memory); a torn file is
+    streamed in file order."""
+    with open(path, "rb") as f:
+        try:
+            reader = mcap_io.make_reader(f)
+            reader.get_summary()
+            indexed = reader.get_summary() is not None
+        except Exception:  # noqa: BLE001 - torn
+            indexed = False
+        if indexed:
+            yield from reader.iter_messages(topics=topics, log_time_order=True)
+            return
+    yield from mcap_io.iter_messages(path, topics=topics, tolerate_torn=True)
+
+
 def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None,
-         executor_spin=None) -> int:
-    """Republish with the recorded timing (log time deltas / rate).  Returns count."""
+         executor_spin=None, start_offset_s: float = 0.0, progress=None,
+         qos_overrides: dict | None = None, wait_s: float = 3.0) -> int:
+    """Republish with the recorded timing (log time deltas / rate), as
+    ``ros2 bag play`` does.  Returns the number of messages published.
+
+    * each topic is offered the QoS its publishers offered when recorded
+      (:func:`recorded_qos`; ``qos_overrides`` {topic: QoSProfile} wins);
+    * ``clock``: the player publishes /clock itself, from the recording's
+      log time, and the recorded /clock is not replayed -- never two clocks
+      on one topic.  Without it, a recorded /clock is replayed like any
+      topic;
+    * ``start_offset_s``: skip that much of the recording's start;
+    * ``progress(t_s, duration_s, count)`` is called about twice a second.
+    """
     import rclpy
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -114,7 +229,16 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
     from mml_msgs_py import qos
     from mml_msgs_py.node_utils import ns_to_time
     if not (rate > 0 and math.isfinite(rate)):
-        raise ValueError(f"rate: must be > 0, got {rate!r}")
+        raise BagError(f"rate: must be > 0, got {rate!r}")
+    if not (start_offset_s >= 0 and math.isfinite(start_offset_s)):
+        raise BagError(f"start offset: must be >= 0, got {start_offset_s!r}")
+    bi = mcap_io.info(path)
+    wanted = set(topics) if topics else set(bi.topics)
+    missing = wanted - set(bi.topics)
+    if missing:
+        raise BagError(f"not in {path}: {', '.join(sorted(missing))}")
+    if clock:
+        wanted.discard("/clock")           # the player's own clock replaces it
     own = context is None
     if own:
         rclpy.init()
@@ -122,25 +246,45 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
     pubs = {}
     n = 0
     try:
-        msgs = list(mcap_io.iter_messages(path, topics=topics, tolerate_torn=True))
-        msgs.sort(key=lambda r: r[2].log_time)
-        for sch, ch, m in msgs:
-            if ch.topic not in pubs:
-                prof = qos.BY_TOPIC.get(ch.topic, qos.STATE)
-                pubs[ch.topic] = node.create_publisher(mcap_io.get_message_class(sch.name),
-                                                       ch.topic, prof)
+        with open(path, "rb") as f:
+            try:
+                channels = mcap_io.make_reader(f).get_summary().channels.values()
+            except Exception:  # noqa: BLE001 - torn: learn the channels while streaming
+                channels = []
+        for ch in channels:
+            if ch.topic in wanted and ch.topic not in pubs:
+                prof = (qos_overrides or {}).get(ch.topic) or recorded_qos(
+                    ch.metadata.get("offered_qos_profiles", ""))
+                pubs[ch.topic] = (ch, prof)
+        made = {}
         clock_pub = node.create_publisher(Clock, "/clock", qos.CLOCK) if clock else None
-        # let subscribers discover us (no fixed sleep: wait for matches, bounded)
-        deadline = time.monotonic() + 3.0
+
+        def publisher(sch, ch):
+            if ch.topic not in made:
+                prof = pubs.get(ch.topic, (None, None))[1] or recorded_qos(
+                    ch.metadata.get("offered_qos_profiles", ""))
+                made[ch.topic] = node.create_publisher(mcap_io.get_message_class(sch.name),
+                                                       ch.topic, prof)
+            return made[ch.topic]
+
+        # the publishers first, then let subscribers match (bounded, no fixed sleep)
+        type_of = {t: d["type"] for t, d in bi.topics.items()}
+        for t, (ch, prof) in pubs.items():
+            made[t] = node.create_publisher(mcap_io.get_message_class(type_of[t]), t, prof)
+        deadline = time.monotonic() + wait_s
+        waiting = list(made.values()) + ([clock_pub] if clock_pub is not None else [])
         while time.monotonic() < deadline and any(p.get_subscription_count() == 0
-                                                   for p in pubs.values()):
+                                                   for p in waiting):
             (executor_spin or time.sleep)(0.01)
-        if not msgs:
-            return 0
-        t0_log = msgs[0][2].log_time
-        t0 = time.monotonic()
-        for sch, ch, m in msgs:
-            due = t0 + (m.log_time - t0_log) * 1e-9 / rate
+        start = bi.start_ns + int(start_offset_s * 1e9)
+        t0 = None
+        shown = time.monotonic()
+        for sch, ch, m in _messages_in_log_time_order(path, sorted(wanted)):
+            if m.log_time < start:
+                continue
+            if t0 is None:
+                t0 = time.monotonic() - (m.log_time - start) * 1e-9 / rate
+            due = t0 + (m.log_time - start) * 1e-9 / rate
             while True:
                 dt = due - time.monotonic()
                 if dt <= 0:
@@ -148,8 +292,13 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
                 (executor_spin or time.sleep)(min(dt, 0.01))
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=ns_to_time(m.log_time)))
-            pubs[ch.topic].publish(m.data)     # serialized CDR, as recorded
+            publisher(sch, ch).publish(m.data)     # serialized CDR, as recorded
             n += 1
+            if progress is not None and time.monotonic() - shown >= 0.5:
+                shown = time.monotonic()
+                progress((m.log_time - bi.start_ns) * 1e-9, bi.duration_s, n)
+        if progress is not None:
+            progress(bi.duration_s, bi.duration_s, n)
         return n
     finally:
         node.destroy_node()
@@ -157,16 +306,57 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
             rclpy.try_shutdown()
 
 
+def print_info(path) -> None:
+    """What ``ros2 bag info`` shows, from the file's own records."""
+    bi = mcap_io.info(path)
+    md = mcap_io.bag_metadata(path)
+    print(f"Files:             {path}")
+    print(f"Bag size:          {Path(path).stat().st_size / 1024:.1f} KiB")
+    print("Storage id:        mcap")
+    print(f"ROS Distro:        {md.get('ros_distro', 'unknown') if md else 'unknown'}")
+    print(f"Indexed:           {'yes' if bi.indexed else 'no (torn: run recover)'}")
+    print(f"Duration:          {bi.duration_s:.3f} s")
+    if bi.messages:
+        print(f"Start:             {bi.start_ns * 1e-9:.9f} s")
+        print(f"End:               {bi.end_ns * 1e-9:.9f} s")
+    print(f"Messages:          {bi.messages}")
+    print("Topic information:")
+    for t, d in sorted(bi.topics.items()):
+        print(f"  Topic: {t} | Type: {d['type']} | Count: {d['count']} | "
+              "Serialization Format: cdr")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="mml-bag", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("info"); p.add_argument("file")
-    p = sub.add_parser("export"); p.add_argument("file"); p.add_argument("topic")
+    p = sub.add_parser("info", help="topics, types, counts, duration, distro")
+    p.add_argument("file")
+    p = sub.add_parser("export", help="one topic to CSV")
+    p.add_argument("file")
+    p.add_argument("topic")
     p.add_argument("-o", "--output")
-    p = sub.add_parser("plot"); p.add_argument("file"); p.add_argument("-o", "--output")
-    p = sub.add_parser("play"); p.add_argument("file"); p.add_argument("--rate", type=float, default=1.0)
-    p.add_argument("--clock", action="store_true"); p.add_argument("--topics", nargs="*")
-    p = sub.add_parser("recover"); p.add_argument("file"); p.add_argument("-o", "--output")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p = sub.add_parser("plot", help="head path and field to PNG")
+    p.add_argument("file")
+    p.add_argument("-o", "--output")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p = sub.add_parser("play", help="republish with the recorded timing and QoS")
+    p.add_argument("file")
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--clock", action="store_true",
+                   help="publish /clock from the recording's log time (the recorded /clock "
+                        "is then not replayed)")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the recording")
+    p.add_argument("--topics", nargs="*")
+    p.add_argument("--qos-reliability", choices=("reliable", "best_effort"),
+                   help="override the recorded reliability for every topic")
+    p.add_argument("--qos-durability", choices=("volatile", "transient_local"),
+                   help="override the recorded durability for every topic")
+    p = sub.add_parser("recover", help="rewrite a torn file into a valid one")
+    p.add_argument("file")
+    p.add_argument("-o", "--output")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
     a = ap.parse_args(argv)
     path = Path(a.file)
     if not path.is_file():
@@ -174,26 +364,58 @@ def main(argv=None):
         return 2
     try:
         if a.cmd == "info":
-            bi = mcap_io.info(path)
-            print(f"Files:     {path}\nIndexed:   {'yes' if bi.indexed else 'no (torn: run recover)'}")
-            print(f"Duration:  {bi.duration_s:.3f} s\nMessages:  {bi.messages}\nTopics:")
-            for t, d in sorted(bi.topics.items()):
-                print(f"  {t:28s} {d['type']:40s} {d['count']:8d}")
+            print_info(path)
         elif a.cmd == "export":
             out = a.output or f"{path.stem}{a.topic.replace('/', '_')}.csv"
-            n = export_csv(path, a.topic, out)
+            n = export_csv(path, a.topic, out, force=a.force)
             print(f"{n} messages of {a.topic} -> {out}")
         elif a.cmd == "plot":
-            print(plot(path, a.output or path.with_suffix(".png")))
+            print(plot(path, a.output or path.with_suffix(".png"), force=a.force))
         elif a.cmd == "play":
-            print(f"played {play(path, a.rate, a.clock, a.topics)} messages")
+            overrides = None
+            if a.qos_reliability or a.qos_durability:
+                overrides = {}
+                for t, d in mcap_io.info(path).topics.items():
+                    q = recorded_qos(_offered(path, t))
+                    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+                    if a.qos_reliability:
+                        q.reliability = ReliabilityPolicy.RELIABLE \
+                            if a.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+                    if a.qos_durability:
+                        q.durability = DurabilityPolicy.TRANSIENT_LOCAL \
+                            if a.qos_durability == "transient_local" else DurabilityPolicy.VOLATILE
+                    overrides[t] = q
+
+            def show(t, dur, k):
+                print(f"\r[playing] {t:8.2f} / {dur:.2f} s  x{a.rate:g}  {k} messages",
+                      end="", file=sys.stderr, flush=True)
+            n = play(path, a.rate, a.clock, a.topics, start_offset_s=a.start_offset,
+                     progress=show, qos_overrides=overrides)
+            print(f"\nplayed {n} messages", file=sys.stderr)
         elif a.cmd == "recover":
-            out, n = mcap_io.recover(path, a.output)
-            print(f"recovered {n} messages -> {out}")
+            r = mcap_io.recover(path, a.output, force=a.force)
+            print(f"recovered {r.messages} messages -> {r.path}")
+            for t, k in r.lost_channels.items():
+                print(f"  {t}: {k} messages skipped (its channel or schema record was lost)")
+            for t in r.rebuilt_schemas:
+                print(f"  {t}: schema record lost, rebuilt from the installed .msg files")
+    except (BagError, FileExistsError) as exc:
+        print(f"mml-bag: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         print(f"mml-bag: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return 130
     return 0
+
+
+def _offered(path, topic) -> str:
+    with open(path, "rb") as f:
+        for ch in mcap_io.make_reader(f).get_summary().channels.values():
+            if ch.topic == topic:
+                return ch.metadata.get("offered_qos_profiles", "")
+    return ""
 
 
 if __name__ == "__main__":

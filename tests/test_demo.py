@@ -15,6 +15,9 @@ from mml_msgs_py import names
 from mml_msgs_py.node_utils import time_to_ns
 from mml_sim.model import ChainModel
 from mml_sim.model.params import table1
+from mml_sim import mcap_io
+
+from foxglove import foxglove_decode, leaves
 
 
 def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
@@ -45,3 +48,23 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     assert max(np.hypot(rec[k][0] - offline[k][0], rec[k][1] - offline[k][1]) for k in both) <= 1e-9
     xy = np.array([rec[k] for k in sorted(rec)])
     assert xy[-1, 0] - xy[0, 0] > 50e-6        # on its way to the first waypoint (105, 0) um
+    # every message of every channel decodes with Foxglove's own parser and
+    # CDR reader, to the same values as the independent Python decoder
+    fx_schemas, fx = foxglove_decode(summary["recording"])
+    assert set(fx_schemas.values()) == {"ok"}, fx_schemas
+    bad = [(t, v) for t, ok, v in fx if not ok]
+    assert not bad, bad[:3]
+    topics = {t for t, _, _ in fx}
+    for want in ("/mml/head/odom", "/mml/segments", "/mml/markers", "/mml/field/samples",
+                 "/mml/heading", "/mml/swimmer/design", "/mml/field/waveform",
+                 "/mml/controller/status", "/mml/waypoints", "/diagnostics", "/clock"):
+        assert want in topics, want
+    fx_odom = {leaves(v)["header.stamp.sec"] * 10**9 + leaves(v)["header.stamp.nanosec"]:
+               (leaves(v)["pose.pose.position.x"], leaves(v)["pose.pose.position.y"])
+               for t, _, v in fx if t == "/mml/head/odom"}
+    assert fx_odom == rec
+    # the timeline is simulated time (the demo records with use_sim_time)
+    bi = mcap_io.info(summary["recording"])
+    assert abs(bi.duration_s - T) < 0.5 and bi.start_ns < 10**9
+    md = mcap_io.bag_metadata(summary["recording"])
+    assert md["ros_distro"] == "jazzy" and md["message_count"] == bi.messages

@@ -103,19 +103,27 @@ def test_odometry_twist_is_in_the_child_frame():
     assert quaternion_to_yaw(*yaw_to_quaternion(-1.0)) == pytest.approx(-1.0)
 
 
-def test_schema_text_has_every_dependency_once():
+def test_schema_text_is_rosbag2_jazzys():
+    """The layout rosbag2 jazzy writes: the .msg file as on disk; then per
+    dependency, depth first and each once, a newline, 80 '=', 'MSG: ' and
+    the name as the field spells it, in sorted order per text."""
     text = schema_text("nav_msgs/msg/Odometry")
-    assert text.startswith(msg_text("nav_msgs", "Odometry").rstrip("\n"))
+    top = msg_text("nav_msgs", "Odometry")
+    assert text.startswith(top + "\n" + SEPARATOR + "\nMSG: geometry_msgs/PoseWithCovariance\n")
     deps = [l[5:] for l in text.splitlines() if l.startswith("MSG: ")]
-    assert len(deps) == len(set(deps))
-    for needed in ("std_msgs/msg/Header", "builtin_interfaces/msg/Time",
-                   "geometry_msgs/msg/PoseWithCovariance", "geometry_msgs/msg/TwistWithCovariance",
-                   "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Vector3"):
-        assert needed in deps
-    assert text.count(SEPARATOR + "\nMSG: ") == len(deps)
+    assert deps == ["geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose",
+                    "geometry_msgs/Point", "geometry_msgs/Quaternion",
+                    "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist",
+                    "geometry_msgs/Vector3", "std_msgs/Header", "builtin_interfaces/Time"]
+    # each block is that type's own file, unchanged
+    blocks = text.split("\n" + SEPARATOR + "\n")
+    assert blocks[0] == top
+    assert blocks[-1] == "MSG: builtin_interfaces/Time\n" + msg_text("builtin_interfaces", "Time")
     assert dependencies("geometry_msgs", "float64 x\nfloat64 y\nfloat64 z\n") == []
-    assert dependencies("std_msgs", "uint8 A=1\nHeader header\nstring[] names\n") == \
-        [("std_msgs", "Header")]
+    # constants, arrays, bare names (same package), spelled names; sorted, once
+    assert dependencies("std_msgs", "uint8 A=1\nHeader header\nstring[] names\n"
+                        "builtin_interfaces/Time[<=3] t\nHeader other\n") == \
+        ["builtin_interfaces/Time", "std_msgs/Header"]
     with pytest.raises(LookupError):
         schema_text("no_such_pkg/msg/Nope")
 

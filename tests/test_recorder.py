@@ -563,3 +563,66 @@ def test_a_recorder_started_after_its_publisher_catches_up_fast(ros, tmp_path):
     rec.close()
     first = next(iter(mcap_io.iter_messages(out)))[2]
     assert (first.log_time - t_start) * 1e-9 <= 0.5
+
+
+def test_recover_keeps_going_without_a_schema_and_leaves_nothing_on_failure(tmp_path):
+    """A torn file whose schema record is gone: the schema is rebuilt from the
+    installed .msg files (and said so), every message kept.  Input that is
+    not MCAP: an error, and no output file at all."""
+    from rclpy.serialization import serialize_message
+    from mml_sim.mcap_write import McapWriter
+    path = tmp_path / "noschema.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f, compression="none")
+        w.add_schema(1, "geometry_msgs/msg/Vector3", "ros2msg", b"float64 x\nfloat64 y\nfloat64 z\n")
+        w.add_channel(1, 1, "/mml/field", "cdr", {"offered_qos_profiles": "[]"})
+        for i in range(10):
+            w.add_message(1, i, 1000 + i, 1000 + i, serialize_message(Vector3(x=float(i))))
+        w.close_chunk()                      # torn: no summary, no footer
+    raw = path.read_bytes()
+    at = raw.index(b"\x03")                  # the Schema record, right after the header
+    assert raw[at + 9 + 2 + 4:].startswith(b"geometry_msgs/msg/Vector3")
+    n = int.from_bytes(raw[at + 1:at + 9], "little")
+    path.write_bytes(raw[:at] + raw[at + 9 + n:])        # cut it out
+    r = mcap_io.recover(path)
+    assert r.messages == 10 and r.rebuilt_schemas == ["geometry_msgs/msg/Vector3"]
+    assert [m.ros_msg.x for m in read_ros2_messages(str(r.path))] == [float(i) for i in range(10)]
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert bag.main(["recover", str(junk)]) != 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["noschema.mcap", "noschema_recovered.mcap", "junk.mcap"])   # no 0-byte leftover
+
+
+def test_a_finite_deadline_is_recorded_and_offered_on_replay(ros, tmp_path):
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile
+    out = tmp_path / "dl.mcap"
+    rec = make_recorder(ros, out, topics=[names.resolve(names.FIELD)])
+    q = QoSProfile(depth=10)
+    q.deadline = Duration(seconds=0.5)
+    q.lifespan = Duration(seconds=2.0)
+    pf = ros.node("talker").create_publisher(Vector3, names.FIELD, q)
+    wait_matched(ros, [pf])
+    pf.publish(Vector3(x=1.0))
+    assert ros.spin_until(lambda: rec.bag.counts[names.resolve(names.FIELD)].written == 1)
+    rec.close()
+    with open(out, "rb") as f:
+        ch = next(iter(make_reader(f).get_summary().channels.values()))
+    prof = yaml.safe_load(ch.metadata["offered_qos_profiles"])[0]
+    assert prof["deadline"] == {"sec": 0, "nsec": 500_000_000}
+    assert prof["lifespan"] == {"sec": 2, "nsec": 0}
+    assert list(prof) == ["history", "depth", "reliability", "durability", "deadline",
+                          "lifespan", "liveliness", "liveliness_lease_duration",
+                          "avoid_ros_namespace_conventions"]          # rosbag2's order
+    replay = bag.recorded_qos(ch.metadata["offered_qos_profiles"])
+    assert replay.deadline.nanoseconds == 500_000_000 and replay.lifespan.nanoseconds == 2 * 10**9
+    md = mcap_io.bag_metadata(out)
+    assert list(md) == ["version", "storage_identifier", "duration", "starting_time",
+                        "message_count", "topics_with_message_count", "compression_format",
+                        "compression_mode", "relative_file_paths", "files", "custom_data",
+                        "ros_distro"]                                   # BagMetadata v9's order
+    tm = md["topics_with_message_count"][0]["topic_metadata"]
+    assert list(tm) == ["name", "type", "serialization_format", "offered_qos_profiles",
+                        "type_description_hash"]
+    assert tm["offered_qos_profiles"][0]["deadline"] == {"sec": 0, "nsec": 500_000_000}

@@ -93,15 +93,20 @@ def test_every_reader_takes_default_profile_publishers(ros, tmp_path):
     batch.header.stamp = ns_to_time(10**10)
     batch.points = [JointTrajectoryPoint(positions=[0.01, 0.0, 0.0])]
     ps.publish(batch)
-    ph.publish(Float64(data=0.5))
     path = Path()
     path.header.frame_id = "world"
     path.poses = [PoseStamped()]
     path.poses[0].pose.position.x = 50e-6
     pp.publish(path)
-    assert ros.spin_until(lambda: sw.stats["commands"] >= 1 and sw.stats["sample_batches"] >= 1
-                          and gen.source.heading == pytest.approx(0.5)
-                          and ctl.state == "following", 10)
+    # (each on its own: the generator's heading goes stale 2 s after it came)
+    headings = []
+    orig = gen._set_heading
+    gen._set_heading = lambda th: (headings.append(th), orig(th))
+    ph.publish(Float64(data=0.5))
+    assert ros.spin_until(lambda: sw.stats["commands"] >= 1, 10)
+    assert ros.spin_until(lambda: sw.stats["sample_batches"] >= 1, 10)
+    assert ros.spin_until(lambda: 0.5 in headings, 10)
+    assert ros.spin_until(lambda: ctl.state == "following", 10)
 
 
 def test_two_namespaced_rigs_on_one_domain(ros):

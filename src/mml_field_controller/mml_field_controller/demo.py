@@ -237,7 +237,9 @@ def main(argv=None):
         # recorder a third of its work)
         pattern = r"^/mml/(?!frame$|heading/stamped$).*|^/clock$|^/diagnostics$" if a.lockstep \
             else r"^/mml/.*|^/clock$|^/diagnostics$"
-        procs["recorder"] = start("mml_sim", "recorder", {"output": str(bag_path), "pattern": pattern},
+        # (log time from /clock: the file's timeline is the rig's simulated time)
+        procs["recorder"] = start("mml_sim", "recorder", {
+            "output": str(bag_path), "pattern": pattern, "use_sim_time": True},
             out / "recorder.log", env)
         # (lockstep: a delayed DDS message must not trip the controller's
         # wall-clock safety mid-run; a stopped swimmer stops the loop anyway)

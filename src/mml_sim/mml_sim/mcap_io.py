@@ -387,6 +387,9 @@ def recover(src: str | Path, dst: str | Path | None = None, compression: str = "
         raise RefusedError(f"recover: the output {dst} is the input: refused")
     if dst.exists() and not force:
         raise RefusedError(f"recover: {dst} exists: refused (use --force to replace it)")
+    with open(src, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise ValueError(f"recover: {src} is not an MCAP file (no MCAP magic at its start)")
     tmp = dst.with_name(f".{dst.name}.part-{os.getpid()}")
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}

@@ -64,7 +64,7 @@ SPECS = {
                       "size (bytes); 0 = no limit", 0, 1 << 50, read_only=True),
     "max_duration_s": Spec(0.0, "split: start the next numbered file after this much log "
                            "time (s); 0 = no limit", 0.0, 1e9, read_only=True),
-    "max_message_bytes": Spec(4 << 20, "messages larger than this are not written (counted, "
+    "max_message_bytes": Spec(1 << 20, "messages larger than this are not written (counted, "
                               "WARN) (bytes)", 1, 1 << 31, read_only=True),
     "min_free_mb": Spec(50.0, "refuse to start when the output's disk has less free space "
                         "(MiB)", 0.0, 1e9, read_only=True),

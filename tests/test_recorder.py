@@ -318,9 +318,12 @@ def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros,
     is all there (recover gives a valid file of consecutive messages)."""
     from diagnostic_msgs.msg import DiagnosticArray
     out = tmp_path / "full.mcap"
+    # (the limit would also cap Fast DDS's shared-memory files: the child
+    # talks over UDP on loopback only)
+    env = {**ros.env, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
     p = subprocess.Popen([sys.executable, "-m", "mml_sim.recorder", "--ros-args", "-p",
                           f"output:={out}", "-p", "flush_period_s:=0.05", "-p",
-                          "compression:=none", "-p", "min_free_mb:=0.0"], env=ros.env,
+                          "compression:=none", "-p", "min_free_mb:=0.0"], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          preexec_fn=_limit_file_size(60_000))
     n = ros.node("talker")

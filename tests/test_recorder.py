@@ -629,3 +629,59 @@ def test_a_finite_deadline_is_recorded_and_offered_on_replay(ros, tmp_path):
     assert list(tm) == ["name", "type", "serialization_format", "offered_qos_profiles",
                         "type_description_hash"]
     assert tm["offered_qos_profiles"][0]["deadline"] == {"sec": 0, "nsec": 500_000_000}
+
+
+def test_every_rig_type_decodes_with_foxglove(tmp_path):
+    """Each type of the rig's interface (docs/interfaces.md), a filled-in
+    message of it, written by the recorder's writer: Foxglove's parser and
+    CDR reader take every one, and read the values back."""
+    from rclpy.serialization import serialize_message
+    out = tmp_path / "types.mcap"
+    w = mcap_io.BagWriter(out)
+    sent = {}
+    for k, (topic, type_name) in enumerate(sorted(names.TOPIC_TYPES.items())):
+        cls = mcap_io.get_message_class(type_name)
+        msg = cls()
+        if hasattr(msg, "header"):
+            msg.header.frame_id = "world"
+            msg.header.stamp.sec = 7 + k
+        w.add_topic(names.resolve(topic), type_name, [])
+        w.write(names.resolve(topic), serialize_message(msg), 1000 + k, 1000 + k)
+        sent[names.resolve(topic)] = msg
+    w.close()
+    fx_schemas, fx = foxglove_decode(out)
+    assert set(fx_schemas) == set(names.TOPIC_TYPES.values())
+    assert set(fx_schemas.values()) == {"ok"}, fx_schemas
+    assert len(fx) == len(sent) and all(ok for _, ok, _ in fx), [v for _, ok, v in fx if not ok]
+    for topic, _, value in fx:
+        if hasattr(sent[topic], "header"):
+            assert value["header"]["frame_id"] == "world"
+            assert value["header"]["stamp"]["sec"] == sent[topic].header.stamp.sec
+
+
+def test_split_by_duration_and_the_namespace_default(ros, tmp_path):
+    """max_duration_s splits on log time; a recorder in /rig2 records
+    /rig2/mml/* (and /clock), not another rig's /mml/*."""
+    out = tmp_path / "ns.mcap"
+    rec = ros.add(RecorderNode(context=ros.context, namespace="/rig2", parameter_overrides=[
+        Parameter("output", value=str(out)), Parameter("max_duration_s", value=0.3),
+        Parameter("discovery_period_s", value=0.05)]))
+    n = ros.node("talker")
+    mine = n.create_publisher(Vector3, "/rig2/mml/field", qos.COMMAND)
+    other = n.create_publisher(Vector3, "/mml/field", qos.COMMAND)
+    wait_matched(ros, [mine])
+    ros.spin_for(0.3)
+    for i in range(40):
+        mine.publish(Vector3(x=float(i)))
+        other.publish(Vector3(x=-1.0))
+        ros.spin_for(0.025)
+    assert ros.spin_until(lambda: rec.totals["/rig2/mml/field"][1] == 40)
+    rec.close()
+    assert "/mml/field" not in rec.totals and other.get_subscription_count() == 0
+    assert len(rec.files) >= 3
+    xs = []
+    for f in rec.files:
+        bi = mcap_io.info(f)
+        assert set(bi.topics) == {"/rig2/mml/field"} and bi.duration_s < 0.3 + 0.05
+        xs += [m.ros_msg.x for m in read_ros2_messages(str(f))]
+    assert xs == [float(i) for i in range(40)]

@@ -26,7 +26,7 @@ from mml_msgs_py.node_utils import ns_to_time
 from mml_sim import bag, mcap_io
 from mml_sim.recorder import RecorderNode
 
-from conftest import mapped_shm, remove_orphaned_shm
+from conftest import mapped_shm, remove_orphaned_shm, shm_files
 from foxglove import foxglove_decode, leaves
 
 TALKER = """
@@ -301,6 +301,24 @@ def test_info_export_plot_and_play(ros, tmp_path):
     assert (t_got[-1] - t_got[0]) == pytest.approx(rec_t[-1] - rec_t[0], abs=0.1)
 
 
+UDP_ONLY_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>udp_only</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="udp_only_participant" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>udp_only</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
 def _limit_file_size(limit_bytes):
     """preexec_fn: a file-size limit for the child, so its disk is 'full' at
     that size (writes beyond fail with EFBIG, as with ENOSPC; Python ignores
@@ -319,8 +337,12 @@ def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros,
     from diagnostic_msgs.msg import DiagnosticArray
     out = tmp_path / "full.mcap"
     # (the limit would also cap Fast DDS's shared-memory files: the child
-    # talks over UDP on loopback only)
-    env = {**ros.env, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    # talks over UDP only, by a Fast DDS profile without the SHM transport)
+    profile = tmp_path / "udp_only.xml"
+    profile.write_text(UDP_ONLY_PROFILE)
+    env = {**ros.env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile),
+           "RMW_FASTRTPS_USE_QOS_FROM_XML": "0"}
+    shm_before = shm_files()
     p = subprocess.Popen([sys.executable, "-m", "mml_sim.recorder", "--ros-args", "-p",
                           f"output:={out}", "-p", "flush_period_s:=0.05", "-p",
                           "compression:=none", "-p", "min_free_mb:=0.0"], env=env,
@@ -340,6 +362,10 @@ def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros,
         out_s, err = p.communicate(timeout=30)
     finally:
         p.kill()
+    # what the size-limited child could not tidy away (its limit applies to
+    # every file it writes, Fast DDS's lock files too: a 1-byte one stays);
+    # only files no live process maps are removed
+    remove_orphaned_shm(shm_files() - shm_before)
     assert p.returncode == 1, err[-2000:]
     assert "recording stopped:" in err and "File too large" in err
     assert "/mml/field" in out_s and "written" in out_s and "ERROR" in out_s   # the counts

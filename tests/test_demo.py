@@ -40,14 +40,21 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     period = int(round(1e9 / rate))
     assert sorted(rec) == list(range(0, int(T * 1e9) + 1, period))
     # and it is the offline loop with the demo's settings, to the last bit
-    off = simulate(ChainModel(table1()), np.reshape(demo.SQUARE_UM, (-1, 2)) * 1e-6, t_end=T,
-                   stop_when_done=False, feedback_rate_hz=rate, **demo.LOCKSTEP_GENERATOR)
+    model = ChainModel(table1())
+    y0 = model.straight_state(demo.START_UM[0] * 1e-6, demo.START_UM[1] * 1e-6, 0.0)
+    off = simulate(model, np.reshape(demo.SQUARE_UM, (-1, 2)) * 1e-6, t_end=T,
+                   stop_when_done=False, feedback_rate_hz=rate, y0=y0, **demo.LOCKSTEP_GENERATOR)
     offline = {s: tuple(xy) for s, xy, _ in off["odom"]}
     both = sorted(set(offline) & set(rec))
     assert len(both) >= T * rate - 2
     assert max(np.hypot(rec[k][0] - offline[k][0], rec[k][1] - offline[k][1]) for k in both) <= 1e-9
     xy = np.array([rec[k] for k in sorted(rec)])
     assert xy[-1, 0] - xy[0, 0] > 50e-6        # on its way to the first waypoint (105, 0) um
+    # the start is not a waypoint, and the summary's tracking figures are the
+    # recording's: nothing reached in 20 s but the first leg under way
+    tr = summary["tracking"]
+    assert min(np.hypot(*(np.reshape(demo.SQUARE_UM, (-1, 2)) - tr["start_um"]).T)) > 10
+    assert tr["arrivals_s"][3] is None and not tr["reached_in_order"]
     # every message of every channel decodes with Foxglove's own parser and
     # CDR reader, to the same values as the independent Python decoder
     fx_schemas, fx = foxglove_decode(summary["recording"])

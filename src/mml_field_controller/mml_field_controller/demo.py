@@ -30,6 +30,10 @@ from pathlib import Path
 import numpy as np
 
 SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
+# where the swimmer starts (head free end, um): not on a waypoint, so that
+# reaching the last one (5, 0) means coming back, not starting there
+START_UM = (-20.0, 0.0)
+TOLERANCE_M = 5e-6                 # the controller's arrival tolerance
 # Lockstep runs ten times faster than real time, so each message per
 # simulated second costs ten per wall second in every process (rclpy: a
 # few hundred us each); these rates keep the loop's path as good as at
@@ -167,6 +171,9 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
     # closest approach per waypoint
     _, avg = period_means(t, xy, 0.125)
     misses = [float(np.min(np.hypot(*(avg - w).T))) for w in waypoints]
+    # how well the path was followed, from the recorded odometry alone
+    from .tracking import measure
+    track = measure(t, xy, waypoints, period=0.125, tolerance_m=TOLERANCE_M)
     fig, ax = plt.subplots(figsize=(6.5, 6))
     ax.plot(x * 1e6, y * 1e6, lw=0.5, color="0.6", label="head (/mml/head/odom)")
     ax.plot(avg[:, 0] * 1e6, avg[:, 1] * 1e6, lw=1.5, color="C0", label="cycle average")
@@ -189,6 +196,7 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
             "real_time_factor": sim_s / run, "real_time_factor_with_startup": sim_s / wall_s,
             "messages": info.messages, "topics": {k: v["count"] for k, v in info.topics.items()},
             "closest_approach_um": [round(m * 1e6, 2) for m in misses],
+            "tracking": track.as_dict(),
             "path_length_um": round(dist * 1e6, 1),
             "mean_speed_um_s": round(dist / max(sim_s, 1e-9) * 1e6, 2)}
 
@@ -253,6 +261,7 @@ def main(argv=None):
         # swimmer, and so does the loop
         procs["swimmer"] = start("mml_sim", "swimmer", {
             "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
+            "initial_x_m": START_UM[0] * 1e-6, "initial_y_m": START_UM[1] * 1e-6,
             "run_until_s": a.sim_time, **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
             out / "swimmer.log", env)
         need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
@@ -285,8 +294,11 @@ def main(argv=None):
     print("\nsummary")
     for k, v in s.items():
         print(f"  {k:22s} {v}")
-    ok = all(m <= 10.0 for m in s["closest_approach_um"])
-    print(f"\n  waypoints reached within 10 um: {'yes' if ok else 'no'}")
+    tr = s["tracking"]
+    print(f"\n  every waypoint reached in order (within {TOLERANCE_M * 1e6:g} um): "
+          f"{'yes' if tr['reached_in_order'] else 'no'}; cross-track RMS "
+          f"{tr['cross_track_rms_um']} um, max {tr['cross_track_max_um']} um; "
+          f"final error {tr['final_error_um']} um")
     return 0
 
 

@@ -211,13 +211,15 @@ class Guidance:
 
 def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
              frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
-             feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, **rig):
+             feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
+             **rig):
     """Offline closed loop without ROS: the rig in lockstep (see
     :func:`.loop.closed_loop`; the same swimmer, generator and law as the
     nodes, so a ROS run in lockstep gives the same path).
 
     ``guidance`` None: derived from the swimmer and the frequency, as the
-    controller node does (:meth:`GuidanceSettings.for_rig`).
+    controller node does (:meth:`GuidanceSettings.for_rig`).  ``y0``: the
+    start state (default: straight along +x, head free end at the origin).
 
     Returns dict(t, xy (head centre at each state instant), reached,
     skipped, guidance, ...).  Feedback is the ground truth at
@@ -229,7 +231,7 @@ def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
     settings = LoopSettings(b_par_t=b_par, b_perp_t=b_perp, frequency_hz=frequency_hz,
                             publish_rate_hz=feedback_rate_hz, rtol=rtol, **rig)
     return closed_loop(model, waypoints, guidance, settings, t_end=t_end, camera=camera,
-                       stop_when_done=stop_when_done)
+                       stop_when_done=stop_when_done, y0=y0)
 
 
 def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):

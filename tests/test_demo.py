@@ -1,6 +1,8 @@
-"""The README's main demo, shortened, in lockstep: four processes leave a
-recording that holds every head state the swimmer published, and that path
-is the offline closed loop's (to 1e-9 m; it is bit for bit)."""
+"""The README's main demo, shortened to 60 s, in lockstep: four processes
+leave a recording that holds every head state the swimmer published; that
+path is the offline closed loop's (to 1e-9 m; it is bit for bit), it follows
+the square within issue 17's targets, and every message decodes with
+Foxglove."""
 
 import json
 import subprocess
@@ -21,7 +23,7 @@ from foxglove import foxglove_decode, leaves
 
 
 def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
-    T = 20.0
+    T = 60.0
     p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--lockstep",
                           "--sim-time", str(T), "--out", str(tmp_path)], env=ros.env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -49,12 +51,13 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     assert len(both) >= T * rate - 2
     assert max(np.hypot(rec[k][0] - offline[k][0], rec[k][1] - offline[k][1]) for k in both) <= 1e-9
     xy = np.array([rec[k] for k in sorted(rec)])
-    assert xy[-1, 0] - xy[0, 0] > 50e-6        # on its way to the first waypoint (105, 0) um
-    # the start is not a waypoint, and the summary's tracking figures are the
-    # recording's: nothing reached in 20 s but the first leg under way
+    # the start is not a waypoint, and the path is followed -- issue 17's
+    # targets, measured from the recorded odometry (the summary's figures)
     tr = summary["tracking"]
     assert min(np.hypot(*(np.reshape(demo.SQUARE_UM, (-1, 2)) - tr["start_um"]).T)) > 10
-    assert tr["arrivals_s"][3] is None and not tr["reached_in_order"]
+    assert tr["reached_in_order"] and all(a is not None for a in tr["arrivals_s"])
+    assert tr["cross_track_rms_um"] <= 8 and tr["cross_track_max_um"] <= 25
+    assert tr["final_error_um"] <= 5
     # every message of every channel decodes with Foxglove's own parser and
     # CDR reader, to the same values as the independent Python decoder
     fx_schemas, fx = foxglove_decode(summary["recording"])

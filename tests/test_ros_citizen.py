@@ -198,6 +198,10 @@ def test_every_preset_reaches_the_square_with_derived_settings(name):
     assert not r["skipped"]
     assert [i for i, _, _ in r["reached"]] == [0, 1, 2, 3]
     assert all(miss <= 5e-6 for _, _, miss in r["reached"])
+    # and the head follows the path (issue 17's targets), measured from its path
+    from mml_field_controller.tracking import measure
+    tr = measure(r["t"], r["xy"], SQUARE_UM * 1e-6)
+    assert tr.reached_in_order and tr.cross_track_rms_m <= 8e-6 and tr.cross_track_max_m <= 25e-6
 
 
 # ----------------------------------------------------------------- waypoints

@@ -82,20 +82,46 @@ def test_corner_overshoot_is_how_far_past_the_corner_it_went():
     assert tr.cross_track_max_m == pytest.approx(12e-6, abs=0.2e-6)
 
 
-def test_the_closed_loop_today_measured_from_its_head_path():
-    """The look-ahead law on the 100 um square (Table 1, 8 Hz, start not on a
-    waypoint), measured from the head path as the recording holds it: every
-    waypoint in order, with the arcs at the corners that issue 17's law is
-    to remove (the figures a better law must beat; they pin today's)."""
+SQ = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
+
+
+def _square(law="corner", camera=None, name="table1", rate=25.0):
+    from mml_field_controller.guidance import GuidanceSettings
     from mml_field_controller.loop import LoopSettings, closed_loop
-    from mml_sim.model import ChainModel
-    from mml_sim.model.params import table1
-    sq = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
-    m = ChainModel(table1())
-    r = closed_loop(m, sq, None, LoopSettings(publish_rate_hz=25.0), t_end=100.0,
+    from mml_sim.model import ChainModel, preset
+    m = ChainModel(preset(name))
+    g = GuidanceSettings.for_rig(m.params, 8.0, law=law,
+                                 lookahead_m=10e-6 if law == "corner" else 20e-6)
+    r = closed_loop(m, SQ, g, LoopSettings(publish_rate_hz=rate), t_end=170.0, camera=camera,
                     y0=m.straight_state(-20e-6, 0.0, 0.0), stop_when_done=False)
-    tr = measure(r["t"], r["xy"], sq, period=P, tolerance_m=5e-6)
+    return measure(r["t"], r["xy"], SQ, period=P, tolerance_m=5e-6)
+
+
+def check_targets(tr):
+    """Issue 17's targets on the 100 um square: cross-track RMS <= 8 um,
+    maximum <= 25 um, every waypoint in order, final rest <= 5 um."""
+    assert tr.reached_in_order, tr.arrivals_s
+    assert tr.cross_track_rms_m <= 8e-6, tr.as_dict()
+    assert tr.cross_track_max_m <= 25e-6, tr.as_dict()
+    assert tr.final_error_m <= 5e-6 and tr.final_drift_m < 1e-9, tr.as_dict()
+
+
+def test_the_corner_law_meets_the_tracking_targets():
+    """Table 1 at 8 Hz, start off the waypoints, measured from the true head
+    path: the corner law with the generator's 2 s fade-out at the end."""
+    check_targets(_square())
+
+
+def test_the_targets_hold_with_camera_feedback():
+    """30 Hz frames, 50 ms latency, 1 um noise (the law sees only those)."""
+    from mml_sim.model.tracking import Camera
+    check_targets(_square(camera=Camera(30.0, 0.05, 1e-6), rate=100.0))
+
+
+def test_the_old_line_of_sight_law_for_comparison():
+    """law=lookahead, the law before: every waypoint in order, but the head
+    swings out ~70 um at each corner (what the corner law removes)."""
+    tr = _square(law="lookahead")
     assert tr.reached_in_order
     assert 25e-6 < tr.cross_track_rms_m < 40e-6 and 60e-6 < tr.cross_track_max_m < 80e-6
     assert all(60e-6 < o < 80e-6 for o in tr.corner_overshoot_m)
-    assert tr.final_error_m < 25e-6 and tr.final_drift_m < 1e-9   # no inertia: it stops at once

@@ -46,14 +46,26 @@ class FieldSource:
     sin(phase) continuous.  Rotating and turn modes measure their slow time
     from the moment the mode was selected.  In steer mode the axis is the
     last heading given; a non-finite heading means "field off".
+
+    ``stop_ramp_s`` > 0: a heading turned off *at a known time* (the
+    controller's "done" or "no feedback" answer) fades the whole steered
+    field linearly to zero over that long along the last axis, so the
+    stroke shrinks and the swimmer comes to rest at its mean position
+    instead of wherever its ±10 um stroke was; an off without a time (a
+    safety timeout) cuts the field at once.
     """
 
-    def __init__(self, settings: SourceSettings = SourceSettings(), t0: float = 0.0):
+    def __init__(self, settings: SourceSettings = SourceSettings(), t0: float = 0.0,
+                 stop_ramp_s: float = 0.0):
+        if not (math.isfinite(stop_ramp_s) and stop_ramp_s >= 0):
+            raise ValueError(f"stop_ramp_s: must be finite and >= 0, got {stop_ramp_s!r}")
         self.s = settings
         self._phase0 = 0.0
         self._t_phase = t0
         self._t_mode = t0
         self.heading = math.nan
+        self.stop_ramp_s = float(stop_ramp_s)
+        self._stop = None              # (time the fade began, the axis it fades along)
         self._wave = self._build()
 
     def _phase(self, t: float) -> float:
@@ -68,8 +80,30 @@ class FieldSource:
         self.s = settings
         self._wave = self._build()
 
-    def set_heading(self, theta: float) -> None:
-        self.heading = float(theta)
+    def set_heading(self, theta: float, t: float | None = None) -> None:
+        """The steer axis (rad); NaN = off: faded out over ``stop_ramp_s``
+        from ``t`` when given, at once otherwise."""
+        theta = float(theta)
+        if not math.isfinite(theta) and math.isfinite(self.heading) and \
+                self.stop_ramp_s > 0 and t is not None:
+            self._stop = (float(t), self.heading)
+        elif math.isfinite(theta) or t is None:
+            self._stop = None
+        self.heading = theta
+
+    def _fade(self, t: float):
+        """(factor, d factor / dt, the waveform along the stop axis) while a
+        stop fades the field, else None."""
+        if self._stop is None or self.s.mode != "steer":
+            return None
+        t0, axis = self._stop
+        x = (t - t0) / self.stop_ramp_s
+        if not (0.0 <= x < 1.0):
+            return None
+        s = self.s
+        wave = fields.Steered(lambda tau: axis, s.b_par_t, s.b_perp_t, s.frequency_hz,
+                              self._phase0)
+        return 1.0 - x, -1.0 / self.stop_ramp_s, wave
 
     def _build(self):
         """The mode's waveform in local time tau = t - t_phase (from the last
@@ -95,13 +129,23 @@ class FieldSource:
 
     def __call__(self, t: float) -> np.ndarray:
         if self.s.mode == "steer" and not math.isfinite(self.heading):
-            return np.zeros(2)
+            f = self._fade(t)
+            if f is None:
+                return np.zeros(2)
+            r, _, wave = f
+            return r * np.asarray(wave(t - self._t_phase), dtype=float)
         return np.asarray(self._wave(t - self._t_phase), dtype=float)
 
     def rate(self, t: float) -> np.ndarray:
         """dB/dt (T/s) of the current mode at t (the heading held)."""
         if self.s.mode == "steer" and not math.isfinite(self.heading):
-            return np.zeros(2)
+            f = self._fade(t)
+            if f is None:
+                return np.zeros(2)
+            r, dr, wave = f
+            tau = t - self._t_phase
+            return dr * np.asarray(wave(tau), dtype=float) + r * np.asarray(wave.rate(tau),
+                                                                              dtype=float)
         return np.asarray(self._wave.rate(t - self._t_phase), dtype=float)
 
 
@@ -206,7 +250,9 @@ class SampleEmitter:
         if self.closed_loop:
             use = [h for s, h in self._headings if s <= odom_stamp_ns]
             if use:
-                self.source.set_heading(use[-1])
+                # (it applies from the first sample this frame sends)
+                first = (self.sent_ns // self.period + 1) * self.period if self.sent_ns >= 0 else 0
+                self.source.set_heading(use[-1], first * 1e-9)
             self._headings = [(s, h) for s, h in self._headings if s > odom_stamp_ns]
         end = int(t_ns) + self.lead
         k0 = self.sent_ns // self.period + 1 if self.sent_ns >= 0 else 0

@@ -37,7 +37,7 @@ from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, dia
                                     steady_clock, time_to_ns)
 from mml_sim.model.params import pivot_offset, table1
 
-from .guidance import Guidance, GuidanceSettings, check_waypoints
+from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
 
 # used until the rig has announced itself (and said so): Table 1 at 8 Hz
 FALLBACK_PIVOT_M = pivot_offset(table1())
@@ -58,7 +58,12 @@ SPECS = {
     "workspace_radius_m": Spec(5e-3, "coil workspace: waypoints farther than this from the "
                                "world origin are refused (m)", 1e-6, 1.0),
     "tolerance_m": Spec(5e-6, "arrival tolerance on the cycle-averaged head position (m)", 1e-9, 1e-2),
-    "lookahead_m": Spec(20e-6, "line-of-sight look-ahead along the leg (m)", 1e-9, 1e-2),
+    "law": Spec("corner", "guidance law: corner (the pivot rounds each corner on the arc "
+                "tangent to both legs at the pivot offset, so the head stays on the path and "
+                "arrives facing the next leg) or lookahead (line of sight per leg: the head "
+                "swings out at corners)", choices=LAWS),
+    "lookahead_m": Spec(10e-6, "pursuit distance along the path (corner) or the leg "
+                        "(lookahead) (m)", 1e-9, 1e-2),
     "turn_rate_rad_s": Spec(0.5, "limit on the commanded heading's turn rate (rad/s)", 1e-3, 100.0),
     "average_s": Spec(-1.0, "window of the cycle average (s); -1 = one period of the "
                       "generator's frequency (mml/field/waveform)", -1.0, 100.0,
@@ -137,7 +142,8 @@ class ControllerNode(Node):
     def _settings(self) -> GuidanceSettings:
         v = self.params.values()
         return GuidanceSettings(v["tolerance_m"], v["lookahead_m"], v["turn_rate_rad_s"],
-                                self._average_s(v), v["waypoint_timeout_s"], self._pivot_m(v))
+                                self._average_s(v), v["waypoint_timeout_s"], self._pivot_m(v),
+                                v["law"])
 
     def _pivot_m(self, v) -> float:
         told = self.design.get("pivot_offset_m") if self.design else None

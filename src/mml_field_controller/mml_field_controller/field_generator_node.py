@@ -70,6 +70,10 @@ SPECS = {
     "slew_rate_t_per_s": Spec(100.0, "coil slew-rate limit on |dB/dt| (T/s)", 1e-6, 1e9),
     "heading_timeout_s": Spec(2.0, "steer mode: field off if no heading for this long (s, ROS "
                               "time and wall time)", 0.01, 3600.0),
+    "stop_ramp_s": Spec(2.0, "steer mode: when the controller turns the field off (done, or "
+                        "no feedback) it fades to zero over this long, so the swimmer rests at "
+                        "its mean position; 0 = at once.  The generator's own timeouts always cut "
+                        "it at once (s)", 0.0, 60.0, read_only=True),
     "clock_timeout_s": Spec(1.0, "wall mode: field off when ROS time has not advanced for this "
                             "long (wall s), e.g. the swimmer owning /clock died", 0.01, 3600.0),
 }
@@ -83,7 +87,8 @@ class FieldGeneratorNode(Node):
         v = self.params.values()
         self.lockstep = v["clock_mode"] == "lockstep"
         # lockstep: the source's time is simulated time from 0, as the samples'
-        self.source = FieldSource(self._settings(v), 0.0 if self.lockstep else self._now())
+        self.source = FieldSource(self._settings(v), 0.0 if self.lockstep else self._now(),
+                                  stop_ramp_s=v["stop_ramp_s"])
         self.coils = CoilLimits(v["b_max_t"], v["slew_rate_t_per_s"])
         self.emitter = None
         if self.lockstep:
@@ -156,7 +161,7 @@ class FieldGeneratorNode(Node):
 
     # ------------------------------------------------------------- headings
     def _set_heading(self, th: float) -> None:
-        self.source.set_heading(th)
+        self.source.set_heading(th, self._now())     # (an "off" fades: stop_ramp_s)
         self.last_heading_t = self._now()
         self.last_heading_wall = time.monotonic()
         self.heading_stale = False

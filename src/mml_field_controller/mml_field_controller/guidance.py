@@ -33,16 +33,23 @@ import numpy as np
 from mml_sim.model.params import pivot_offset  # noqa: F401 - part of this API
 
 
+LAWS = ("lookahead", "corner")
+
+
 @dataclass(frozen=True)
 class GuidanceSettings:
     tolerance_m: float = 5e-6
-    lookahead_m: float = 20e-6
+    lookahead_m: float = 10e-6
     turn_rate_rad_s: float = 0.5
     average_s: float = 0.125          # one field period at 8 Hz
     waypoint_timeout_s: float = 120.0
     pivot_offset_m: float = 39e-6     # Table 1: m1/m0 - l_head/2 (see pivot_offset)
+    law: str = "corner"               # "corner" (the pivot rounds each corner so the head
+    #                                   stays on the path) or "lookahead" (line of sight per leg)
 
     def __post_init__(self):
+        if self.law not in LAWS:
+            raise ValueError(f"law: one of {list(LAWS)}, got {self.law!r}")
         if not (math.isfinite(self.pivot_offset_m) and self.pivot_offset_m >= 0):
             raise ValueError(f"pivot_offset_m: must be finite and >= 0, got {self.pivot_offset_m!r}")
         for name in ("tolerance_m", "lookahead_m", "turn_rate_rad_s", "average_s",
@@ -97,12 +104,16 @@ class Guidance:
         self.reached: list[tuple[int, float, float]] = []   # (index, time, miss distance)
         self.skipped: list[int] = []
         self.last_t = None
+        self._path = None              # corner law: the pivot's path (points, arc lengths)
+        self._s = 0.0                  # corner law: progress along it
 
     # -------------------------------------------------------------- input
     def set_waypoints(self, points, t: float | None = None) -> None:
         self.waypoints = check_waypoints(points)
         self.index = 0
         self.leg_start = None
+        self._path = None
+        self._s = 0.0
         self.leg_t0 = t
         self.reached.clear()
         self.skipped.clear()
@@ -175,7 +186,12 @@ class Guidance:
         if self.done:
             return None
         w = self.waypoints[self.index]
-        target = self._aim(q, w)
+        if self.s.law == "corner":
+            if self._path is None:
+                self._path = corner_path(p, self.waypoints, self.s.pivot_offset_m)
+            target = self._pursue(q)
+        else:
+            target = self._aim(q, w)
         desired = math.atan2(target[1] - q[1], target[0] - q[0])
         if self.heading is None:
             self.heading = desired
@@ -207,6 +223,73 @@ class Guidance:
         u = leg / L
         s = float(np.dot(q - a, u))
         return a + u * min(max(0.0, s) + self.s.lookahead_m, L + self.s.pivot_offset_m)
+
+
+    def _pursue(self, q):
+        """Corner law: the point ``lookahead`` further along the pivot's path
+        than the pivot's nearest point on it (searched a little behind and
+        ahead of the progress so far, so the progress never jumps)."""
+        pts, cum = self._path
+        lo = np.searchsorted(cum, self._s - 5e-6)
+        hi = max(lo + 2, np.searchsorted(cum, self._s + 60e-6))
+        seg = pts[lo:hi]
+        d = np.hypot(*(seg - q).T)
+        i = lo + int(np.argmin(d))
+        self._s = max(self._s, float(cum[i]))
+        want = min(self._s + self.s.lookahead_m, float(cum[-1]))
+        j = int(np.searchsorted(cum, want))
+        return pts[min(j, len(pts) - 1)]
+
+
+def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6):
+    """The path for the pivot of the corner law (points (M, 2), arc lengths
+    (M,)), sampled every ``step``.
+
+    The swimmer turns about its pivot, ``offset`` ahead of the head along the
+    body, so the head follows the pivot like a point dragged at that
+    distance.  If the pivot runs along each leg's line and rounds each corner
+    on the arc tangent to both legs at ``offset`` before and after the corner
+    (radius offset / tan(turn / 2)), the head stays on the incoming leg's
+    line up to the corner -- dipping inside by at most (sqrt(2) - 1) x offset
+    for a right angle -- and leaves the corner exactly on the outgoing leg,
+    facing along it.  Past the last waypoint the pivot runs on by ``offset``,
+    so the head arrives there.  (A tangent length is shortened to half of a
+    shorter leg.)"""
+    w = np.vstack([np.asarray(head_start, dtype=float).reshape(1, 2),
+                   np.asarray(waypoints, dtype=float).reshape(-1, 2)])
+    keep = [0] + [i for i in range(1, len(w)) if np.hypot(*(w[i] - w[i - 1])) > 1e-12]
+    w = w[keep]
+    if len(w) < 2:
+        return np.array([w[0], w[0]]), np.array([0.0, 1e-12])
+    u_last = (w[-1] - w[-2]) / np.hypot(*(w[-1] - w[-2]))
+    out = [w[0]]
+    for k in range(1, len(w) - 1):
+        a, c, b = w[k - 1], w[k], w[k + 1]
+        u_in = (c - a) / np.hypot(*(c - a))
+        u_out = (b - c) / np.hypot(*(b - c))
+        turn = math.atan2(u_in[0] * u_out[1] - u_in[1] * u_out[0], float(u_in @ u_out))
+        if abs(turn) < 1e-3:
+            out.append(c)
+            continue
+        T = min(offset, np.hypot(*(c - a)) / 2, np.hypot(*(b - c)) / 2)
+        R = T / math.tan(abs(turn) / 2)
+        p0 = c - T * u_in
+        side = 1.0 if turn > 0 else -1.0
+        n_in = side * np.array([-u_in[1], u_in[0]])
+        centre = p0 + R * n_in
+        a0 = math.atan2(*(p0 - centre)[::-1])
+        n = max(2, int(abs(turn) * R / step) + 1)
+        for th in np.linspace(0.0, turn, n):
+            out.append(centre + R * np.array([math.cos(a0 + th), math.sin(a0 + th)]))
+    out.append(w[-1])
+    out.append(w[-1] + offset * u_last)
+    # resample evenly
+    pts = np.array(out)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    s = np.arange(0.0, cum[-1] + step, step)
+    s[-1] = min(s[-1], cum[-1])
+    return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], 1), s
 
 
 def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,

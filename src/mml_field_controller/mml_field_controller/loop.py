@@ -42,6 +42,7 @@ class LoopSettings:
     batch_s: float = 0.04             # generator batch = the swimmer's frame spacing
     publish_rate_hz: float = 100.0    # swimmer state (and ground-truth odometry) rate
     rtol: float = 1e-4                # swimmer integrator tolerance
+    stop_ramp_s: float = 2.0          # generator: a controller's "off" fades out over this
 
 
 def ns(seconds: float) -> int:
@@ -52,7 +53,7 @@ def ns(seconds: float) -> int:
 def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad: float = 0.0):
     """The generator's lockstep output for a mode with these settings."""
     src = FieldSource(SourceSettings(mode, s.b_par_t, s.b_perp_t, s.frequency_hz, t_max_s,
-                                     heading_rad))
+                                     heading_rad), stop_ramp_s=s.stop_ramp_s)
     return SampleEmitter(src, CoilLimits(s.b_max_t, s.slew_rate_t_per_s),
                          sample_period_ns=ns(1.0 / s.sample_rate_hz), lead_ns=ns(s.lead_s),
                          batch_ns=ns(s.batch_s))

@@ -50,7 +50,6 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     both = sorted(set(offline) & set(rec))
     assert len(both) >= T * rate - 2
     assert max(np.hypot(rec[k][0] - offline[k][0], rec[k][1] - offline[k][1]) for k in both) <= 1e-9
-    xy = np.array([rec[k] for k in sorted(rec)])
     # the start is not a waypoint, and the path is followed -- issue 17's
     # targets, measured from the recorded odometry (the summary's figures)
     tr = summary["tracking"]

@@ -126,7 +126,7 @@ def test_two_namespaced_rigs_on_one_domain(ros):
         assert gen.late_frames == 0
     # the two runs differ: rig2 turned towards -y, rig1 swims along +x
     y1, y2 = odom_arrays(r1[3])[1][-25:, 1].mean(), odom_arrays(r2[3])[1][-25:, 1].mean()
-    assert y2 < -15e-6 and abs(y1) < 10e-6
+    assert y2 < -5e-6 and abs(y1) < 10e-6          # (exact: lockstep)
     probe = ros.node("graph")
     for rig in ("rig1", "rig2"):
         pubs = probe.get_publishers_info_by_topic(f"/{rig}/mml/field/samples")

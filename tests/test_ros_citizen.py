@@ -124,9 +124,9 @@ def test_two_namespaced_rigs_on_one_domain(ros):
     for (sw, gen, ctl, odom), wp in ((r1, wp1), (r2, wp2)):
         assert_equals_offline(odom, wp, T, ros=ros)
         assert gen.late_frames == 0
-    # the two runs differ: rig2 turned towards -y, rig1 swims along +x
-    y1, y2 = odom_arrays(r1[3])[1][-25:, 1].mean(), odom_arrays(r2[3])[1][-25:, 1].mean()
-    assert y2 < -5e-6 and abs(y1) < 10e-6          # (exact: lockstep)
+    # the two runs differ: rig1 swims along +x, rig2 heads down x = 5 um
+    x1, x2 = odom_arrays(r1[3])[1][-25:, 0].mean(), odom_arrays(r2[3])[1][-25:, 0].mean()
+    assert x1 - x2 > 30e-6                         # (exact: lockstep)
     probe = ros.node("graph")
     for rig in ("rig1", "rig2"):
         pubs = probe.get_publishers_info_by_topic(f"/{rig}/mml/field/samples")

@@ -237,6 +237,9 @@ def test_waypoints_frames_workspace_stop_and_latched_status(ros):
     pp.publish(path([(1e-4, 0.0), (6e-3, 0.0)]))           # outside the 5 mm workspace
     assert ros.spin_until(lambda: ctl.rejected_paths == 2)
     assert "#1" in ctl.last_rejection and "radius" in ctl.last_rejection
+    pp.publish(path([(1e-4, 0.0), (1e-4, 8e-6)]))          # 8 um apart: both "reached" at once
+    assert ros.spin_until(lambda: ctl.rejected_paths == 3)
+    assert "twice the arrival tolerance" in ctl.last_rejection
     pp.publish(path([(1e-4, 0.0), (1e-4, 1e-4)]))
     assert ros.spin_until(lambda: ctl.state == "following")
     for k in range(30):                    # 0.3 s of odometry: one averaging window
@@ -281,6 +284,11 @@ def test_rig_navigator_drives_a_lockstep_rig(ros):
         seen.append(nav.feedback())
     assert nav.result() == "succeeded"
     assert [i for i, _, _ in ctl.guidance.reached] == [0, 1]
+    # the tracking figures, online, in the status and diagnostics
+    v = ctl._values()
+    assert v["law"] == "corner" and 0 < v["cross_track_rms_m"] <= 8e-6
+    assert v["cross_track_max_m"] <= 25e-6
+    assert "cross_track_rms_m" in nav.status
     assert {f["waypoint_index"] for f in seen} >= {0, 1}
     assert all(f["distance_m"] < 200e-6 for f in seen if math.isfinite(f["distance_m"]))
     nav.follow_waypoints([(5e-6, 100e-6)])

@@ -38,6 +38,7 @@ from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, dia
 from mml_sim.model.params import pivot_offset, table1
 
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
+from .tracking import distance_to_polyline
 
 # used until the rig has announced itself (and said so): Table 1 at 8 Hz
 FALLBACK_PIVOT_M = pivot_offset(table1())
@@ -88,7 +89,8 @@ def _check_wp_param(node):
         if len(wp) % 2:
             return "needs an even number of values (x0, y0, x1, y1, ...)"
         try:
-            check_waypoints(wp, node.get_parameter("workspace_radius_m").value)
+            check_waypoints(wp, node.get_parameter("workspace_radius_m").value,
+                            node.get_parameter("tolerance_m").value)
         except ValueError as exc:
             return str(exc)
         return None
@@ -111,6 +113,7 @@ class ControllerNode(Node):
         self.mode_warning = ""
         self.guidance = Guidance(self._settings())
         self.state = "idle"
+        self._track = {"start": None, "now": math.nan, "sq": 0.0, "n": 0, "max": 0.0}
         self.paths = 0                 # paths accepted (parameter or topic)
         self.rejected_paths = 0
         self.last_rejection = ""
@@ -213,7 +216,26 @@ class ControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     # ------------------------------------------------------------ waypoints
+    def _track_step(self) -> None:
+        """Cross-track error of the cycle-averaged head against the path
+        (start -> waypoints), now, RMS and maximum since the path came: the
+        tracking figures of mml_field_controller.tracking, online."""
+        g = self.guidance
+        avg = g.averaged()
+        if avg is None or self.state != "following" or len(g.waypoints) == 0:
+            return
+        tr = self._track
+        if tr["start"] is None:
+            tr["start"] = avg.copy()
+        poly = np.vstack([tr["start"], g.waypoints])
+        d = float(distance_to_polyline(avg, poly)[0])
+        tr["now"] = d
+        tr["sq"] += d * d
+        tr["n"] += 1
+        tr["max"] = max(tr["max"], d)
+
     def _follow(self, pts, t, source: str) -> None:
+        self._track = {"start": None, "now": math.nan, "sq": 0.0, "n": 0, "max": 0.0}
         self.guidance.set_waypoints(pts, t)
         self.paths += 1
         self.state = "following"
@@ -256,7 +278,8 @@ class ControllerNode(Node):
             return
         pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
         try:
-            check_waypoints(pts, self.params.value("workspace_radius_m"))
+            check_waypoints(pts, self.params.value("workspace_radius_m"),
+                            self.params.value("tolerance_m"))
         except ValueError as exc:
             self._refuse(str(exc))
             return
@@ -277,6 +300,7 @@ class ControllerNode(Node):
             self.get_logger().info("feedback back: resuming")
         before = (self.guidance.index, self.state)
         h = self.guidance.update(stamp * 1e-9, o["xy"], o["yaw"])
+        self._track_step()
         if h is None and self.state == "following" and self.guidance.done:
             self.state = "done"
             self.get_logger().info(f"all waypoints done: reached {len(self.guidance.reached)}, "
@@ -323,7 +347,11 @@ class ControllerNode(Node):
         target = g.waypoints[g.index] if g.index < len(g.waypoints) else None
         dist = float(np.hypot(*(avg - target))) if avg is not None and target is not None \
             else math.nan
+        tr = self._track
         return {"state": self.state, "paths": self.paths, "waypoint_index": g.index,
+                "law": g.s.law, "cross_track_m": tr["now"], "cross_track_rms_m":
+                math.sqrt(tr["sq"] / tr["n"]) if tr["n"] else math.nan,
+                "cross_track_max_m": tr["max"] if tr["n"] else math.nan,
                 "waypoints": len(g.waypoints), "reached": len(g.reached),
                 "skipped": len(g.skipped), "distance_m": dist,
                 "rejected_paths": self.rejected_paths, "last_rejection": self.last_rejection,

@@ -65,10 +65,13 @@ class GuidanceSettings:
         return cls(pivot_offset_m=pivot_offset(params), average_s=1.0 / frequency_hz, **kw)
 
 
-def check_waypoints(points, radius_m: float | None = None) -> np.ndarray:
+def check_waypoints(points, radius_m: float | None = None,
+                    tolerance_m: float | None = None) -> np.ndarray:
     """(K, 2) finite array, or ValueError saying what is wrong; with
     ``radius_m``, every waypoint within that distance of the workspace
-    centre (the origin of ``world``)."""
+    centre (the origin of ``world``); with ``tolerance_m``, no waypoint
+    within twice the arrival tolerance of the one before it (it would count
+    as reached together with it, so "in order" would mean nothing)."""
     try:
         w = np.asarray(points, dtype=float)
     except (TypeError, ValueError):
@@ -87,6 +90,13 @@ def check_waypoints(points, radius_m: float | None = None) -> np.ndarray:
             raise ValueError(f"waypoints: #{i} ({w[i, 0]:.6g}, {w[i, 1]:.6g}) m is "
                              f"{r[i]:.6g} m from the workspace centre, outside its radius "
                              f"{radius_m:.6g} m")
+    if tolerance_m is not None and len(w) > 1:
+        gaps = np.hypot(*np.diff(w, axis=0).T)
+        if np.any(gaps <= 2 * tolerance_m):
+            i = int(np.argmax(gaps <= 2 * tolerance_m)) + 1
+            raise ValueError(f"waypoints: #{i} is {gaps[i - 1]:.3g} m from #{i - 1}, within "
+                             f"twice the arrival tolerance ({tolerance_m:.3g} m): it cannot be "
+                             "reached on its own")
     return w
 
 

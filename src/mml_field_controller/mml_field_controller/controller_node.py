@@ -33,11 +33,12 @@ from std_msgs.msg import Float64, String
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
 from mml_msgs_py.geometry import axis_of_heading
-from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
+from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
                                     steady_clock, time_to_ns)
 from mml_sim.model.params import pivot_offset, table1
 
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
+from .policy import observe
 from .tracking import distance_to_polyline
 
 # used until the rig has announced itself (and said so): Table 1 at 8 Hz
@@ -61,8 +62,11 @@ SPECS = {
     "tolerance_m": Spec(5e-6, "arrival tolerance on the cycle-averaged head position (m)", 1e-9, 1e-2),
     "law": Spec("corner", "guidance law: corner (the pivot rounds each corner on the arc "
                 "tangent to both legs at the pivot offset, so the head stays on the path and "
-                "arrives facing the next leg) or lookahead (line of sight per leg: the head "
-                "swings out at corners)", choices=LAWS),
+                "arrives facing the next leg), lookahead (line of sight per leg: the head "
+                "swings out at corners), or python:module.function -- any callable "
+                "f(observation) -> heading (rad), with the learning environment's observation "
+                "(mml_field_controller.learning.observe)", read_only=True,
+                check=lambda v: _check_law(v)),
     "lookahead_m": Spec(10e-6, "pursuit distance along the path (corner) or the leg "
                         "(lookahead) (m)", 1e-9, 1e-2),
     "turn_rate_rad_s": Spec(0.5, "limit on the commanded heading's turn rate (rad/s)", 1e-3, 100.0),
@@ -79,6 +83,33 @@ SPECS = {
                                "or wall time, whichever passes first)", 0.01, 3600.0),
     "rate_hz": Spec(20.0, "rate of the watchdog / diagnostics check (Hz)", 0.1, 1000.0),
 }
+
+
+def _load_law(v: str):
+    """The callable of ``python:module.function``."""
+    import importlib
+    mod, _, fn = v[len("python:"):].rpartition(".")
+    if not mod or not fn:
+        raise ValueError(f"{v!r}: expected python:module.function")
+    try:
+        f = getattr(importlib.import_module(mod), fn)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"{v!r}: cannot load ({exc})") from None
+    if not callable(f):
+        raise ValueError(f"{v!r}: not callable")
+    return f
+
+
+def _check_law(v) -> str | None:
+    if v in LAWS:
+        return None
+    if isinstance(v, str) and v.startswith("python:"):
+        try:
+            _load_law(v)
+        except ValueError as exc:
+            return str(exc)
+        return None
+    return f"{v!r} is not one of {list(LAWS)} or python:module.function"
 
 
 def _check_wp_param(node):
@@ -106,6 +137,10 @@ class ControllerNode(Node):
         specs["waypoints"] = Spec(SPECS["waypoints"].default, SPECS["waypoints"].description,
                                   check=_check_wp_param(self))
         self.params = Parameters(self, specs, self._on_change)
+        law = self.params.value("law")
+        self.python_law = _load_law(law) if law.startswith("python:") else None
+        self.law_error = ""
+        self.law_errors = 0
         self.warn = RateLimited(self.get_logger())
         self.design: dict | None = None
         self.waveform: dict | None = None
@@ -146,7 +181,7 @@ class ControllerNode(Node):
         v = self.params.values()
         return GuidanceSettings(v["tolerance_m"], v["lookahead_m"], v["turn_rate_rad_s"],
                                 self._average_s(v), v["waypoint_timeout_s"], self._pivot_m(v),
-                                v["law"])
+                                v["law"] if v["law"] in LAWS else "corner")
 
     def _pivot_m(self, v) -> float:
         told = self.design.get("pivot_offset_m") if self.design else None
@@ -301,6 +336,8 @@ class ControllerNode(Node):
         before = (self.guidance.index, self.state)
         h = self.guidance.update(stamp * 1e-9, o["xy"], o["yaw"])
         self._track_step()
+        if self.python_law is not None and h is not None:
+            h = self._ask_python_law(o)
         if h is None and self.state == "following" and self.guidance.done:
             self.state = "done"
             self.get_logger().info(f"all waypoints done: reached {len(self.guidance.reached)}, "
@@ -308,6 +345,29 @@ class ControllerNode(Node):
         if (self.guidance.index, self.state) != before:
             self._status()
         self._command(math.nan if h is None else float(h), msg.header.stamp)
+
+    def _ask_python_law(self, o) -> float | None:
+        """The loaded law's heading for this odometry; a law that raises or
+        answers NaN/inf puts the field in its safe state (off) with an ERROR
+        status, and the node lives on (the next odometry asks again)."""
+        g = self.guidance
+        obs = observe(o["xy"], o["yaw"], g.waypoints, g.index)
+        try:
+            h = float(self.python_law(obs))
+            if not math.isfinite(h):
+                raise ValueError(f"returned {h}")
+        except Exception as exc:  # noqa: BLE001 - a user's law must not take the node down
+            self.law_errors += 1
+            if not self.law_error:
+                self.get_logger().error(f"law {self.params.value('law')}: {exc}: field off")
+            self.law_error = f"law failed ({exc}): field off"
+            self._status()
+            return None
+        if self.law_error:
+            self.law_error = ""
+            self.get_logger().info("law answers again")
+            self._status()
+        return h
 
     def _command(self, heading: float, stamp) -> None:
         """The heading on both topics (NaN / zero axis = off)."""
@@ -349,7 +409,8 @@ class ControllerNode(Node):
             else math.nan
         tr = self._track
         return {"state": self.state, "paths": self.paths, "waypoint_index": g.index,
-                "law": g.s.law, "cross_track_m": tr["now"], "cross_track_rms_m":
+                "law": self.params.value("law") if hasattr(self, "params") else g.s.law,
+                "law_errors": getattr(self, "law_errors", 0), "cross_track_m": tr["now"], "cross_track_rms_m":
                 math.sqrt(tr["sq"] / tr["n"]) if tr["n"] else math.nan,
                 "cross_track_max_m": tr["max"] if tr["n"] else math.nan,
                 "waypoints": len(g.waypoints), "reached": len(g.reached),
@@ -362,6 +423,8 @@ class ControllerNode(Node):
                 "feedback": "stale" if self.stale else "ok"}
 
     def _level(self):
+        if self.law_error:
+            return ERROR, self.law_error
         if self.stale:
             return WARN, "stale feedback: field off"
         if self.mismatch:

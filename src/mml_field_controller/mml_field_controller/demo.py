@@ -76,7 +76,8 @@ def _check_alive(procs) -> None:
 
 
 def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
-                  swimmer_matched=None, waypoints=None) -> tuple[float, float]:
+                  swimmer_matched=None, waypoints=None,
+                  expect_odometry: int = 0) -> tuple[float, float]:
     """Resume the (paused) swimmer once every (topic, node) in ``subscribed``
     has that node subscribed (the recorder, so that the recording starts
     with the swimmer; the loop's nodes, so that lockstep starts whole) and
@@ -97,10 +98,14 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
         "t", time_to_ns(m.clock) * 1e-9), qos.CLOCK)
     seen: dict = {}
 
+    recorded: dict = {}
+
     def on_diag(msg):
         for st in msg.status:
             if st.name == "mml: swimmer":
                 seen.update({kv.key: kv.value for kv in st.values})
+            elif st.name == "mml: recorder":
+                recorded.update({kv.key: kv.value for kv in st.values})
     from diagnostic_msgs.msg import DiagnosticArray
     node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
     # the client's publisher exists before the wait, so the recorder has
@@ -146,6 +151,18 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
                       f"{f['waypoint_index'] + 1}/{f['waypoints']}, "
                       f"{f['distance_m'] * 1e6:.1f} um to go", flush=True)
         print(f"  controller: {nav.result()} ({nav.feedback()['reached']} reached)", flush=True)
+        # the swimmer has paused at the target: let the recorder take what is
+        # still on its way before it is stopped (its counts stop growing and
+        # match what the swimmer's diagnostics say it published)
+        key = "/mml/head/odom written"
+        t_wait, last_n, still = time.monotonic(), -1, time.monotonic()
+        while time.monotonic() - t_wait < 30.0:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            n = int(recorded.get(key, -1))
+            if n != last_n:
+                last_n, still = n, time.monotonic()
+            if last_n >= expect_odometry or time.monotonic() - still > 3.0:
+                break
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -277,7 +294,10 @@ def main(argv=None):
             matched["frame_subscribers"] = 1          # the generator (not recorded)
         sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
                                         procs=procs, subscribed=need, swimmer_matched=matched,
-                                        waypoints=waypoints)
+                                        waypoints=waypoints,
+                                        expect_odometry=int(round(a.sim_time * (
+                                            LOCKSTEP_SWIMMER["publish_rate_hz"] if a.lockstep
+                                            else 50.0))) + 1)
     finally:
         for name in ("swimmer", "field_generator", "controller", "recorder"):
             p = procs.get(name)

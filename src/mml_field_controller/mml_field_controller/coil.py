@@ -65,7 +65,7 @@ class FieldSource:
         self._t_mode = t0
         self.heading = math.nan
         self.stop_ramp_s = float(stop_ramp_s)
-        self._stop = None              # (time the fade began, the axis it fades along)
+        self._stop = None              # (time the fade began, the field it fades from)
         self._wave = self._build()
 
     def _phase(self, t: float) -> float:
@@ -79,6 +79,8 @@ class FieldSource:
             self._t_mode = t
         self.s = settings
         self._wave = self._build()
+        if self._stop is not None:           # a fade under way: from the new settings
+            self._stop = (self._stop[0], self._fade_wave(self._stop[1].heading(0.0)))
 
     def set_heading(self, theta: float, t: float | None = None) -> None:
         """The steer axis (rad); NaN = off: faded out over ``stop_ramp_s``
@@ -86,23 +88,26 @@ class FieldSource:
         theta = float(theta)
         if not math.isfinite(theta) and math.isfinite(self.heading) and \
                 self.stop_ramp_s > 0 and t is not None:
-            self._stop = (float(t), self.heading)
+            self._stop = (float(t), self._fade_wave(self.heading))
         elif math.isfinite(theta) or t is None:
             self._stop = None
         self.heading = theta
+
+    def _fade_wave(self, axis: float):
+        """The steered field along a fixed axis, the one a stop fades from."""
+        s = self.s
+        return fields.Steered(lambda tau: axis, s.b_par_t, s.b_perp_t, s.frequency_hz,
+                              self._phase0)
 
     def _fade(self, t: float):
         """(factor, d factor / dt, the waveform along the stop axis) while a
         stop fades the field, else None."""
         if self._stop is None or self.s.mode != "steer":
             return None
-        t0, axis = self._stop
+        t0, wave = self._stop
         x = (t - t0) / self.stop_ramp_s
         if not (0.0 <= x < 1.0):
             return None
-        s = self.s
-        wave = fields.Steered(lambda tau: axis, s.b_par_t, s.b_perp_t, s.frequency_hz,
-                              self._phase0)
         return 1.0 - x, -1.0 / self.stop_ramp_s, wave
 
     def _build(self):

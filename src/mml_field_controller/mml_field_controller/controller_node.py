@@ -148,7 +148,7 @@ class ControllerNode(Node):
         self.mode_warning = ""
         self.guidance = Guidance(self._settings())
         self.state = "idle"
-        self._track = {"start": None, "now": math.nan, "sq": 0.0, "n": 0, "max": 0.0}
+        self._track = self._new_track()
         self.paths = 0                 # paths accepted (parameter or topic)
         self.rejected_paths = 0
         self.last_rejection = ""
@@ -251,6 +251,12 @@ class ControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     # ------------------------------------------------------------ waypoints
+    @staticmethod
+    def _new_track() -> dict:
+        """Online tracking figures of a path: its start, now, sum of squares,
+        samples, maximum."""
+        return {"start": None, "now": math.nan, "sq": 0.0, "n": 0, "max": 0.0}
+
     def _track_step(self) -> None:
         """Cross-track error of the cycle-averaged head against the path
         (start -> waypoints), now, RMS and maximum since the path came: the
@@ -270,7 +276,7 @@ class ControllerNode(Node):
         tr["max"] = max(tr["max"], d)
 
     def _follow(self, pts, t, source: str) -> None:
-        self._track = {"start": None, "now": math.nan, "sq": 0.0, "n": 0, "max": 0.0}
+        self._track = self._new_track()
         self.guidance.set_waypoints(pts, t)
         self.paths += 1
         self.state = "following"
@@ -409,8 +415,8 @@ class ControllerNode(Node):
             else math.nan
         tr = self._track
         return {"state": self.state, "paths": self.paths, "waypoint_index": g.index,
-                "law": self.params.value("law") if hasattr(self, "params") else g.s.law,
-                "law_errors": getattr(self, "law_errors", 0), "cross_track_m": tr["now"], "cross_track_rms_m":
+                "law": self.params.value("law"), "law_errors": self.law_errors,
+                "cross_track_m": tr["now"], "cross_track_rms_m":
                 math.sqrt(tr["sq"] / tr["n"]) if tr["n"] else math.nan,
                 "cross_track_max_m": tr["max"] if tr["n"] else math.nan,
                 "waypoints": len(g.waypoints), "reached": len(g.reached),

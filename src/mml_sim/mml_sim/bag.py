@@ -197,7 +197,6 @@ def _messages_in_log_time_order(path, topics):
     with open(path, "rb") as f:
         try:
             reader = mcap_io.make_reader(f)
-            reader.get_summary()
             indexed = reader.get_summary() is not None
         except Exception:  # noqa: BLE001 - torn
             indexed = False
@@ -209,12 +208,14 @@ def _messages_in_log_time_order(path, topics):
 
 def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None,
          executor_spin=None, start_offset_s: float = 0.0, progress=None,
-         qos_overrides: dict | None = None, wait_s: float = 3.0) -> int:
+         reliability: str | None = None, durability: str | None = None,
+         wait_s: float = 3.0) -> int:
     """Republish with the recorded timing (log time deltas / rate), as
     ``ros2 bag play`` does.  Returns the number of messages published.
 
     * each topic is offered the QoS its publishers offered when recorded
-      (:func:`recorded_qos`; ``qos_overrides`` {topic: QoSProfile} wins);
+      (:func:`recorded_qos`); ``reliability`` ("reliable" / "best_effort") and
+      ``durability`` ("volatile" / "transient_local") override it for all;
     * ``clock``: the player publishes /clock itself, from the recording's
       log time, and the recorded /clock is not replayed -- never two clocks
       on one topic.  Without it, a recorded /clock is replayed like any
@@ -243,34 +244,35 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
     if own:
         rclpy.init()
     node = Node("mml_bag_play", context=context)
-    pubs = {}
     n = 0
     try:
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+        made = {}
+
+        def publisher(type_name, ch):
+            """The topic's publisher, offering its recorded QoS (and the overrides)."""
+            if ch.topic not in made:
+                prof = recorded_qos(ch.metadata.get("offered_qos_profiles", ""))
+                if reliability:
+                    prof.reliability = ReliabilityPolicy.RELIABLE if reliability == "reliable" \
+                        else ReliabilityPolicy.BEST_EFFORT
+                if durability:
+                    prof.durability = DurabilityPolicy.TRANSIENT_LOCAL \
+                        if durability == "transient_local" else DurabilityPolicy.VOLATILE
+                made[ch.topic] = node.create_publisher(mcap_io.get_message_class(type_name),
+                                                       ch.topic, prof)
+            return made[ch.topic]
+
         with open(path, "rb") as f:
             try:
                 channels = mcap_io.make_reader(f).get_summary().channels.values()
             except Exception:  # noqa: BLE001 - torn: learn the channels while streaming
                 channels = []
-        for ch in channels:
-            if ch.topic in wanted and ch.topic not in pubs:
-                prof = (qos_overrides or {}).get(ch.topic) or recorded_qos(
-                    ch.metadata.get("offered_qos_profiles", ""))
-                pubs[ch.topic] = (ch, prof)
-        made = {}
         clock_pub = node.create_publisher(Clock, "/clock", qos.CLOCK) if clock else None
-
-        def publisher(sch, ch):
-            if ch.topic not in made:
-                prof = pubs.get(ch.topic, (None, None))[1] or recorded_qos(
-                    ch.metadata.get("offered_qos_profiles", ""))
-                made[ch.topic] = node.create_publisher(mcap_io.get_message_class(sch.name),
-                                                       ch.topic, prof)
-            return made[ch.topic]
-
         # the publishers first, then let subscribers match (bounded, no fixed sleep)
-        type_of = {t: d["type"] for t, d in bi.topics.items()}
-        for t, (ch, prof) in pubs.items():
-            made[t] = node.create_publisher(mcap_io.get_message_class(type_of[t]), t, prof)
+        for ch in channels:
+            if ch.topic in wanted:
+                publisher(bi.topics[ch.topic]["type"], ch)
         deadline = time.monotonic() + wait_s
         waiting = list(made.values()) + ([clock_pub] if clock_pub is not None else [])
         while time.monotonic() < deadline and any(p.get_subscription_count() == 0
@@ -292,7 +294,7 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
                 (executor_spin or time.sleep)(min(dt, 0.01))
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=ns_to_time(m.log_time)))
-            publisher(sch, ch).publish(m.data)     # serialized CDR, as recorded
+            publisher(sch.name, ch).publish(m.data)     # serialized CDR, as recorded
             n += 1
             if progress is not None and time.monotonic() - shown >= 0.5:
                 shown = time.monotonic()
@@ -372,25 +374,12 @@ def main(argv=None):
         elif a.cmd == "plot":
             print(plot(path, a.output or path.with_suffix(".png"), force=a.force))
         elif a.cmd == "play":
-            overrides = None
-            if a.qos_reliability or a.qos_durability:
-                overrides = {}
-                for t, d in mcap_io.info(path).topics.items():
-                    q = recorded_qos(_offered(path, t))
-                    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-                    if a.qos_reliability:
-                        q.reliability = ReliabilityPolicy.RELIABLE \
-                            if a.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
-                    if a.qos_durability:
-                        q.durability = DurabilityPolicy.TRANSIENT_LOCAL \
-                            if a.qos_durability == "transient_local" else DurabilityPolicy.VOLATILE
-                    overrides[t] = q
-
             def show(t, dur, k):
                 print(f"\r[playing] {t:8.2f} / {dur:.2f} s  x{a.rate:g}  {k} messages",
                       end="", file=sys.stderr, flush=True)
             n = play(path, a.rate, a.clock, a.topics, start_offset_s=a.start_offset,
-                     progress=show, qos_overrides=overrides)
+                     progress=show, reliability=a.qos_reliability,
+                     durability=a.qos_durability)
             print(f"\nplayed {n} messages", file=sys.stderr)
         elif a.cmd == "recover":
             r = mcap_io.recover(path, a.output, force=a.force)
@@ -408,14 +397,6 @@ def main(argv=None):
     except KeyboardInterrupt:
         return 130
     return 0
-
-
-def _offered(path, topic) -> str:
-    with open(path, "rb") as f:
-        for ch in mcap_io.make_reader(f).get_summary().channels.values():
-            if ch.topic == topic:
-                return ch.metadata.get("offered_qos_profiles", "")
-    return ""
 
 
 if __name__ == "__main__":

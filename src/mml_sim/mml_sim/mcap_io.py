@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Iterator
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from mml_msgs_py.schema import schema_text
@@ -315,41 +315,44 @@ def bag_metadata(path) -> dict | None:
                     found = m.metadata["serialized_metadata"]
     except Exception:  # noqa: BLE001 - torn file: scan the records
         for rec in _records(path):
-            if type(rec).__name__ == "Metadata" and rec.name == "rosbag2":
+            if isinstance(rec, Metadata) and rec.name == "rosbag2":
                 found = rec.metadata.get("serialized_metadata", found)
     return yaml.safe_load(found) if found else None
 
 
-def _records(path):
+def _records(path, tolerate_torn: bool = True):
+    """Every record in file order (the non-seeking reader); a torn file ends
+    at the tear when ``tolerate_torn``, else the reader's error is raised."""
     with open(path, "rb") as f:
         try:
             yield from StreamReader(f, skip_magic=False, emit_chunks=False).records
         except Exception:  # noqa: BLE001 - the tear
-            return
+            if not tolerate_torn:
+                raise
+
+
+def _messages(path, tolerate_torn: bool = True):
+    """(schema or None, channel or None, message) for every Message record,
+    with the Schema and Channel records seen before it."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for rec in _records(path, tolerate_torn):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            yield (schemas.get(ch.schema_id) if ch is not None else None), ch, rec
 
 
 def iter_messages(path: str | Path, topics=None, tolerate_torn: bool = False
                   ) -> Iterator[tuple[Schema, Channel, Message]]:
     """(schema, channel, message) in file order; a torn file yields every
     complete message when ``tolerate_torn`` (the non-seeking reader)."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None or (topics and ch.topic not in topics):
-                        continue
-                    yield schemas.get(ch.schema_id), ch, rec
-        except Exception:  # noqa: BLE001 - end of a torn file
-            if not tolerate_torn:
-                raise
+    for sch, ch, rec in _messages(path, tolerate_torn):
+        if ch is not None and not (topics and ch.topic not in topics):
+            yield sch, ch, rec
 
 
 def decode(schema: Schema, data: bytes):
@@ -391,47 +394,28 @@ def recover(src: str | Path, dst: str | Path | None = None, compression: str = "
         if f.read(8) != b"\x89MCAP0\r\n":
             raise ValueError(f"recover: {src} is not an MCAP file (no MCAP magic at its start)")
     tmp = dst.with_name(f".{dst.name}.part-{os.getpid()}")
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
     out = Recovered(dst, 0)
     w = BagWriter(tmp, compression=compression, flush_period_s=1e9)
     try:
-        with open(src, "rb") as f:
-            reader = StreamReader(f, skip_magic=False, emit_chunks=False)
-            try:
-                for rec in reader.records:
-                    if isinstance(rec, Schema):
-                        schemas[rec.id] = rec
-                    elif isinstance(rec, Channel):
-                        channels[rec.id] = rec
-                    elif isinstance(rec, Message):
-                        ch = channels.get(rec.channel_id)
-                        if ch is None:
-                            key = f"channel {rec.channel_id}"
-                            out.lost_channels[key] = out.lost_channels.get(key, 0) + 1
-                            continue
-                        if ch.topic not in w.channels:
-                            sch = schemas.get(ch.schema_id)
-                            stored = None if sch is None else (sch.name, sch.encoding, sch.data)
-                            if stored is None:
-                                name = _type_of_lost_schema(ch)
-                                if name is None:
-                                    out.lost_channels[ch.topic] = \
-                                        out.lost_channels.get(ch.topic, 0) + 1
-                                    continue
-                                out.rebuilt_schemas.append(name)
-                                w.add_topic(ch.topic, name, qos_metadata=ch.metadata.get(
-                                    "offered_qos_profiles", "[]"),
-                                    type_hash=ch.metadata.get("topic_type_hash", ""))
-                            else:
-                                w.add_topic(ch.topic, stored[0], schema=(stored[1], stored[2]),
-                                            qos_metadata=ch.metadata.get(
-                                                "offered_qos_profiles", "[]"),
-                                            type_hash=ch.metadata.get("topic_type_hash", ""))
-                        w.write(ch.topic, rec.data, rec.log_time, rec.publish_time)
-                        out.messages += 1
-            except Exception:  # noqa: BLE001 - the tear: everything before it is kept
-                pass
+        for sch, ch, rec in _messages(src):        # everything before the tear
+            if ch is None:
+                key = f"channel {rec.channel_id}"
+                out.lost_channels[key] = out.lost_channels.get(key, 0) + 1
+                continue
+            if ch.topic not in w.channels:
+                if sch is not None:
+                    type_name, schema = sch.name, (sch.encoding, sch.data)
+                else:
+                    type_name, schema = _type_of_lost_schema(ch), None
+                    if type_name is None:
+                        out.lost_channels[ch.topic] = out.lost_channels.get(ch.topic, 0) + 1
+                        continue
+                    out.rebuilt_schemas.append(type_name)
+                w.add_topic(ch.topic, type_name, schema=schema,
+                            qos_metadata=ch.metadata.get("offered_qos_profiles", "[]"),
+                            type_hash=ch.metadata.get("topic_type_hash", ""))
+            w.write(ch.topic, rec.data, rec.log_time, rec.publish_time)
+            out.messages += 1
         w.close()
         os.replace(tmp, dst)
     except BaseException:

@@ -31,12 +31,13 @@ def call(ros, client, req, timeout=10.0):
 
 def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1e-6,
               swimmer=None, generator=None, controller=True, before_resume=None,
-              namespace: str | None = None, controller_params=None):
+              namespace: str | None = None, controller_params=None, wait_for=None):
     """Swimmer (lockstep, paused until all match), generator (lockstep) and,
     for steer mode, the controller; a probe records the odometry;
     ``before_resume(swimmer)`` runs just before the swimmer is resumed.
     ``namespace``: every node of the rig in it (as ``-r __ns:=...``);
-    ``waypoints=None`` starts the controller without any.
+    ``waypoints=None`` starts the controller without any; ``wait_for(sw,
+    gen, ctl)``: a condition spun for before the swimmer resumes.
     Returns (swimmer, generator, controller or None, odometry list)."""
     ns = {"namespace": namespace} if namespace else {}
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params({
@@ -59,6 +60,8 @@ def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1
                           and sw.pub_frame.get_subscription_count() >= 1
                           and gen.pub_samples.get_subscription_count() >= 1
                           and (ctl is None or ctl.pub_stamped.get_subscription_count() >= 1), 20)
+    if wait_for is not None:
+        assert ros.spin_until(lambda: wait_for(sw, gen, ctl), 20)
     if before_resume is not None:
         before_resume(sw)                  # e.g. instrument the swimmer before t = 0
     pause = probe.create_client(SetBool, names.PAUSE)
@@ -78,14 +81,17 @@ def odom_arrays(odom):
     return t, xy
 
 
-def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None) -> None:
+def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None,
+                          law: str | None = None) -> None:
     """The rig's recorded odometry is the offline loop's (guidance.simulate,
     the same cores and law in one process) at every stamp, to 1e-9 m."""
     from mml_field_controller.guidance import simulate
     from mml_sim.model import ChainModel
     from mml_sim.model.params import table1
-    off = simulate(ChainModel(table1()), waypoints, t_end=t_end, stop_when_done=False,
-                   camera=camera)
+    from mml_field_controller.guidance import GuidanceSettings
+    model = ChainModel(table1())
+    g = None if law is None else GuidanceSettings.for_rig(model.params, 8.0, law=law)
+    off = simulate(model, waypoints, g, t_end=t_end, stop_when_done=False, camera=camera)
     if ros is not None:
         assert ros.spin_until(lambda: len(odom) >= len(off["odom"]) - 1, 10)
     t, xy = odom_arrays(odom)

@@ -35,15 +35,18 @@ from mml_msgs_py.convert import odometry_to_np
 from mml_msgs_py.geometry import axis_of_heading
 from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
                                     steady_clock, time_to_ns)
-from mml_sim.model.params import pivot_offset, table1
+from mml_sim.model import ChainModel
+from mml_sim.model.params import SwimmerParams, pivot_offset, table1
 
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
+from .mpc import MPC, MPCSettings
 from .policy import observe
 from .tracking import distance_to_polyline
 
 # used until the rig has announced itself (and said so): Table 1 at 8 Hz
 FALLBACK_PIVOT_M = pivot_offset(table1())
 FALLBACK_AVERAGE_S = 0.125
+FALLBACK_LATENCY_S = 0.16
 # a hand-set value further than this (relative) from the announced one warns
 MISMATCH_REL = 0.02
 # frames a Path may be given in ("" = world: there is no TF here)
@@ -63,7 +66,9 @@ SPECS = {
     "law": Spec("corner", "guidance law: corner (the pivot rounds each corner on the arc "
                 "tangent to both legs at the pivot offset, so the head stays on the path and "
                 "arrives facing the next leg), lookahead (line of sight per leg: the head "
-                "swings out at corners), or python:module.function -- any callable "
+                "swings out at corners), mpc (model-predictive: chooses the heading over a "
+                "receding horizon by simulating the announced swimmer in the announced field, "
+                "mml_field_controller.mpc), or python:module.function -- any callable "
                 "f(observation) -> heading (rad), with the learning environment's observation "
                 "(mml_field_controller.learning.observe)", read_only=True,
                 check=lambda v: _check_law(v)),
@@ -78,6 +83,14 @@ SPECS = {
                            "(m); -1 = from the swimmer's design (mml/swimmer/design)", -1.0, 1e-2,
                            check=lambda v: None if v == -1.0 or v >= 0.0 else
                            "must be -1 (from the swimmer) or >= 0 m"),
+    "mpc_horizon_s": Spec(2.5, "law mpc: how far each plan looks ahead, after the latency (s)",
+                          0.25, 30.0),
+    "mpc_step_s": Spec(0.5, "law mpc: time between decisions (s; each costs ~0.2 s of CPU "
+                       "with the default horizon)", 0.05, 10.0),
+    "latency_s": Spec(-1.0, "law mpc: command -> field delay (s); -1 = the generator's lead_s "
+                      "(mml/field/waveform)", -1.0, 10.0,
+                      check=lambda v: None if v == -1.0 or v >= 0.0 else
+                      "must be -1 (from the generator) or >= 0 s"),
     "waypoint_timeout_s": Spec(120.0, "skip a waypoint not reached in this time (s)", 0.1, 1e6),
     "feedback_timeout_s": Spec(1.0, "field off when no odometry for this long (s, ROS time "
                                "or wall time, whichever passes first)", 0.01, 3600.0),
@@ -147,6 +160,7 @@ class ControllerNode(Node):
         self.mismatch = ""
         self.mode_warning = ""
         self.guidance = Guidance(self._settings())
+        self._planner_key = None
         self.state = "idle"
         self._track = self._new_track()
         self.paths = 0                 # paths accepted (parameter or topic)
@@ -215,6 +229,40 @@ class ControllerNode(Node):
 
     def _retune(self) -> None:
         self.guidance.s = self._settings()
+        self._build_planner()
+
+    def _build_planner(self) -> None:
+        """law mpc: the planner on the announced swimmer and field (rebuilt
+        when either changes); without both, none (field off, WARN)."""
+        v = self.params.values()
+        if v["law"] != "mpc":
+            return
+        key = None
+        if self.design and self.waveform and "params" in self.design:
+            lat = v["latency_s"] if v["latency_s"] >= 0 else \
+                float(self.waveform.get("lead_s", FALLBACK_LATENCY_S))
+            key = (json.dumps(self.design["params"], sort_keys=True),
+                   self.waveform["b_par_t"], self.waveform["b_perp_t"],
+                   self.waveform["frequency_hz"], v["turn_rate_rad_s"], v["mpc_horizon_s"],
+                   v["mpc_step_s"], lat)
+        if key == self._planner_key:
+            return
+        self._planner_key = key
+        if key is None:
+            self.guidance.planner = None
+            return
+        try:
+            model = ChainModel(SwimmerParams.from_dict(self.design["params"]))
+            planner = MPC(model, float(key[1]), float(key[2]), float(key[3]), key[4],
+                          MPCSettings(horizon_s=key[5], step_s=key[6], latency_s=key[7]))
+        except (ValueError, KeyError, TypeError) as exc:
+            self.warn.warn("mpc", f"law mpc: cannot model the rig ({exc}): field off")
+            self.guidance.planner = None
+            return
+        self.guidance.planner = planner
+        self.get_logger().info(f"law mpc: planning on {self.design.get('name', '?')} at "
+                               f"{key[3]:g} Hz, horizon {key[5]:g} s every {key[6]:g} s, "
+                               f"latency {key[7]:g} s")
 
     def _on_design(self, msg: String) -> None:
         try:
@@ -426,7 +474,18 @@ class ControllerNode(Node):
                 "y_avg_m": float(avg[1]) if avg is not None else math.nan,
                 "pivot_offset_m": g.s.pivot_offset_m, "average_s": g.s.average_s,
                 "design": (self.design or {}).get("name", ""),
-                "feedback": "stale" if self.stale else "ok"}
+                "feedback": "stale" if self.stale else "ok", **self._mpc_values()}
+
+    def _mpc_values(self) -> dict:
+        """law mpc: decisions so far and their solve time (wall clock)."""
+        if self.params.value("law") != "mpc":
+            return {}
+        pl = self.guidance.planner
+        sv = np.array(pl.solve_s[-200:]) if pl is not None and pl.solve_s else np.zeros(0)
+        return {"mpc_decisions": len(pl.solve_s) if pl is not None else 0,
+                "mpc_solve_median_s": float(np.median(sv)) if sv.size else math.nan,
+                "mpc_solve_max_s": float(sv.max()) if sv.size else math.nan,
+                "mpc_step_s": self.params.value("mpc_step_s")}
 
     def _level(self):
         if self.law_error:
@@ -437,6 +496,10 @@ class ControllerNode(Node):
             return WARN, self.mismatch
         if self.mode_warning and self.state == "following":
             return WARN, self.mode_warning
+        if self.params.value("law") == "mpc" and self.guidance.planner is None and \
+                self.state == "following":
+            return WARN, ("law mpc: waiting for the swimmer's design and the field's waveform "
+                          "(field off)")
         return OK, self.state
 
     def _status(self) -> None:

@@ -148,7 +148,8 @@ class FieldGeneratorNode(Node):
             "mode": v["mode"], "clock_mode": v["clock_mode"], "frequency_hz": v["frequency_hz"],
             "period_s": 1.0 / v["frequency_hz"], "b_par_t": v["b_par_t"],
             "b_perp_t": v["b_perp_t"], "t_max_s": v["t_max_s"], "heading_rad": v["heading_rad"],
-            "b_max_t": v["b_max_t"], "slew_rate_t_per_s": v["slew_rate_t_per_s"]})))
+            "b_max_t": v["b_max_t"], "slew_rate_t_per_s": v["slew_rate_t_per_s"],
+            "lead_s": v["lead_s"]})))
 
     def _on_change(self, changed):
         v = self.params.values()

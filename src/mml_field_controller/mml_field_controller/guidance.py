@@ -33,7 +33,7 @@ import numpy as np
 from mml_sim.model.params import pivot_offset  # noqa: F401 - part of this API
 
 
-LAWS = ("lookahead", "corner")
+LAWS = ("lookahead", "corner", "mpc")
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,8 @@ class GuidanceSettings:
     waypoint_timeout_s: float = 120.0
     pivot_offset_m: float = 39e-6     # Table 1: m1/m0 - l_head/2 (see pivot_offset)
     law: str = "corner"               # "corner" (the pivot rounds each corner so the head
-    #                                   stays on the path) or "lookahead" (line of sight per leg)
+    #                                   stays on the path), "lookahead" (line of sight per leg)
+    #                                   or "mpc" (model-predictive, see .mpc; needs a planner)
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -116,6 +117,7 @@ class Guidance:
         self.last_t = None
         self._path = None              # corner law: the pivot's path (points, arc lengths)
         self._s = 0.0                  # corner law: progress along it
+        self.planner = None            # mpc law: an .mpc.MPC (the model is the rig's)
 
     # -------------------------------------------------------------- input
     def set_waypoints(self, points, t: float | None = None) -> None:
@@ -127,6 +129,8 @@ class Guidance:
         self.leg_t0 = t
         self.reached.clear()
         self.skipped.clear()
+        if self.planner is not None:
+            self.planner.reset()
 
     @property
     def done(self) -> bool:
@@ -184,6 +188,7 @@ class Guidance:
         if self.leg_start is None:
             self.leg_start = q.copy()
             self.leg_t0 = t
+            self._path_start = p.copy()
         w = self.waypoints[self.index]
         # arrival (on the averaged position) or timeout -> next waypoint
         d = float(np.hypot(*(w - p)))
@@ -196,6 +201,8 @@ class Guidance:
         if self.done:
             return None
         w = self.waypoints[self.index]
+        if self.s.law == "mpc":
+            return self._plan(t, p, q, xy, yaw)
         if self.s.law == "corner":
             if self._path is None:
                 self._path = corner_path(p, self.waypoints, self.s.pivot_offset_m)
@@ -209,6 +216,23 @@ class Guidance:
             err = math.remainder(desired - self.heading, 2 * math.pi)
             lim = self.s.turn_rate_rad_s * dt
             self.heading += max(-lim, min(lim, err))
+        return self.heading
+
+    def _plan(self, t, p, q, xy, yaw):
+        """mpc law: the planner's heading (None, field off, without one)."""
+        if self.planner is None:
+            return None
+        if self._path is None:
+            self._path = corner_path(p, self.waypoints, self.s.pivot_offset_m)
+        if self.planner.path is None:
+            self.planner.set_path(self._path_start, self.waypoints)
+        first = None
+        if not self.planner.started:       # the plan starts from the corner law's aim
+            target = self._pursue(q)
+            first = math.atan2(target[1] - q[1], target[0] - q[0])
+        full = len(self._hist) > 1 and self._hist[0][0] <= t - self.s.average_s + 1e-12
+        self.heading = self.planner.heading(t, xy, yaw, self.index, (p, q) if full else None,
+                                            first)
         return self.heading
 
     def _next(self, t, p):

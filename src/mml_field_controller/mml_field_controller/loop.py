@@ -59,16 +59,26 @@ def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad:
                          batch_ns=ns(s.batch_s))
 
 
+def make_planner(model, s: LoopSettings, guidance: GuidanceSettings, mpc=None):
+    """The mpc law's planner for this rig (latency = the generator's lead)."""
+    from .mpc import MPC, MPCSettings
+    mpc = MPCSettings(latency_s=s.lead_s) if mpc is None else mpc
+    return MPC(model, s.b_par_t, s.b_perp_t, s.frequency_hz, guidance.turn_rate_rad_s, mpc)
+
+
 def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
                 settings: LoopSettings = LoopSettings(), *, t_end: float = 200.0,
-                camera=None, y0=None, stop_when_done: bool = True) -> dict:
+                camera=None, y0=None, stop_when_done: bool = True, mpc=None) -> dict:
     """Run swimmer, generator (steer) and controller in lockstep to ``t_end``
     (s of simulated time), or until the last waypoint is done.
 
     Returns dict(t (K,) s and xy (K, 2) m: the head at every state
     instant; odom: list of (stamp_ns, xy, yaw) as the controller saw it;
     reached, skipped, guidance, sim).  ``guidance`` None: derived from the
-    swimmer and the frequency, as the controller node does.
+    swimmer and the frequency, as the controller node does.  With
+    ``guidance.law == "mpc"`` the planner is built on ``model`` with the
+    rig's field and latency (the generator's lead), as the node builds it
+    from the rig's announcements; ``mpc``: its :class:`.mpc.MPCSettings`.
     """
     s = settings
     if guidance is None:
@@ -77,6 +87,8 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
                          camera=camera)
     em = make_emitter("steer", s)
     g = Guidance(guidance)
+    if guidance.law == "mpc":
+        g.planner = make_planner(model, s, guidance, mpc)
     g.set_waypoints(waypoints)
     frames: collections.deque = collections.deque()
     T, XY, odom = [], [], []

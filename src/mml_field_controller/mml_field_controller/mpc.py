@@ -1,0 +1,393 @@
+"""Model-predictive steering on the swimmer's own model (no rclpy).
+
+The law ``mpc`` of the controller.  Every ``step_s`` it chooses the field
+axis's heading over the next ``horizon_s`` by simulating the swimmer with
+the core (:mod:`mml_sim.model`, the same equations the swimmer node
+integrates) and minimising a least-squares cost on the predicted,
+period-averaged head path:
+
+* cross-track: the distance of the averaged head from the path
+  (start -> waypoints), at every half period of the horizon;
+* progress: how far the averaged head falls behind a point that runs along
+  the path at the swimmer's own straight-line speed (measured on the model
+  at start-up);
+* turning: a small price on each heading change, so the plan is smooth.
+
+The decision variables are the heading changes over ``intervals`` equal
+parts of the horizon (the heading is piecewise linear in time), bounded by
+the turn-rate limit.  Gauss-Newton steps with finite-difference Jacobians
+(``scipy.optimize.least_squares``, trust region, bounds) from the previous
+plan shifted in time; a fixed, small number of iterations bounds the cost of
+a decision (one rollout of the horizon is ~20 ms).
+
+What the controller cannot measure it simulates: the tail's shape and the
+stroke.  A *shadow* swimmer runs on the model alongside the real one, driven
+by the headings the controller has actually sent, delayed by the loop's
+latency (the generator's send-ahead: a heading takes effect ``latency_s``
+after the odometry it answers).  At each decision the shadow is re-anchored
+to the measurements: rotated and shifted so that its head and pivot,
+averaged over the last field period, match the measured averages.  The
+shape it keeps is right after a few relaxation times (~27 ms for Table 1),
+because it follows from the field alone.
+
+Why not CasADi / do-mpc / OSQP: the model is a stiff ODE with a compiled
+implicit integrator, and the problem has 3 variables; a QP solver would need
+a linearisation we get as cheaply from 3 extra rollouts, and an algebraic
+modelling layer would mean writing the physics a fifth time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mml_sim import fields
+from mml_sim.model import ChainModel
+from mml_sim.model.integrate import integrate
+from mml_sim.model.params import pivot_offset
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    horizon_s: float = 2.5          # how far the plan looks (after the latency)
+    intervals: int = 3              # heading changes per plan (decision variables)
+    step_s: float = 0.5             # time between decisions
+    latency_s: float = 0.16         # command -> field (the generator's lead_s)
+    cross_weight: float = 0.1       # per um of the head's distance from the path
+    pivot_weight: float = 1.0       # per um of the pivot's distance from its path
+    progress_weight: float = 0.3    # per um behind the reference point
+    turn_weight: float = 2.0        # per rad of heading change
+    iterations: int = 1             # Gauss-Newton iterations per decision
+    rtol: float = 1e-3              # integrator tolerance of the rollouts
+
+    def __post_init__(self):
+        for name in ("horizon_s", "step_s", "cross_weight", "progress_weight", "rtol"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
+        for name in ("latency_s", "turn_weight", "pivot_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {v!r}")
+        if not (isinstance(self.intervals, int) and 1 <= self.intervals <= 10):
+            raise ValueError(f"intervals: an integer 1..10, got {self.intervals!r}")
+        if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 20):
+            raise ValueError(f"iterations: an integer 1..20, got {self.iterations!r}")
+
+
+def _heading_fn(tk: np.ndarray, hk: np.ndarray):
+    """theta(t): linear between the knots, constant outside."""
+    def theta(t):
+        return float(np.interp(t, tk, hk))
+    return theta
+
+
+class Shadow:
+    """The swimmer simulated alongside the real one (times in seconds from
+    the first measurement, so the phase stays exact on a wall clock)."""
+
+    SAMPLES = 16                    # per field period, for the period averages
+
+    def __init__(self, model: ChainModel, b_par_t: float, b_perp_t: float,
+                 frequency_hz: float, latency_s: float, rtol: float = 1e-4):
+        self.model = model
+        self.b_par, self.b_perp, self.f = float(b_par_t), float(b_perp_t), float(frequency_hz)
+        self.T = 1.0 / self.f
+        self.latency = float(latency_s)
+        self.rtol = rtol
+        self.offset = pivot_offset(model.params)
+        self.t0 = None               # the clock's time of the shadow's t = 0
+        self.t = 0.0
+        self.y = None
+        self._ct: list[float] = []   # command times (shadow time)
+        self._ch: list[float] = []   # commanded headings (unwrapped, rad)
+
+    # ------------------------------------------------------------- input
+    def start(self, t: float, head_xy, yaw: float) -> None:
+        """A straight swimmer with its head centre at ``head_xy`` facing ``yaw``."""
+        self.t0, self.t = float(t), 0.0
+        l0 = self.model.params.lengths[0] / 2
+        x0 = np.asarray(head_xy, dtype=float) - l0 * np.array([math.cos(yaw), math.sin(yaw)])
+        self.y = self.model.straight_state(x0[0], x0[1], yaw)
+        self._ct, self._ch = [], []
+
+    def command(self, t: float, heading: float) -> None:
+        """The heading sent at clock time ``t`` (unwrapped onto the last one)."""
+        h = float(heading)
+        if self._ch:
+            h = self._ch[-1] + math.remainder(h - self._ch[-1], 2 * math.pi)
+        tt = t - self.t0
+        if self._ct and tt <= self._ct[-1]:
+            self._ch[-1] = h
+            return
+        self._ct.append(tt)
+        self._ch.append(h)
+
+    @property
+    def last_heading(self) -> float:
+        return self._ch[-1]
+
+    # ----------------------------------------------------------- physics
+    def _field(self, tk, hk):
+        return fields.Steered(_heading_fn(tk, hk), self.b_par, self.b_perp, self.f)
+
+    def _applied(self):
+        """Knots of the heading the coils apply: the commands, ``latency`` later."""
+        return np.asarray(self._ct) + self.latency, np.asarray(self._ch)
+
+    def head_and_pivot(self, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h = self.model.head_center(ys)
+        th = ys[..., 2]
+        return h, h + self.offset * np.stack([np.cos(th), np.sin(th)], -1)
+
+    def advance(self, t: float):
+        """Run the shadow to clock time ``t``; return its head and pivot
+        averaged over the last field period (None if it has not run a
+        whole period since the last call)."""
+        t1 = t - self.t0
+        if t1 <= self.t + 1e-9:
+            return None
+        tk, hk = self._applied()
+        n = self.SAMPLES
+        te = None
+        if t1 - self.t >= self.T:
+            te = np.linspace(t1 - self.T, t1, n + 1)
+        # (the applied heading changes every command, ~100 times a second, by
+        # a little: no breakpoints, the error control follows it)
+        sol = integrate(self.model, self._field(tk, hk), (self.t, t1), self.y, t_eval=te,
+                        rtol=self.rtol)
+        ys = sol.y.T if sol.y.shape[0] == self.model.n_state else sol.y
+        self.y = ys[-1].copy()
+        self.t = t1
+        if te is None:
+            return None
+        h, q = self.head_and_pivot(ys)
+        return _trapezoid_mean(h), _trapezoid_mean(q)
+
+    def anchor(self, shadow_avg, measured_avg) -> float:
+        """Rotate and shift the shadow so its averaged head and pivot match
+        the measured ones; returns the position correction (m)."""
+        (ps, qs), (pm, qm) = shadow_avg, measured_avg
+        d = math.atan2(*(qm - pm)[::-1]) - math.atan2(*(qs - ps)[::-1])
+        d = math.remainder(d, 2 * math.pi)
+        c, s = math.cos(d), math.sin(d)
+        R = np.array([[c, -s], [s, c]])
+        y = self.y.copy()
+        y[:2] = R @ (y[:2] - ps) + pm
+        y[2:] += d
+        self.y = y
+        return float(np.hypot(*(pm - ps)))
+
+    def rollout(self, tk_future, hk_future, t_end: float, t_eval: np.ndarray) -> np.ndarray:
+        """(head centres, pivots) at ``t_eval`` (shadow time) from the
+        shadow's state, with the applied heading history followed by future
+        command knots."""
+        tk, hk = self._applied()
+        keep = tk < tk_future[0] + self.latency
+        tk = np.r_[tk[keep], np.asarray(tk_future) + self.latency]
+        hk = np.r_[hk[keep], hk_future]
+        kinks = [b for b in tk if self.t < b < t_end]
+        sol = integrate(self.model, self._field(tk, hk), (self.t, t_end), self.y,
+                        t_eval=t_eval, rtol=self.rtol_rollout, breakpoints=kinks)
+        ys = sol.y.T if sol.y.shape[0] == self.model.n_state else sol.y
+        return self.head_and_pivot(ys)
+
+    rtol_rollout = 1e-3
+
+
+def _trapezoid_mean(x: np.ndarray) -> np.ndarray:
+    return (x[1:] + x[:-1]).sum(axis=0) / (2 * (len(x) - 1))
+
+
+def straight_speed(model: ChainModel, b_par_t, b_perp_t, frequency_hz) -> float:
+    """The swimmer's steady speed along a fixed field axis (m/s), on the model."""
+    T = 1.0 / frequency_hz
+    f = fields.Steered(lambda t: 0.0, b_par_t, b_perp_t, frequency_hz)
+    te = np.array([4 * T, 12 * T])
+    sol = integrate(model, f, (0.0, 12 * T), model.straight_state(), t_eval=te, rtol=1e-6)
+    ys = sol.y.T if sol.y.shape[0] == model.n_state else sol.y
+    h = model.head_center(ys)
+    return float(np.hypot(*(h[1] - h[0]))) / (8 * T)
+
+
+class Polyline:
+    """The head's path: arc length and distance of points from it."""
+
+    def __init__(self, pts):
+        self.p = np.asarray(pts, dtype=float)
+        d = np.diff(self.p, axis=0)
+        self.L = np.hypot(d[:, 0], d[:, 1])
+        self.u = d / self.L[:, None]
+        self.cum = np.r_[0.0, np.cumsum(self.L)]
+
+    def window(self, s_lo: float, s_hi: float) -> tuple[int, int]:
+        """The segments that overlap arc lengths [s_lo, s_hi]."""
+        i0 = max(0, int(np.searchsorted(self.cum, s_lo, side="right")) - 1)
+        i1 = min(len(self.L), max(i0 + 1, int(np.searchsorted(self.cum, s_hi))))
+        return i0, i1
+
+    def project(self, x: np.ndarray, first: int = 0, last: int | None = None):
+        """(distance, arc length) of each point (K, 2) to the segments
+        ``first`` .. ``last`` - 1 (default: to the end)."""
+        last = len(self.L) if last is None else last
+        a = self.p[first:last]
+        u = self.u[first:last]
+        L = self.L[first:last]
+        rel = x[:, None, :] - a[None]                       # (K, S, 2)
+        s = np.clip(np.einsum("ksj,sj->ks", rel, u), 0.0, L[None])
+        foot = a[None] + s[..., None] * u[None]
+        dist = np.hypot(*(x[:, None, :] - foot).transpose(2, 0, 1))
+        j = np.argmin(dist, axis=1)
+        k = np.arange(len(x))
+        return dist[k, j], self.cum[first + j] + s[k, j]
+
+
+def gauss_newton(fun, x0, bound: float, iterations: int, step: float = 0.01):
+    """Minimise |fun(x)|^2 over the box |x_i| <= bound: Levenberg-Marquardt
+    with a forward-difference Jacobian (``step`` rad), a fixed number of
+    iterations (so a decision costs at most iterations x (len(x) + 2)
+    rollouts) and every trial clipped to the box.  Returns (x, cost)."""
+    x = np.clip(np.asarray(x0, dtype=float), -bound, bound)
+    r = fun(x)
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(iterations):
+        J = np.empty((r.size, x.size))
+        for i in range(x.size):
+            xi = x.copy()
+            h = step if xi[i] + step <= bound else -step
+            xi[i] += h
+            J[:, i] = (fun(xi) - r) / h
+        g = J.T @ r
+        A = J.T @ J
+        for _ in range(3):               # at most two retries with more damping
+            dx = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(x.size)), -g)
+            xt = np.clip(x + dx, -bound, bound)
+            rt = fun(xt)
+            ct = float(rt @ rt)
+            if ct < cost:
+                x, r, cost = xt, rt, ct
+                lam = max(lam / 10, 1e-6)
+                break
+            lam *= 10
+    return x, cost
+
+
+class MPC:
+    """The decision maker: call :meth:`heading` with every measurement."""
+
+    def __init__(self, model: ChainModel, b_par_t: float, b_perp_t: float,
+                 frequency_hz: float, turn_rate_rad_s: float,
+                 settings: MPCSettings = MPCSettings()):
+        self.s = settings
+        self.turn_rate = float(turn_rate_rad_s)
+        self.shadow = Shadow(model, b_par_t, b_perp_t, frequency_hz, settings.latency_s)
+        self.speed = straight_speed(model, b_par_t, b_perp_t, frequency_hz)
+        self.path: Polyline | None = None
+        self.next_decision = None
+        self.plan_t = None           # knots of the plan (shadow time) and headings
+        self.plan_h = None
+        self.solve_s: list[float] = []
+        self.corrections: list[float] = []
+
+    def reset(self) -> None:
+        """Forget the path and the shadow (a new path: the field may have been
+        off since the last one, which the shadow did not see)."""
+        self.path = None
+        self.shadow.t0 = None
+        self.next_decision = None
+
+    @property
+    def started(self) -> bool:
+        return self.shadow.t0 is not None
+
+    def set_path(self, head_start, waypoints) -> None:
+        """start -> waypoints, run on past the last one (the arrival check
+        stops the field there; the cost must not ask to stop early)."""
+        w = np.vstack([np.reshape(head_start, (1, 2)), np.reshape(waypoints, (-1, 2))])
+        keep = [0] + [i for i in range(1, len(w)) if np.hypot(*(w[i] - w[i - 1])) > 1e-12]
+        w = w[keep]
+        if len(w) < 2:
+            w = np.vstack([w, w[-1] + [1e-6, 0.0]])
+        u = (w[-1] - w[-2]) / np.hypot(*(w[-1] - w[-2]))
+        self.path = Polyline(np.vstack([w, w[-1] + 100e-6 * u]))
+        # the pivot's path of the corner law (its arcs keep the head on the
+        # path), run on past its end too; 1 um chords are plenty here
+        from .guidance import corner_path
+        pts, _ = corner_path(head_start, waypoints, self.shadow.offset, step=1e-6)
+        self.pivot_path = Polyline(np.vstack([pts, pts[-1] + 100e-6 * u]))
+        self.pivot_s = 0.0
+
+    def heading(self, t: float, head_xy, yaw: float, leg: int, measured_avg, first_heading):
+        """The heading (rad) to send at clock time ``t``.  ``leg``: index of
+        the current leg of the path (0 = start -> first waypoint);
+        ``measured_avg``: (head, pivot) averaged over the last period;
+        ``first_heading``: a heading to start from (the corner law's)."""
+        sh = self.shadow
+        if sh.t0 is None:
+            sh.start(t, head_xy, yaw)
+            sh.command(t, first_heading)
+            self.plan_t = np.array([0.0])
+            self.plan_h = np.array([sh.last_heading])
+            self.next_decision = t
+        if t >= self.next_decision - 1e-9:
+            self._decide(t, leg, measured_avg)
+            self.next_decision = t + self.s.step_s
+        h = float(np.interp(t - sh.t0, self.plan_t, self.plan_h))
+        sh.command(t, h)
+        return h
+
+    # ---------------------------------------------------------- decision
+    def _decide(self, t: float, leg: int, measured_avg) -> None:
+        t_start = time.perf_counter()
+        sh, s = self.shadow, self.s
+        avg = sh.advance(t)
+        if avg is not None and measured_avg is not None:
+            self.corrections.append(sh.anchor(avg, measured_avg))
+        tt = sh.t
+        n = s.intervals
+        dt = s.horizon_s / n
+        knots = tt + dt * np.arange(n + 1)
+        h0 = float(np.interp(tt, self.plan_t, self.plan_h))
+        h0 = sh.last_heading + math.remainder(h0 - sh.last_heading, 2 * math.pi)
+        # warm start: the previous plan's changes, shifted to now
+        prev = np.interp(knots, self.plan_t, self.plan_h)
+        x0 = np.clip(np.diff(prev), -self.turn_rate * dt, self.turn_rate * dt)
+        t_end = tt + s.latency_s + s.horizon_s
+        T = sh.T
+        m = Shadow.SAMPLES
+        te = np.linspace(tt, tt + m * math.floor((t_end - tt) / T) * T / m,
+                         m * math.floor((t_end - tt) / T) + 1)
+        # averaged head at every half period, each over the period before it
+        ends = np.arange(m, len(te), m // 2)
+        # the pivot's progress along its path: the nearest point a little
+        # behind or ahead of the progress so far (it never jumps a corner)
+        q_now = measured_avg[1] if measured_avg is not None else sh.head_and_pivot(sh.y)[1]
+        pp = self.pivot_path
+        lo, hi = pp.window(self.pivot_s - 5e-6, self.pivot_s + 20e-6)
+        _, sq = pp.project(np.asarray(q_now).reshape(1, 2), lo, hi)
+        self.pivot_s = max(self.pivot_s, float(sq[0]))
+        s_ref = self.pivot_s + self.speed * (te[ends] - T / 2 - tt)
+        lo, hi = pp.window(self.pivot_s - 5e-6, s_ref[-1] + 10e-6)
+        um = 1e6
+
+        def period_means(x):
+            c = np.cumsum(np.vstack([np.zeros((1, 2)), (x[1:] + x[:-1]) / 2]), axis=0)
+            return (c[ends] - c[ends - m]) / m
+
+        def residuals(x):
+            hk = h0 + np.r_[0.0, np.cumsum(x)]
+            heads, pivots = sh.rollout(knots, hk, t_end, te)
+            dist, _ = self.path.project(period_means(heads), leg)
+            dq, sk = pp.project(period_means(pivots), lo, hi)
+            return np.r_[s.cross_weight * dist * um, s.pivot_weight * dq * um,
+                         s.progress_weight * (s_ref - sk) * um, s.turn_weight * x]
+
+        bound = self.turn_rate * dt
+        x, self.last_cost = gauss_newton(residuals, x0, bound, s.iterations)
+        self.plan_t = knots
+        self.plan_h = h0 + np.r_[0.0, np.cumsum(x)]
+        self.solve_s.append(time.perf_counter() - t_start)

@@ -118,11 +118,13 @@ def test_mpc_meets_the_tracking_targets_on_the_square():
     (load varies: see benchmarks/bench_mpc.py for the figures)."""
     tr = _square(law="mpc")
     check_targets(tr)
-    # no worse than the corner law it starts from by more than a little,
-    # and far better than the old line of sight (30.7 / 70.3 um)
+    # better than the corner law whose pivot path it starts from (6.8 /
+    # 14.0 um): seeing the corner 8 s ahead it swings the head out a little
+    # before turning and dips inside less (measured 5.9 / 11.2 um); and far
+    # better than the old line of sight (30.7 / 70.3 um)
     ref = _square(law="corner")
-    assert tr.cross_track_rms_m <= ref.cross_track_rms_m + 1e-6
-    assert tr.cross_track_max_m <= 20e-6
+    assert tr.cross_track_rms_m < ref.cross_track_rms_m - 0.5e-6
+    assert tr.cross_track_max_m < ref.cross_track_max_m - 2e-6
 
 
 def test_mpc_node_in_lockstep_is_the_offline_loop(ros):
@@ -138,7 +140,7 @@ def test_mpc_node_in_lockstep_is_the_offline_loop(ros):
     run_until(ros, sw, T)
     assert_equals_offline(odom, wp, T, ros=ros, law="mpc")
     v = ctl._values()
-    assert v["mpc_decisions"] >= 25 and 0 < v["mpc_solve_median_s"] <= v["mpc_solve_max_s"]
+    assert v["mpc_decisions"] >= 12 and 0 < v["mpc_solve_median_s"] <= v["mpc_solve_max_s"]
     assert ctl.guidance.reached and ctl.guidance.reached[0][0] == 0
 
 

@@ -83,9 +83,9 @@ SPECS = {
                            "(m); -1 = from the swimmer's design (mml/swimmer/design)", -1.0, 1e-2,
                            check=lambda v: None if v == -1.0 or v >= 0.0 else
                            "must be -1 (from the swimmer) or >= 0 m"),
-    "mpc_horizon_s": Spec(2.5, "law mpc: how far each plan looks ahead, after the latency (s)",
+    "mpc_horizon_s": Spec(8.0, "law mpc: how far each plan looks ahead, after the latency (s)",
                           0.25, 30.0),
-    "mpc_step_s": Spec(0.5, "law mpc: time between decisions (s; each costs ~0.2 s of CPU "
+    "mpc_step_s": Spec(1.0, "law mpc: time between decisions (s; each costs ~0.5 s of CPU "
                        "with the default horizon)", 0.05, 10.0),
     "latency_s": Spec(-1.0, "law mpc: command -> field delay (s); -1 = the generator's lead_s "
                       "(mml/field/waveform)", -1.0, 10.0,

@@ -1,6 +1,7 @@
 """The main demo: the whole rig, closed loop, as separate processes.
 
-    mml-demo [--lockstep] [--sim-time 90] [--rtf 3] [--out out/] [--waypoints x0 y0 ...]
+    mml-demo [--lockstep] [--sim-time 90] [--rtf 3] [--out out/] [--law corner|lookahead|mpc]
+             [--waypoints x0 y0 ...]
 
 Starts the four executables the way ``ros2 run`` finds them
 (<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
@@ -231,6 +232,9 @@ def main(argv=None):
     ap.add_argument("--out", default="out", help="folder for the MCAP, PNG and summary")
     ap.add_argument("--waypoints", type=float, nargs="*", default=None,
                     help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square)")
+    ap.add_argument("--law", default="corner",
+                    help="the controller's guidance law (corner, lookahead, mpc, "
+                         "python:module.function)")
     ap.add_argument("--wait-for", action="append", default=[], metavar="NODE",
                     help="also wait until NODE subscribes to /mml/head/odom before the swimmer "
                          "starts (e.g. a viewer); repeatable")
@@ -270,7 +274,8 @@ def main(argv=None):
         # wall-clock safety mid-run; a stopped swimmer stops the loop anyway)
         # (no waypoints yet: the demo sends them with the scripting client)
         procs["controller"] = start("mml_field_controller", "controller", {
-            **(LOCKSTEP_CONTROLLER if a.lockstep else sim)}, out / "controller.log", env)
+            "law": a.law, **(LOCKSTEP_CONTROLLER if a.lockstep else sim)},
+            out / "controller.log", env)
         procs["field_generator"] = start("mml_field_controller", "field_generator", {
             "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
             out / "field_generator.log", env)

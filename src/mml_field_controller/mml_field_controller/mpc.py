@@ -15,10 +15,19 @@ period-averaged head path:
 
 The decision variables are the heading changes over ``intervals`` equal
 parts of the horizon (the heading is piecewise linear in time), bounded by
-the turn-rate limit.  Gauss-Newton steps with finite-difference Jacobians
-(``scipy.optimize.least_squares``, trust region, bounds) from the previous
-plan shifted in time; a fixed, small number of iterations bounds the cost of
-a decision (one rollout of the horizon is ~20 ms).
+the turn-rate limit.  A decision is one Gauss-Newton (Levenberg-Marquardt)
+step with a finite-difference Jacobian from the previous plan shifted in
+time -- a real-time iteration: the iterations accumulate over decisions --
+so its cost is fixed: 5 to 7 rollouts of the horizon (one 8 s rollout is
+~0.1 s on this machine).
+
+The horizon must be long.  The head trails the pivot by ~40 um, so a turn
+begun now shows its benefit for the head only after the swimmer has covered
+about twice that (~12 s at 6.5 um/s); over a short horizon turning only
+makes the head swing out and the optimum is to go straight past the corner.
+The pivot's path of the corner law (its arcs keep the head on the path) in
+the cost carries that far-sighted part; the head's own distance from the
+path, weighted as much as the horizon allows, trims it.
 
 What the controller cannot measure it simulates: the tail's shape and the
 stroke.  A *shadow* swimmer runs on the model alongside the real one, driven
@@ -32,7 +41,9 @@ because it follows from the field alone.
 
 Why not CasADi / do-mpc / OSQP: the model is a stiff ODE with a compiled
 implicit integrator, and the problem has 3 variables; a QP solver would need
-a linearisation we get as cheaply from 3 extra rollouts, and an algebraic
+a linearisation we get as cheaply from 3 extra rollouts (scipy's
+least_squares was tried: its trust region starts at the size of the warm
+start, ~1e-3 rad, and did not move in 3 iterations), and an algebraic
 modelling layer would mean writing the physics a fifth time.
 """
 
@@ -52,11 +63,11 @@ from mml_sim.model.params import pivot_offset
 
 @dataclass(frozen=True)
 class MPCSettings:
-    horizon_s: float = 2.5          # how far the plan looks (after the latency)
+    horizon_s: float = 8.0          # how far the plan looks (after the latency)
     intervals: int = 3              # heading changes per plan (decision variables)
-    step_s: float = 0.5             # time between decisions
+    step_s: float = 1.0             # time between decisions
     latency_s: float = 0.16         # command -> field (the generator's lead_s)
-    cross_weight: float = 0.1       # per um of the head's distance from the path
+    cross_weight: float = 0.5       # per um of the head's distance from the path
     pivot_weight: float = 1.0       # per um of the pivot's distance from its path
     progress_weight: float = 0.3    # per um behind the reference point
     turn_weight: float = 2.0        # per rad of heading change
@@ -285,6 +296,7 @@ class MPC:
         self.s = settings
         self.turn_rate = float(turn_rate_rad_s)
         self.shadow = Shadow(model, b_par_t, b_perp_t, frequency_hz, settings.latency_s)
+        self.shadow.rtol_rollout = settings.rtol
         self.speed = straight_speed(model, b_par_t, b_perp_t, frequency_hz)
         self.path: Polyline | None = None
         self.next_decision = None

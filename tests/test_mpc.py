@@ -155,3 +155,19 @@ def test_mpc_without_the_rigs_announcements_keeps_the_field_off(ros):
     assert ctl.guidance.update(0.0, [0.0, 0.0], 0.0) is None
     lvl, msg = ctl._level()
     assert lvl == 1 and "waiting for the swimmer's design" in msg
+
+
+def test_mpc_horizon_is_a_distance_so_a_fast_swimmer_keeps_to_the_path():
+    """The two-link swimmer swims 10.1 um/s, 1.6x Table 1: its horizon is
+    the time to swim 50 um (4.9 s), not Table 1's 7.7 s, which would reach
+    past the next corner and cut it (measured: waypoints missed, 85 um RMS);
+    with it the issue's targets hold (measured 5.8 / 10.6 um)."""
+    from mml_field_controller.loop import make_planner, LoopSettings
+    from mml_field_controller.guidance import GuidanceSettings
+    from mml_sim.model import preset
+    m = ChainModel(preset("two_link"))
+    pl = make_planner(m, LoopSettings(), GuidanceSettings.for_rig(m.params, 8.0, law="mpc"))
+    assert pl.horizon_s == pytest.approx(50e-6 / pl.speed) and 4.5 < pl.horizon_s < 5.5
+    assert make_planner(MODEL, LoopSettings(), GuidanceSettings(law="mpc")).horizon_s == \
+        pytest.approx(50e-6 / straight_speed(MODEL, 0.01, 0.01, 8.0))
+    check_targets(_square(law="mpc", name="two_link"))

@@ -83,7 +83,9 @@ SPECS = {
                            "(m); -1 = from the swimmer's design (mml/swimmer/design)", -1.0, 1e-2,
                            check=lambda v: None if v == -1.0 or v >= 0.0 else
                            "must be -1 (from the swimmer) or >= 0 m"),
-    "mpc_horizon_s": Spec(8.0, "law mpc: how far each plan looks ahead, after the latency (s)",
+    "mpc_horizon_m": Spec(50e-6, "law mpc: each plan looks as far ahead as the swimmer swims "
+                          "this far at its straight speed (m), ...", 1e-6, 1e-2),
+    "mpc_horizon_s": Spec(8.0, "law mpc: ... but at most this long, after the latency (s)",
                           0.25, 30.0),
     "mpc_step_s": Spec(1.0, "law mpc: time between decisions (s; each costs ~0.5 s of CPU "
                        "with the default horizon)", 0.05, 10.0),
@@ -244,7 +246,7 @@ class ControllerNode(Node):
             key = (json.dumps(self.design["params"], sort_keys=True),
                    self.waveform["b_par_t"], self.waveform["b_perp_t"],
                    self.waveform["frequency_hz"], v["turn_rate_rad_s"], v["mpc_horizon_s"],
-                   v["mpc_step_s"], lat)
+                   v["mpc_step_s"], lat, v["mpc_horizon_m"], v["tolerance_m"])
         if key == self._planner_key:
             return
         self._planner_key = key
@@ -254,14 +256,15 @@ class ControllerNode(Node):
         try:
             model = ChainModel(SwimmerParams.from_dict(self.design["params"]))
             planner = MPC(model, float(key[1]), float(key[2]), float(key[3]), key[4],
-                          MPCSettings(horizon_s=key[5], step_s=key[6], latency_s=key[7]))
+                          MPCSettings(horizon_s=key[5], step_s=key[6], latency_s=key[7],
+                                      horizon_m=key[8], tolerance_m=key[9]))
         except (ValueError, KeyError, TypeError) as exc:
             self.warn.warn("mpc", f"law mpc: cannot model the rig ({exc}): field off")
             self.guidance.planner = None
             return
         self.guidance.planner = planner
         self.get_logger().info(f"law mpc: planning on {self.design.get('name', '?')} at "
-                               f"{key[3]:g} Hz, horizon {key[5]:g} s every {key[6]:g} s, "
+                               f"{key[3]:g} Hz, horizon {planner.horizon_s:.3g} s every {key[6]:g} s, "
                                f"latency {key[7]:g} s")
 
     def _on_design(self, msg: String) -> None:

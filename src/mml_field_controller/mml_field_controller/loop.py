@@ -62,7 +62,8 @@ def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad:
 def make_planner(model, s: LoopSettings, guidance: GuidanceSettings, mpc=None):
     """The mpc law's planner for this rig (latency = the generator's lead)."""
     from .mpc import MPC, MPCSettings
-    mpc = MPCSettings(latency_s=s.lead_s) if mpc is None else mpc
+    mpc = MPCSettings(latency_s=s.lead_s, tolerance_m=guidance.tolerance_m) if mpc is None \
+        else mpc
     return MPC(model, s.b_par_t, s.b_perp_t, s.frequency_hz, guidance.turn_rate_rad_s, mpc)
 
 

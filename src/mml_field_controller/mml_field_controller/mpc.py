@@ -63,7 +63,8 @@ from mml_sim.model.params import pivot_offset
 
 @dataclass(frozen=True)
 class MPCSettings:
-    horizon_s: float = 8.0          # how far the plan looks (after the latency)
+    horizon_m: float = 50e-6        # how far the plan looks: the time to swim this far...
+    horizon_s: float = 8.0          # ...but at most this long (after the latency)
     intervals: int = 3              # heading changes per plan (decision variables)
     step_s: float = 1.0             # time between decisions
     latency_s: float = 0.16         # command -> field (the generator's lead_s)
@@ -71,15 +72,19 @@ class MPCSettings:
     pivot_weight: float = 1.0       # per um of the pivot's distance from its path
     progress_weight: float = 0.3    # per um behind the reference point
     turn_weight: float = 2.0        # per rad of heading change
+    waypoint_weight: float = 3.0    # per um the head misses the next waypoint by (beyond
+    #                                 half the arrival tolerance), once the plan passes it
+    tolerance_m: float = 5e-6       # the arrival tolerance (the controller's)
     iterations: int = 1             # Gauss-Newton iterations per decision
     rtol: float = 1e-3              # integrator tolerance of the rollouts
 
     def __post_init__(self):
-        for name in ("horizon_s", "step_s", "cross_weight", "progress_weight", "rtol"):
+        for name in ("horizon_m", "horizon_s", "step_s", "cross_weight", "progress_weight", "rtol"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
-        for name in ("latency_s", "turn_weight", "pivot_weight"):
+        for name in ("latency_s", "turn_weight", "pivot_weight", "waypoint_weight",
+                     "tolerance_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v!r}")
@@ -297,7 +302,12 @@ class MPC:
         self.turn_rate = float(turn_rate_rad_s)
         self.shadow = Shadow(model, b_par_t, b_perp_t, frequency_hz, settings.latency_s)
         self.shadow.rtol_rollout = settings.rtol
+        self.tol = settings.tolerance_m
         self.speed = straight_speed(model, b_par_t, b_perp_t, frequency_hz)
+        # a horizon in distance: what the plan must see (the head ~1.3 pivot
+        # offsets on) is a distance; a fast swimmer's long horizon reaches
+        # past the next corner and cuts it
+        self.horizon_s = min(settings.horizon_s, settings.horizon_m / max(self.speed, 1e-12))
         self.path: Polyline | None = None
         self.next_decision = None
         self.plan_t = None           # knots of the plan (shadow time) and headings
@@ -361,14 +371,14 @@ class MPC:
             self.corrections.append(sh.anchor(avg, measured_avg))
         tt = sh.t
         n = s.intervals
-        dt = s.horizon_s / n
+        dt = self.horizon_s / n
         knots = tt + dt * np.arange(n + 1)
         h0 = float(np.interp(tt, self.plan_t, self.plan_h))
         h0 = sh.last_heading + math.remainder(h0 - sh.last_heading, 2 * math.pi)
         # warm start: the previous plan's changes, shifted to now
         prev = np.interp(knots, self.plan_t, self.plan_h)
         x0 = np.clip(np.diff(prev), -self.turn_rate * dt, self.turn_rate * dt)
-        t_end = tt + s.latency_s + s.horizon_s
+        t_end = tt + s.latency_s + self.horizon_s
         T = sh.T
         m = Shadow.SAMPLES
         te = np.linspace(tt, tt + m * math.floor((t_end - tt) / T) * T / m,
@@ -385,18 +395,30 @@ class MPC:
         s_ref = self.pivot_s + self.speed * (te[ends] - T / 2 - tt)
         lo, hi = pp.window(self.pivot_s - 5e-6, s_ref[-1] + 10e-6)
         um = 1e6
+        wp = self.path.p[leg + 1]
+        s_wp = self.path.cum[leg + 1]
 
         def period_means(x):
             c = np.cumsum(np.vstack([np.zeros((1, 2)), (x[1:] + x[:-1]) / 2]), axis=0)
             return (c[ends] - c[ends - m]) / m
 
+        # (the head against its current leg and the next: a fast swimmer's
+        # horizon can reach past the next corner, and a point near a later
+        # leg is not on the path)
         def residuals(x):
             hk = h0 + np.r_[0.0, np.cumsum(x)]
             heads, pivots = sh.rollout(knots, hk, t_end, te)
-            dist, _ = self.path.project(period_means(heads), leg)
+            ah = period_means(heads)
+            dist, sh_ = self.path.project(ah, leg, leg + 2)
             dq, sk = pp.project(period_means(pivots), lo, hi)
+            # the waypoint must be passed within the tolerance: once the
+            # plan takes the head past it, the closest approach counts
+            miss = 0.0
+            if sh_.max() > s_wp:
+                miss = max(0.0, float(np.min(np.hypot(*(ah - wp).T))) - self.tol / 2)
             return np.r_[s.cross_weight * dist * um, s.pivot_weight * dq * um,
-                         s.progress_weight * (s_ref - sk) * um, s.turn_weight * x]
+                         s.progress_weight * (s_ref - sk) * um, s.turn_weight * x,
+                         s.waypoint_weight * miss * um]
 
         bound = self.turn_rate * dt
         x, self.last_cost = gauss_newton(residuals, x0, bound, s.iterations)

@@ -14,6 +14,7 @@ LAUNCHERS = {
     "sweep": "mml_sim.sweep",
     "reproduce": "mml_sim.reproduce",
     "bag": "mml_sim.bag",
+    "optimize": "mml_sim.optimize",
 }
 
 
@@ -46,6 +47,7 @@ setup(
             "mml-sweep = mml_sim.sweep:main",
             "mml-reproduce = mml_sim.reproduce:main",
             "mml-bag = mml_sim.bag:main",
+            "mml-optimize = mml_sim.optimize:main",
         ],
     },
 )

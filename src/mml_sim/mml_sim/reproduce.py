@@ -323,7 +323,14 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
             "tried. The tool does not tune the model to the paper's numbers.", "",
             f"_Run time: {time.perf_counter() - t_start:.0f} s._", ""]
     path = out / "report.md"
-    path.write_text("\n".join(rep))
+    text = "\n".join(rep)
+    # the design optimum (mml-optimize --report) is a longer study of its
+    # own: its generated section is kept when the figures are redone
+    from .optimize import BEGIN, END
+    old = path.read_text() if path.exists() else ""
+    if BEGIN in old and END in old:
+        text = text.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    path.write_text(text)
     return path
 
 

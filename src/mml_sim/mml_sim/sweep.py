@@ -26,23 +26,27 @@ DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
 
 
 def _one(args):
-    params_dict, f, bx, by, rtol = args
+    params_dict, f, bx, by, rtol, periods = args
     p = SwimmerParams.from_dict(params_dict)
     t0 = time.perf_counter()
-    cs = cycle_stats(ChainModel(p), Oscillating(bx, by, f), rtol=rtol, atol=rtol * 1e-2)
+    n, k = periods if periods else (None, None)
+    cs = cycle_stats(ChainModel(p), Oscillating(bx, by, f), n, k, rtol=rtol, atol=rtol * 1e-2)
     d = cs.as_dict()
     d["wall_s"] = time.perf_counter() - t0
     return d
 
 
 def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs: int | None = None,
-          rtol: float = 1e-7, progress=None) -> list[dict]:
-    """CycleStats dicts for each frequency, in frequency order."""
+          rtol: float = 1e-7, progress=None, periods: tuple[int, int] | None = None) -> list[dict]:
+    """CycleStats dicts for each frequency, in frequency order; ``periods``
+    (total, steady) overrides :func:`default_periods`."""
     freqs = [float(f) for f in freqs]
     if not freqs or any(not (f > 0) for f in freqs):
         raise ValueError(f"freqs: need positive frequencies, got {freqs!r}")
     jobs = jobs or os.cpu_count() or 1
-    work = [(params.to_dict(), f, bx, by, rtol) for f in freqs]
+    if periods is not None and not (1 <= periods[1] < periods[0]):
+        raise ValueError(f"periods: need 1 <= steady < total, got {periods!r}")
+    work = [(params.to_dict(), f, bx, by, rtol, periods) for f in freqs]
     out = []
     if jobs == 1:
         for i, w in enumerate(work):
@@ -79,6 +83,10 @@ def main(argv=None):
     ap.add_argument("--bx", type=float, default=0.01, help="T")
     ap.add_argument("--by", type=float, default=0.01, help="T")
     ap.add_argument("--rtol", type=float, default=1e-7)
+    ap.add_argument("--periods", type=int, default=None,
+                    help="periods simulated (default: default_periods of each frequency)")
+    ap.add_argument("--steady", type=int, default=None,
+                    help="of them, the last ones averaged (with --periods)")
     ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
     a = ap.parse_args(argv)
@@ -89,7 +97,10 @@ def main(argv=None):
         def prog(i, n, r):
             print(f"[{i}/{n}] {r['frequency_hz']:g} Hz: {r['steady_m'] * 1e6:.4f} um/cycle "
                   f"({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
-        rows = sweep(p, a.freqs, a.bx, a.by, a.jobs, a.rtol, prog)
+        if (a.periods is None) != (a.steady is None):
+            raise ValueError("--periods and --steady go together")
+        per = (a.periods, a.steady) if a.periods is not None else None
+        rows = sweep(p, a.freqs, a.bx, a.by, a.jobs, a.rtol, prog, per)
     except ValueError as exc:
         print(f"mml-sweep: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,168 @@
+"""mml-optimize (mml_sim.optimize): the design space against the paper's
+designs, the evaluation against the core's own measurement, a known answer
+against a dense scan, reproducibility from the seed, the waveform, and the
+command line with the mml-sweep re-evaluation in a separate process."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mml_sim.model import ChainModel, load_params
+from mml_sim.model.analysis import cycle_stats
+from mml_sim.model.params import central_joint, multilayer, table1
+from mml_sim.fields import Oscillating
+from mml_sim import optimize as opt
+
+
+def _same(a, b):
+    for k in ("lengths", "xi", "eta", "magnetization", "kappa"):
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=1e-12, atol=0)
+
+
+def test_the_layers_give_the_papers_designs():
+    """Uniform Permalloy 100 nm, no coating: Table 1 (EJ = E t^3 w / 12,
+    M = Ms t w); 50 nm + 2 x 25 nm Al: the multilayer; the same with joint 5
+    uncoated: the central-joint design -- and the decision vectors of the
+    space decode to them."""
+    _same(opt.build_layers([100e-9] * 10, 0.0), table1())
+    _same(opt.build_layers([50e-9] * 10, 25e-9), multilayer())
+    _same(opt.build_layers([50e-9] * 10, 25e-9, [5]), central_joint())
+    sp = opt.Space()
+    _same(opt.decode(opt._vector_of(sp, [1.0] * 5, 0.0), sp).params, table1())
+    _same(opt.decode(opt._vector_of(sp, [0.5] * 5, 0.5), sp).params, multilayer())
+    d = opt.decode(opt._vector_of(sp, [0.5] * 5, 0.5, 1, [0.5]), sp)
+    assert d.uncoated == [5] and d.violation == 0.0
+    _same(d.params, central_joint())
+
+
+def test_thickness_constraint_is_measured():
+    sp = opt.Space()
+    ok = opt.decode(opt._vector_of(sp, [0.5] * 5, 0.0), sp)       # 50 nm bare: at the bound
+    thin = opt.decode(opt._vector_of(sp, [0.3] * 5, 0.0), sp)     # 30 nm bare: 20 nm short
+    assert ok.violation == 0.0
+    assert thin.violation == pytest.approx(10 * 20e-9 / 50e-9)
+
+
+def test_relaxation_times_are_the_alignment_modes():
+    """The slowest mode is the body's alignment with the mean field:
+    26.7 ms for Table 1 and 53.3 ms for the multilayer (issue 14's figures)."""
+    assert opt.relaxation_s(ChainModel(table1()), 0.01) == pytest.approx(26.7e-3, rel=3e-3)
+    assert opt.relaxation_s(ChainModel(multilayer()), 0.01) == pytest.approx(53.3e-3, rel=3e-3)
+
+
+def test_evaluation_is_the_cores_cycle_measurement():
+    """The objective's speed is science.md's steady speed: the core's
+    cycle_stats over the same periods at a tight tolerance agrees to 2e-5."""
+    for p, f in ((table1(), 8.0), (multilayer(), 30.0)):
+        r = opt.evaluate(p, f)
+        cs = cycle_stats(ChainModel(p), Oscillating(0.01, 0.01, f), *r["periods"], rtol=1e-8,
+                         atol=1e-10)
+        assert r["speed_m_s"] == pytest.approx(abs(cs.speed), rel=2e-5)
+        assert abs(r["turn_per_period_rad"]) < 1e-6 and r["max_joint_rad"] < 0.1
+
+
+def _one_variable_space():
+    # one variable: a uniform bare Permalloy tail at 30 Hz, 50..100 nm usable
+    return opt.Space(profile_points=1, coat_max_m=0.0, max_uncoated=0,
+                     frequency_hz=(30.0, 30.0))
+
+
+def test_a_one_variable_optimum_is_the_dense_scans():
+    """The speed at 30 Hz against a uniform thickness rises then falls
+    (maximum near 60 nm: thinner tails bend more, thicker ones pull harder);
+    the optimiser's answer lies within one step of a 41-point scan and is
+    at least as fast as the scan's best."""
+    sp = _one_variable_space()
+    ts = np.linspace(0.5, 1.0, 41)
+    v = np.array([-opt.objective([t], sp) for t in ts])
+    k = int(np.argmax(v))
+    assert 0 < k < len(ts) - 1                        # an interior maximum
+    assert np.all(np.diff(v[:k + 1]) > 0) and np.all(np.diff(v[k:]) < 0)   # unimodal
+    r = opt.optimise(sp, seed=3, budget=80, jobs=1)
+    assert abs(r["x"][0] - ts[k]) <= ts[1] - ts[0]
+    assert -r["fun"] >= v[k] * (1 - 1e-6)
+
+
+def test_results_are_reproducible_from_the_seed():
+    """Two runs with the same seed (two worker processes each) give the same
+    design and value; another seed gives another path."""
+    sp = opt.Space(profile_points=2, coat_max_m=0.0, max_uncoated=0, frequency_hz=(30.0, 30.0))
+    a = opt.optimise(sp, seed=5, budget=60, jobs=2)
+    b = opt.optimise(sp, seed=5, budget=60, jobs=2)
+    c = opt.optimise(sp, seed=6, budget=60, jobs=2)
+    assert np.array_equal(a["x"], b["x"]) and a["fun"] == b["fun"]
+    assert a["history"] == b["history"] and a["history"] != c["history"]
+
+
+def test_direction_waveform():
+    w = opt.DirectionWaveform(0.014, 10.0, [0.3, -0.1], [0.2, 0.05])
+    assert np.allclose(w(0.0), [0.014, 0.0])                   # phi(0) = 0
+    for t in (0.013, 0.051, 0.087):
+        assert np.hypot(*w(t)) == pytest.approx(0.014)          # constant |B|
+        h = 1e-7
+        np.testing.assert_allclose(w.rate(t), (w(t + h) - w(t - h)) / (2 * h), rtol=1e-6)
+    assert w.max_swing() <= 0.3 + 0.1 + 0.2 * 2 + 0.05 * 2 + 1e-12
+    # no swing: a constant field, the straight swimmer only aligns and does not swim
+    r = opt.evaluate(table1(), 10.0, wave=opt.DirectionWaveform(0.014, 10.0, [0.0], [0.0]))
+    assert r["drift_m"] < 1e-12
+
+
+def test_the_command_line_study(tmp_path):
+    """A small run of the whole study: best.json is a swimmer file that the
+    swimmer node's params_file and mml-sweep --params read; mml-sweep, run
+    here in its own process, gives the optimum's speed (the honesty check);
+    result.json has the paper's designs, the sensitivity and the waveform;
+    the report section is inserted once and replaced on the next run."""
+    out = tmp_path / "o"
+    report = tmp_path / "report.md"
+    report.write_text("# report\n\ntext before\n")
+    cmd = [sys.executable, "-m", "mml_sim.optimize", "--budget", "60", "--seed", "2",
+           "--waveform-budget", "24", "--out", str(out), "--report", str(report), "--jobs", "2"]
+    for _ in range(2):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+    res = json.loads((out / "result.json").read_text())
+    p = load_params(out / "best.json")
+    o = res["optimum"]
+    sw = subprocess.run([sys.executable, "-m", "mml_sim.sweep", "--params", str(out / "best.json"),
+                         "--freqs", repr(o["frequency_hz"]), "--bx", repr(o["design"]["bx_t"]),
+                         "--by", repr(o["design"]["by_t"]), "--periods", str(o["periods"][0]),
+                         "--steady", str(o["periods"][1]), "--json", "--jobs", "1"],
+                        capture_output=True, text=True, timeout=300)
+    assert sw.returncode == 0, sw.stderr
+    v = abs(json.loads(sw.stdout)["results"][0]["speed_m_s"])
+    assert v == pytest.approx(o["speed_m_s"], rel=1e-4)
+    assert abs(res["reevaluated"]["relative_difference"]) < 1e-4
+    assert p.n_segments == 11 and set(res["paper"]) == {"table1", "multilayer", "central_joint"}
+    assert o["value"] >= max(r["value"] for r in res["paper"].values())
+    wf = res["waveform"]
+    assert len(res["sensitivity"]) >= 6 and wf["feasible"] and wf["max_swing_rad"] <= math.pi / 2
+    for f in ("thickness_profile.png", "speed_vs_frequency.png", "convergence.png"):
+        assert (out / f).stat().st_size > 1000
+    text = report.read_text()
+    assert text.startswith("# report\n\ntext before\n") and text.count(opt.BEGIN) == 1
+    assert "The optimum is" in text and "Sensitivity" in text
+
+
+def test_the_node_reads_the_optimum(ros, tmp_path):
+    from rclpy.parameter import Parameter
+    from mml_sim.swimmer_node import SwimmerNode
+    d = opt.decode(opt._vector_of(opt.Space(), [0.7, 0.6, 0.5, 0.6, 0.9], 0.2), opt.Space())
+    f = tmp_path / "best.json"
+    f.write_text(json.dumps(d.params.to_dict()))
+    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=[
+        Parameter("params_file", value=str(f))]))
+    assert np.allclose(sw.model.params.kappa, d.params.kappa)
+
+
+@pytest.mark.parametrize("args,words", [(["--free", "bogus"], "unknown"),
+                                        (["--budget", "10"], "at least 50"),
+                                        (["--free", "ratio", "--frequency", "-1"], "> 0")])
+def test_bad_options_exit_2(args, words):
+    r = subprocess.run([sys.executable, "-m", "mml_sim.optimize", *args], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and words in r.stderr

@@ -1,0 +1,193 @@
+"""The coil system (mml_field_controller.coilsys): the field of a loop
+against its closed forms, Helmholtz uniformity, Maxwell's equations, the
+backward model and its limits, the amplifiers against the linear loop's
+analytic response, voltage saturation, heating and derating, the safe stop,
+and the coil-set file."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mml_field_controller import coilsys as cs
+from mml_field_controller.coilsys import MU0, Coil, CoilDriver, loop_field
+
+
+def _loop(a=0.05, n=100):
+    return Coil("c", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), a, n, 1.0, 1e-3)
+
+
+def test_on_axis_field_is_the_textbook_formula():
+    a, n = 0.05, 100
+    c = _loop(a, n)
+    for z in (0.0, 0.01, 0.05, 0.2):
+        want = MU0 * n * a ** 2 / (2 * (a ** 2 + z ** 2) ** 1.5)
+        # on the axis exactly, and a hair off it through the elliptic-integral branch
+        assert c.field_per_amp([0.0, 0.0, z])[2] == pytest.approx(want, rel=1e-12)
+        assert c.field_per_amp([1e-7 * a, 0.0, z])[2] == pytest.approx(want, rel=1e-9)
+
+
+def test_far_field_is_a_dipole():
+    """Far away the loop is a dipole of moment m = N I pi a^2."""
+    a = 0.01
+    c = _loop(a, 1)
+    m = math.pi * a ** 2
+    for x in ([2.0, 0.0, 0.0], [1.0, 0.5, 1.3]):
+        x = np.array(x)
+        r = np.linalg.norm(x)
+        dip = MU0 / (4 * math.pi) * (3 * x * (m * x[2]) / r ** 5 - np.array([0, 0, m]) / r ** 3)
+        np.testing.assert_allclose(c.field_per_amp(x), dip, rtol=2e-4, atol=0)
+
+
+def test_field_is_divergence_and_curl_free():
+    """Away from the wire: div B = 0 and curl B = 0 to rounding of the
+    differences (relative to |grad B|)."""
+    s = cs.helmholtz()
+    i = np.linspace(-3, 4, len(s.coils))
+    for x in ([0.0, 0.0, 0.0], [0.004, -0.006, 0.003], [0.02, 0.01, -0.015]):
+        G = s.gradient(x, i)
+        scale = np.abs(G).max()
+        assert abs(np.trace(G)) <= 1e-6 * scale
+        assert np.abs(G - G.T).max() <= 1e-6 * scale
+
+
+def test_helmholtz_is_uniform_to_fourth_order():
+    """A Helmholtz pair's field falls off as (r/R)^4 near the centre: the
+    deviation at r and 2r differ by 16x, and stays below 0.5 % over the
+    20 mm workspace."""
+    s = cs.helmholtz()
+    i = np.zeros(len(s.coils))
+    i[4:6] = 1.0                                   # the z pair, R = 40 mm
+    b0 = s.field([0, 0, 0], i)[2]
+    dev = [abs(s.field([0, 0, z], i)[2] / b0 - 1) for z in (2e-3, 4e-3)]
+    assert dev[1] / dev[0] == pytest.approx(16, rel=0.02)
+    assert abs(s.field([0, 0, 10e-3], i)[2] / b0 - 1) < 5e-3
+    # and the Helmholtz formula (4/5)^(3/2) mu0 N I / R at the centre
+    assert b0 == pytest.approx((4 / 5) ** 1.5 * MU0 * 200 / 0.04, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ["helmholtz", "emns8"])
+def test_backward_model_makes_the_field_and_says_when_it_cannot(name):
+    s = cs.load_coilset(name)
+    want = np.array([0.01, 0.01, 0.0])              # the paper's field
+    r = s.currents_for(want)
+    assert r["reachable"] and r["error_t"] < 1e-9 and np.all(np.abs(r["currents_a"]) <= s.i_max_a)
+    np.testing.assert_allclose(s.field([0, 0, 0], r["currents_a"]), want, atol=1e-12)
+    # ten times the reach along x: refused, with the error and saturated currents
+    big = s.reachable_magnitude([1, 0, 0])
+    r = s.currents_for([10 * big, 0, 0])
+    assert not r["reachable"] and r["saturated"] and r["error_t"] > 5 * big
+    # the reach is what the bounded currents make, no more
+    r = s.currents_for([big * 0.999, 0, 0])
+    assert r["reachable"]
+
+
+def test_emns8_makes_a_gradient_helmholtz_cannot():
+    """The eight-coil system makes a field and an off-diagonal gradient
+    (dBx/dy) at the centre together; coaxial pairs (Helmholtz, each coil on
+    its own amplifier) make diagonal gradients only, so the backward model
+    says the request is out of reach."""
+    g = np.array([0.0, 0.05, 0.0, 0.0, 0.0])        # dBx/dy = 50 mT/m
+    s8 = cs.emns8()
+    e = s8.currents_for([0.005, 0.0, 0.0], gradient=g)
+    G = s8.gradient([0, 0, 0], e["currents_a"])
+    assert e["reachable"] and np.allclose([G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2]], g,
+                                          atol=1e-6)
+    sh = cs.helmholtz()
+    h = sh.currents_for([0.005, 0.0, 0.0], gradient=g)
+    assert not h["reachable"] and h["gradient_error_t_per_m"] == pytest.approx(0.05, rel=1e-3)
+    # a diagonal one (anti-Helmholtz x pair) it makes
+    d = sh.currents_for([0.005, 0.0, 0.0], gradient=[0.05, 0, 0, -0.025, 0])
+    assert d["reachable"]
+
+
+def test_the_current_loop_follows_the_linear_theory():
+    """Unsaturated, each coil's current follows its setpoint through a
+    first-order loop of the bandwidth (pole-zero cancelling PI), plus the
+    half-sample delay of a held output: ratio 1/sqrt(1 + (w/wc)^2), phase
+    -atan(w/wc) - w dt/2, at 8 and 50 Hz (and 200 Hz)."""
+    s = cs.helmholtz()
+    wc = 2 * math.pi * s.bandwidth_hz
+    for r in cs.frequency_response(s, [8.0, 50.0, 200.0], samples=256):
+        w = 2 * math.pi * r["frequency_hz"]
+        dt = 1 / r["frequency_hz"] / 256
+        assert r["ratio"] == pytest.approx(1 / math.sqrt(1 + (w / wc) ** 2), abs=2e-3)
+        assert r["phase_rad"] == pytest.approx(-math.atan(w / wc) - w * dt / 2, abs=5e-3)
+
+
+def test_voltage_limit_caps_the_amplitude():
+    """With a 4 V amplifier the first harmonic of a coil's current at 200 Hz
+    cannot exceed that of a +-V_max square wave through the coil,
+    (4 / pi) V_max / |R + j w L|; saturated, it reaches it (bang-bang); the
+    produced field falls short of the command."""
+    s = cs.helmholtz()
+    weak = cs.CoilSet("weak", s.coils, i_max_a=8.0, v_max_v=4.0)
+    r = cs.frequency_response(weak, [200.0], samples=128, offset_t=(0.0, 0.0))[0]
+    c = s.coils[2]                                   # the y pair carries the oscillation
+    w = 2 * math.pi * 200.0
+    i_cap = 4.0 / math.hypot(c.resistance_ohm, w * c.inductance_h)
+    b_per_a = weak.actuation([0, 0, 0])[1, 2:4].sum()
+    cap = 4 / math.pi * i_cap * b_per_a
+    assert r["voltage_limited"] and r["ratio"] * 0.01 <= cap * 1.005
+    assert r["ratio"] * 0.01 == pytest.approx(cap, rel=0.02) and r["ratio"] < 0.9
+
+
+def test_heating_derates_and_warns_before_the_limit():
+    """A field beyond what the thermal mass sheds: the temperature rises,
+    above t_warn the current limit derates (status says so), and the coil
+    never passes t_max."""
+    s = cs.helmholtz()
+    hot = cs.CoilSet("hot", tuple(Coil(c.name, c.centre_m, c.axis, c.radius_m, c.turns,
+                                       c.resistance_ohm, c.inductance_h, 2.0, 5.0)
+                                  for c in s.coils), i_max_a=8.0, v_max_v=48.0)
+    d = CoilDriver(hot)
+    warned_at = None
+    for k in range(3000):                           # 30 s at 100 Hz, 20 mT along x
+        d.apply([0.02, 0.0], 0.01)
+        st = d.status()
+        if st["derating"] and warned_at is None:
+            warned_at = k
+        assert st["max_temperature_c"] < hot.t_max_c
+    assert warned_at is not None and st["current_limit_a"] < hot.i_max_a
+    assert st["error_t"] > 0 and d.unreachable > 0    # the field it can no longer make
+    # the energy balance: heat in = i^2 R integrated
+    assert d.energy_j > 0
+
+
+def test_currents_ramp_to_zero_within_v_max_when_the_command_stops():
+    s = cs.helmholtz()
+    d = CoilDriver(s)
+    for _ in range(50):
+        d.apply([0.01, 0.01], 0.01)
+    assert np.abs(d.i).max() > 2.0
+    t = 0.0
+    while np.abs(d.i).max() > 1e-3 and t < 1.0:
+        d.apply([0.0, 0.0], 0.001)
+        assert np.all(np.abs(d.v) <= s.v_max_v + 1e-9)
+        t += 0.001
+    # L I / V_max ~ 0.5 ms plus the loop's settling: well inside a heading timeout
+    assert t < 0.05
+
+
+def test_coil_file_round_trip_and_bad_files(tmp_path):
+    s = cs.emns8()
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps(s.to_dict()))
+    t = cs.load_coilset(str(f))
+    assert t.names == s.names and np.allclose(t.actuation([0, 0, 0]), s.actuation([0, 0, 0]))
+    bad = {"name": "x", "coils": [{"name": "a", "centre_m": [0, 0, 0], "axis": [0, 0, 0],
+                                   "radius_m": 0.01, "turns": 10, "resistance_ohm": 1.0}]}
+    f.write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="axis"):
+        cs.load_coilset(str(f))
+    f.write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON"):
+        cs.load_coilset(str(f))
+    with pytest.raises(ValueError, match="not a preset"):
+        cs.load_coilset(str(tmp_path / "missing.json"))
+    # geometry-derived inductance and resistance
+    c = cs.coil_from_dict({"name": "g", "centre_m": [0, 0, 0], "axis": [1, 0, 0],
+                           "radius_m": 0.05, "turns": 100, "wire_diameter_m": 1e-3})
+    assert c.inductance_h == pytest.approx(MU0 * 1e4 * 0.05 * (math.log(80) - 2))
+    assert c.resistance_ohm == pytest.approx(1.72e-8 * 100 * 2 * math.pi * 0.05 / (math.pi * 0.25e-6))

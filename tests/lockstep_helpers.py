@@ -82,7 +82,7 @@ def odom_arrays(odom):
 
 
 def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None,
-                          law: str | None = None) -> None:
+                          law: str | None = None, **rig) -> None:
     """The rig's recorded odometry is the offline loop's (guidance.simulate,
     the same cores and law in one process) at every stamp, to 1e-9 m."""
     from mml_field_controller.guidance import simulate
@@ -91,7 +91,7 @@ def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None,
     from mml_field_controller.guidance import GuidanceSettings
     model = ChainModel(table1())
     g = None if law is None else GuidanceSettings.for_rig(model.params, 8.0, law=law)
-    off = simulate(model, waypoints, g, t_end=t_end, stop_when_done=False, camera=camera)
+    off = simulate(model, waypoints, g, t_end=t_end, stop_when_done=False, camera=camera, **rig)
     if ros is not None:
         assert ros.spin_until(lambda: len(odom) >= len(off["odom"]) - 1, 10)
     t, xy = odom_arrays(odom)

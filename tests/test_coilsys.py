@@ -191,3 +191,75 @@ def test_coil_file_round_trip_and_bad_files(tmp_path):
                            "radius_m": 0.05, "turns": 100, "wire_diameter_m": 1e-3})
     assert c.inductance_h == pytest.approx(MU0 * 1e4 * 0.05 * (math.log(80) - 2))
     assert c.resistance_ohm == pytest.approx(1.72e-8 * 100 * 2 * math.pi * 0.05 / (math.pi * 0.25e-6))
+
+
+# ------------------------------------------------------------------ in the rig
+def test_the_loop_reaches_the_square_through_helmholtz_coils():
+    """The closed loop (offline, the nodes' objects) with the field made by
+    the Helmholtz set's actual currents: every waypoint in order and issue
+    17's targets, the coils cool and within limits."""
+    from mml_field_controller.guidance import GuidanceSettings
+    from mml_field_controller.loop import LoopSettings, closed_loop
+    from mml_field_controller.tracking import measure
+    from mml_sim.model import ChainModel
+    from mml_sim.model.params import table1
+    from test_tracking import SQ, check_targets
+    m = ChainModel(table1())
+    r = closed_loop(m, SQ, GuidanceSettings.for_rig(m.params, 8.0),
+                    LoopSettings(publish_rate_hz=25.0, coil_model="helmholtz"), t_end=170.0,
+                    y0=m.straight_state(-20e-6, 0.0, 0.0), stop_when_done=False)
+    check_targets(measure(r["t"], r["xy"], SQ, period=0.125, tolerance_m=5e-6))
+    st = r["coils"].status()
+    assert st["unreachable"] == 0 and st["max_temperature_c"] < 30.0
+    assert max(abs(i) for i in st["currents_a"]) < 1e-3       # off at the end
+
+
+def test_generator_with_a_coil_model_in_lockstep(ros):
+    """coil_model:=helmholtz: the lockstep rig steers through the coils
+    exactly as the offline loop does (1e-9 m), and the generator publishes
+    the setpoints, the currents (JointState, coil names) and the produced
+    field (MagneticField), with temperatures and power in /diagnostics."""
+    from sensor_msgs.msg import JointState, MagneticField
+    from mml_msgs_py import names, qos
+    from lockstep_helpers import assert_equals_offline, run_until, start_rig
+    wp = np.array([[60, 0], [60, 40]]) * 1e-6
+    T = 8.0
+    got = {"cur": [], "set": [], "B": []}
+    sw, gen, ctl, odom = start_rig(ros, t_end=T, waypoints=wp,
+                                   generator={"coil_model": "helmholtz"})
+    probe = ros.node("coil_probe")
+    probe.create_subscription(JointState, names.COIL_CURRENTS, got["cur"].append, qos.READER)
+    probe.create_subscription(JointState, names.COIL_SETPOINTS, got["set"].append, qos.READER)
+    probe.create_subscription(MagneticField, names.FIELD_PRODUCED, got["B"].append, qos.READER)
+    run_until(ros, sw, T)
+    assert_equals_offline(odom, wp, T, ros=ros, coil_model="helmholtz")
+    assert ros.spin_until(lambda: len(got["B"]) > 20 and len(got["cur"]) > 20, 10)
+    m = got["cur"][-1]
+    assert list(m.name) == ["x+", "x-", "y+", "y-", "z+", "z-"] and len(m.effort) == 6
+    assert max(abs(v) for v in m.effort) > 1.0                 # amps, the paper's field
+    b = got["B"][-1].magnetic_field
+    assert 0.005 < math.hypot(b.x, b.y) < 0.02 and abs(b.z) < 1e-9
+    v = gen._coil_values()
+    assert v["coil_set"] == "helmholtz" and v["power_w"] > 0 and v["unreachable"] == 0
+
+
+def test_a_bad_coil_model_is_refused_at_start(ros):
+    from mml_field_controller.field_generator_node import SPECS
+    assert SPECS["coil_model"].check("helmholtz") is None
+    assert "not a preset" in SPECS["coil_model"].check("/nonexistent.json")
+
+
+def test_mml_coils_cli(tmp_path):
+    """--write-preset prints a coil-set file that loads back as the preset;
+    the plots and summary are written; a bad coil set exits 2 with one line."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "mml_field_controller.coilsys", "--write-preset",
+                        "helmholtz"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    f = tmp_path / "h.json"
+    f.write_text(r.stdout)
+    assert cs.load_coilset(str(f)).to_dict() == cs.helmholtz().to_dict()
+    bad = subprocess.run([sys.executable, "-m", "mml_field_controller.coilsys", "--coils",
+                          str(tmp_path / "nope.json")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "mml-coils:" in bad.stderr

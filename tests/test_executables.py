@@ -156,12 +156,14 @@ def test_the_tests_run_the_sources_themselves():
     assert not list((ROOT / "src").glob("*/build")), "a build/ copy is left in src/"
 
 
-@pytest.mark.parametrize("exe", ["sweep", "reproduce", "bag", "optimize"])
-def test_the_tools_run_from_ros2_run_and_colcon(exe):
-    """The offline tools have ``ros2 run mml_sim <tool>`` launchers too, in
+@pytest.mark.parametrize("pkg,exe", [("mml_sim", "sweep"), ("mml_sim", "reproduce"),
+                                     ("mml_sim", "bag"), ("mml_sim", "optimize"),
+                                     ("mml_field_controller", "coils")])
+def test_the_tools_run_from_ros2_run_and_colcon(pkg, exe):
+    """The offline tools have ``ros2 run <pkg> <tool>`` launchers too, in
     the ament prefix and in the colcon workspace, and answer --help."""
-    for path in (ros2_run_path("mml_sim", exe),
-                 ROOT / "ros2_ws" / "install" / "mml_sim" / "lib" / "mml_sim" / exe):
+    for path in (ros2_run_path(pkg, exe),
+                 ROOT / "ros2_ws" / "install" / pkg / "lib" / pkg / exe):
         assert os.access(path, os.X_OK), path
         r = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
         assert r.returncode == 0 and "usage" in r.stdout.lower(), (path, r.stderr)

@@ -12,6 +12,7 @@ LAUNCHERS = {
     "field_generator": "mml_field_controller.field_generator_node",
     "controller": "mml_field_controller.controller_node",
     "demo": "mml_field_controller.demo",
+    "coils": "mml_field_controller.coilsys",
 }
 
 
@@ -36,6 +37,7 @@ setup(
             "mml-field-generator = mml_field_controller.field_generator_node:main",
             "mml-controller = mml_field_controller.controller_node:main",
             "mml-demo = mml_field_controller.demo:main",
+            "mml-coils = mml_field_controller.coilsys:main",
         ],
     },
 )

@@ -570,3 +570,107 @@ def frequency_response(coils: CoilSet, freqs, amplitude_t: float = 0.01, axis=(0
                     "phase_rad": float(math.atan2(c, s)), "voltage_limited": d.voltage_limited > 0,
                     "max_current_a": float(np.abs(d.i).max())})
     return out
+
+
+# ----------------------------------------------------------------- the tool
+def plots(coils: list, out: Path) -> dict:
+    """frequency_response.png (commanded vs produced field, every coil set),
+    reachable.png (the largest |B| in each direction of the swimming plane
+    at the centre, and over the sphere of directions) and the numbers."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    freqs = np.geomspace(1.0, 2000.0, 28)
+    summary = {}
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    for k, s in enumerate(coils):
+        fr = frequency_response(s, freqs, samples=128)
+        at = {f: frequency_response(s, [f], samples=128)[0] for f in (8.0, 50.0)}
+        summary[s.name] = {"response": fr, "at_8_hz": at[8.0], "at_50_hz": at[50.0]}
+        a1.semilogx(freqs, [r["ratio"] for r in fr], "o-", ms=3, color=f"C{k}", label=s.name)
+        a2.semilogx(freqs, np.degrees([r["phase_rad"] for r in fr]), "o-", ms=3, color=f"C{k}")
+    for a in (a1, a2):
+        for f in (8.0, 50.0):
+            a.axvline(f, color="0.7", lw=0.8, ls=":")
+    a1.set(ylabel="produced / commanded", title="the rig's frequency response: 10 mT on y over "
+           "10 mT on x,\ncommands at 128 samples per period, each held (the flat -2.8 deg)")
+    a1.legend(fontsize=8)
+    a2.set(xlabel="frequency (Hz)", ylabel="phase (deg)")
+    fig.tight_layout()
+    fig.savefig(out / "frequency_response.png", dpi=120)
+    plt.close(fig)
+    fig = plt.figure(figsize=(10, 4.4))
+    ax = fig.add_subplot(1, 2, 1, projection="polar")
+    ang = np.linspace(0, 2 * np.pi, 73)
+    for k, s in enumerate(coils):
+        r = [s.reachable_magnitude([math.cos(a), math.sin(a), 0.0]) * 1e3 for a in ang]
+        ax.plot(ang, r, color=f"C{k}", label=s.name)
+        summary[s.name]["reach_in_plane_t"] = [min(r) * 1e-3, max(r) * 1e-3]
+    ax.set_title("largest |B| in the swimming plane (mT)", fontsize=9)
+    ax.legend(fontsize=8, loc="lower left")
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    for k, s in enumerate(coils):
+        r = np.array([s.reachable_magnitude(u) for u in d]) * 1e3
+        p = d * r[:, None]
+        ax3.scatter(p[:, 0], p[:, 1], p[:, 2], s=3, color=f"C{k}", label=s.name)
+        summary[s.name]["reach_any_direction_t"] = [float(r.min()) * 1e-3, float(r.max()) * 1e-3]
+    ax3.set(xlabel="Bx (mT)", ylabel="By (mT)", zlabel="Bz (mT)")
+    ax3.set_title(f"reachable field at the centre, |I| <= I_max", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "reachable.png", dpi=120)
+    plt.close(fig)
+    return summary
+
+
+def main(argv=None) -> int:
+    """mml-coils [--coils helmholtz,emns8|FILE] [--out coils/]: the coil sets'
+    field at the centre, the currents for the paper's field, their frequency
+    response and reach (plots and summary.json)."""
+    import argparse
+    import sys
+    ap = argparse.ArgumentParser(prog="mml-coils", description=main.__doc__.splitlines()[0])
+    ap.add_argument("--coils", default="helmholtz,emns8",
+                    help="comma list of presets or coil-set JSON files")
+    ap.add_argument("--out", default="coils")
+    ap.add_argument("--write-preset", metavar="NAME",
+                    help="print a preset as a coil-set file (a template) and exit")
+    a = ap.parse_args(argv)
+    try:
+        if a.write_preset:
+            print(json.dumps(load_coilset(a.write_preset).to_dict(), indent=1))
+            return 0
+        sets = [load_coilset(c.strip()) for c in a.coils.split(",") if c.strip()]
+    except ValueError as exc:
+        print(f"mml-coils: {exc}", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    summary = plots(sets, out)
+    for s in sets:
+        r = s.currents_for([0.01, 0.01, 0.0])
+        d = CoilDriver(s)
+        for _ in range(200):
+            d.apply([0.01, 0.01], 0.01)
+        summary[s.name].update(currents_for_paper_field_a=r["currents_a"].tolist(),
+                               power_for_paper_field_w=d.power_w,
+                               coils=s.to_dict()["coils"], i_max_a=s.i_max_a, v_max_v=s.v_max_v)
+        print(f"{s.name}: {len(s.coils)} coils, I_max {s.i_max_a:g} A, V_max {s.v_max_v:g} V; "
+              f"(10, 10, 0) mT at the centre: currents "
+              f"{np.array2string(r['currents_a'], precision=2)} A, {d.power_w:.1f} W; "
+              f"in-plane reach {summary[s.name]['reach_in_plane_t'][0] * 1e3:.1f}-"
+              f"{summary[s.name]['reach_in_plane_t'][1] * 1e3:.1f} mT")
+        for f in ("at_8_hz", "at_50_hz"):
+            x = summary[s.name][f]
+            print(f"  {x['frequency_hz']:g} Hz: amplitude x{x['ratio']:.4f}, phase "
+                  f"{math.degrees(x['phase_rad']):.2f} deg")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(out / "summary.json")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

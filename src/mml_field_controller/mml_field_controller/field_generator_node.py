@@ -30,7 +30,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Vector3Stamped
 from rclpy.node import Node
-from sensor_msgs.msg import TimeReference
+from sensor_msgs.msg import JointState, MagneticField, TimeReference
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -40,6 +40,17 @@ from mml_msgs_py.node_utils import (OK, WARN, Parameters, RateLimited, Spec, dia
                                     ns_to_time, run_node, steady_clock, time_to_ns)
 
 from .coil import MODES, CoilLimits, FieldSource, SampleEmitter, SourceSettings
+from .coilsys import PRESETS as COIL_PRESETS, CoilDriver, load_coilset
+
+
+def _check_coil_model(v) -> str | None:
+    if v == "ideal":
+        return None
+    try:
+        load_coilset(v)
+    except ValueError as exc:
+        return str(exc)
+    return None
 
 SPECS = {
     "mode": Spec("oscillating", "off | constant | oscillating (eq. 11) | rotating (eqs. 13-14) "
@@ -74,6 +85,10 @@ SPECS = {
                         "no feedback) it fades to zero over this long, so the swimmer rests at "
                         "its mean position; 0 = at once.  The generator's own timeouts always cut "
                         "it at once (s)", 0.0, 60.0, read_only=True),
+    "coil_model": Spec("ideal", "ideal (the waveform is the field, clamped by b_max_t and the "
+                       "slew rate) | helmholtz | emns8 | the path of a coil-set JSON file: the "
+                       f"field the coils' actual currents make (presets {sorted(COIL_PRESETS)})",
+                       read_only=True, check=_check_coil_model),
     "clock_timeout_s": Spec(1.0, "wall mode: field off when ROS time has not advanced for this "
                             "long (wall s), e.g. the swimmer owning /clock died", 0.01, 3600.0),
 }
@@ -89,7 +104,9 @@ class FieldGeneratorNode(Node):
         # lockstep: the source's time is simulated time from 0, as the samples'
         self.source = FieldSource(self._settings(v), 0.0 if self.lockstep else self._now(),
                                   stop_ramp_s=v["stop_ramp_s"])
-        self.coils = CoilLimits(v["b_max_t"], v["slew_rate_t_per_s"])
+        self.coil_model = v["coil_model"]
+        self.coils = CoilLimits(v["b_max_t"], v["slew_rate_t_per_s"]) if self.coil_model == \
+            "ideal" else CoilDriver(load_coilset(self.coil_model))
         self.emitter = None
         if self.lockstep:
             to_ns = lambda s: int(round(s * 1e9))   # noqa: E731
@@ -112,6 +129,11 @@ class FieldGeneratorNode(Node):
         self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.LATCHED)
+        if self.coil_model != "ideal":
+            self.pub_setpoints = self.create_publisher(JointState, names.COIL_SETPOINTS, qos.STATE)
+            self.pub_currents = self.create_publisher(JointState, names.COIL_CURRENTS, qos.STATE)
+            self.pub_produced = self.create_publisher(MagneticField, names.FIELD_PRODUCED,
+                                                      qos.STATE)
         self._announce()
         if not self.lockstep:   # lockstep steer follows the stamped heading only
             self.create_subscription(Float64, names.HEADING, self._on_heading, qos.COMMAND)
@@ -219,6 +241,24 @@ class FieldGeneratorNode(Node):
             for times, B, dB in self.emitter.on_frame(t_ns, stamp):
                 self.pub_samples.publish(self._batch(times, B, dB))
                 self.published += len(times)
+                self._coil_state(int(times[-1]))
+
+    def _coil_state(self, t_ns: int) -> None:
+        """With a coil model: setpoints, currents and the field they make."""
+        if self.coil_model == "ideal":
+            return
+        d = self.coils
+        stamp = ns_to_time(t_ns)
+        for pub, values in ((self.pub_setpoints, d.i_set), (self.pub_currents, d.i)):
+            m = JointState(name=list(d.cs.names), effort=[float(v) for v in values])
+            m.header.stamp = stamp
+            m.header.frame_id = names.WORLD_FRAME
+            pub.publish(m)
+        f = MagneticField()
+        f.header.stamp = stamp
+        f.header.frame_id = names.WORLD_FRAME
+        f.magnetic_field.x, f.magnetic_field.y, f.magnetic_field.z = (float(v) for v in d.B3)
+        self.pub_produced.publish(f)
 
     @staticmethod
     def _batch(times, B, dB) -> JointTrajectory:
@@ -248,6 +288,7 @@ class FieldGeneratorNode(Node):
         B = self.coils.apply(self.source(t), dt)
         self.pub.publish(Vector3(x=float(B[0]), y=float(B[1]), z=0.0))
         self.published += 1
+        self._coil_state(self.get_clock().now().nanoseconds)
 
     def _heading_lost(self) -> None:
         self.heading_stale = True
@@ -277,8 +318,13 @@ class FieldGeneratorNode(Node):
                 self.clock_stale = True
                 self.get_logger().warn("ROS time has stopped (is the swimmer, which owns /clock, "
                                        "gone?): field off")
-            self.coils.B[:] = 0.0
-            self.pub.publish(Vector3(x=0.0, y=0.0, z=0.0))
+            if isinstance(self.coils, CoilDriver):
+                # the amplifiers drive the currents to zero (within V_max)
+                B = self.coils.apply((0.0, 0.0), 0.05)
+                self.pub.publish(Vector3(x=float(B[0]), y=float(B[1]), z=0.0))
+            else:
+                self.coils.B[:] = 0.0
+                self.pub.publish(Vector3(x=0.0, y=0.0, z=0.0))
 
     def _diagnostics(self):
         lvl, msg = OK, f"mode {self.source.s.mode}"
@@ -288,6 +334,11 @@ class FieldGeneratorNode(Node):
             lvl, msg = WARN, "steer mode without heading: field off"
         elif self.late_frames:
             lvl, msg = WARN, f"{self.late_frames} lockstep frames served without the heading"
+        elif isinstance(self.coils, CoilDriver) and self.coils.status()["derating"]:
+            st = self.coils.status()
+            lvl, msg = WARN, (f"coil at {st['max_temperature_c']:.1f} C (limit "
+                              f"{self.coils.cs.t_max_c:g} C): currents derated to "
+                              f"{st['current_limit_a']:.2f} A")
         elif self.coils.clamped or self.coils.slew_limited:
             lvl, msg = WARN, "coil limits acting"
         self.pub_diag.publish(diagnostic(
@@ -297,7 +348,19 @@ class FieldGeneratorNode(Node):
              "late_frames": self.late_frames, "clamped": self.coils.clamped,
              "slew_limited": self.coils.slew_limited,
              "rejected_headings": self.rejected_headings,
-             "heading_rad": self.source.heading}))
+             "heading_rad": self.source.heading, "coil_model": self.coil_model,
+             **self._coil_values()}))
+
+    def _coil_values(self) -> dict:
+        if not isinstance(self.coils, CoilDriver):
+            return {}
+        st = self.coils.status()
+        return {"coil_set": st["coil_set"], "max_temperature_c": st["max_temperature_c"],
+                "temperatures_c": " ".join(f"{t:.2f}" for t in st["temperatures_c"]),
+                "power_w": st["power_w"], "current_limit_a": st["current_limit_a"],
+                "max_current_a": max(abs(i) for i in st["currents_a"]),
+                "field_error_t": st["error_t"], "unreachable": st["unreachable"],
+                "voltage_limited": st["voltage_limited"]}
 
 
 def main(args=None):

@@ -43,6 +43,7 @@ class LoopSettings:
     publish_rate_hz: float = 100.0    # swimmer state (and ground-truth odometry) rate
     rtol: float = 1e-4                # swimmer integrator tolerance
     stop_ramp_s: float = 2.0          # generator: a controller's "off" fades out over this
+    coil_model: str = "ideal"         # generator: ideal, a coil-set preset or file (.coilsys)
 
 
 def ns(seconds: float) -> int:
@@ -54,7 +55,12 @@ def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad:
     """The generator's lockstep output for a mode with these settings."""
     src = FieldSource(SourceSettings(mode, s.b_par_t, s.b_perp_t, s.frequency_hz, t_max_s,
                                      heading_rad), stop_ramp_s=s.stop_ramp_s)
-    return SampleEmitter(src, CoilLimits(s.b_max_t, s.slew_rate_t_per_s),
+    if s.coil_model == "ideal":
+        coils = CoilLimits(s.b_max_t, s.slew_rate_t_per_s)
+    else:
+        from .coilsys import CoilDriver, load_coilset
+        coils = CoilDriver(load_coilset(s.coil_model))
+    return SampleEmitter(src, coils,
                          sample_period_ns=ns(1.0 / s.sample_rate_hz), lead_ns=ns(s.lead_s),
                          batch_ns=ns(s.batch_s))
 
@@ -125,4 +131,5 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
             raise RuntimeError("lockstep loop: a frame waits for a heading that never came")
         consume(sim.advance(min(sim.horizon_ns, end)))
     return {"t": np.array(T), "xy": np.array(XY).reshape(-1, 2), "odom": odom,
-            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g, "sim": sim}
+            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g, "sim": sim,
+            "coils": em.coils}

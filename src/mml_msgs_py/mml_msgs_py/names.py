@@ -28,6 +28,10 @@ STEP = "mml/step"                   # std_srvs/srv/Trigger: advance step_s while
 STATUS = "mml/controller/status"      # diagnostic_msgs/msg/DiagnosticStatus, latched
 DESIGN = "mml/swimmer/design"       # std_msgs/msg/String (JSON), latched: what the swimmer is
 WAVEFORM = "mml/field/waveform"     # std_msgs/msg/String (JSON), latched: the generator's settings
+# with a coil model (the generator's coil_model): what the coils do
+COIL_SETPOINTS = "mml/coils/setpoints"  # sensor_msgs/msg/JointState: current setpoints (effort, A)
+COIL_CURRENTS = "mml/coils/currents"    # sensor_msgs/msg/JointState: actual currents (effort, A)
+FIELD_PRODUCED = "mml/field/produced"   # sensor_msgs/msg/MagneticField: the field they make (T)
 
 # joint names of the field samples (tesla, world frame)
 FIELD_JOINTS = ("bx", "by", "bz")
@@ -48,6 +52,9 @@ TOPIC_TYPES = {
     STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
     DESIGN: "std_msgs/msg/String",
     WAVEFORM: "std_msgs/msg/String",
+    COIL_SETPOINTS: "sensor_msgs/msg/JointState",
+    COIL_CURRENTS: "sensor_msgs/msg/JointState",
+    FIELD_PRODUCED: "sensor_msgs/msg/MagneticField",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }

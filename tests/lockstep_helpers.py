@@ -55,7 +55,9 @@ def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1
     odom = []
     probe = ros.node("probe", **ns)
     probe.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
-    want_odom = 2 if ctl is not None else 1
+    # odometry readers: the probe, the controller, a coil model's generator
+    want_odom = (2 if ctl is not None else 1) + \
+        (1 if (generator or {}).get("coil_model", "ideal") != "ideal" else 0)
     assert ros.spin_until(lambda: sw.pub_odom.get_subscription_count() >= want_odom
                           and sw.pub_frame.get_subscription_count() >= 1
                           and gen.pub_samples.get_subscription_count() >= 1

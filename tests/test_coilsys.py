@@ -263,3 +263,18 @@ def test_mml_coils_cli(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mml_field_controller.coilsys", "--coils",
                           str(tmp_path / "nope.json")], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "mml-coils:" in bad.stderr
+
+
+def test_lockstep_frames_wait_for_the_heads_position():
+    """With a coil model the emitter serves a frame only once the head
+    position of the odometry it names is in, and makes the field there: a
+    field gradient of emns8 shows in what is sent."""
+    from mml_field_controller.coil import FieldSource, SampleEmitter, SourceSettings
+    d = CoilDriver(cs.emns8())
+    em = SampleEmitter(FieldSource(SourceSettings("oscillating")), d)
+    assert em.ready(-1) and not em.ready(0)
+    em.position(0, (2e-3, 1e-3))
+    assert em.ready(0)
+    em.on_frame(0, 0)
+    np.testing.assert_array_equal(d.point, [2e-3, 1e-3, 0.0])
+    np.testing.assert_allclose(d.A, cs.emns8().actuation([2e-3, 1e-3, 0.0]))

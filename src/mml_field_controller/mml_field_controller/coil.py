@@ -232,6 +232,11 @@ class SampleEmitter:
         self.answered_ns = -1             # newest odometry stamp a heading answered
         self._last_answer = None
         self.samples_sent = 0
+        # a coil model takes the field at the swimmer's head: the head of the
+        # odometry each frame names (so which position a sample uses never
+        # depends on message timing either)
+        self.wants_position = hasattr(coils, "set_point")
+        self._positions: dict = {}
 
     @property
     def closed_loop(self) -> bool:
@@ -243,15 +248,30 @@ class SampleEmitter:
         self._headings.append((int(stamp_ns), float(theta)))
         self.answered_ns = max(self.answered_ns, int(stamp_ns))
 
+    def position(self, stamp_ns: int, head_xy) -> None:
+        """The head position (m) of the odometry stamped ``stamp_ns`` (for a
+        coil model: the field is made and felt there)."""
+        if self.wants_position:
+            self._positions[int(stamp_ns)] = (float(head_xy[0]), float(head_xy[1]))
+
     def ready(self, odom_stamp_ns: int) -> bool:
         """Whether a frame whose newest odometry is stamped ``odom_stamp_ns``
-        can be served (always, open loop or before any odometry)."""
-        if not self.closed_loop or odom_stamp_ns < 0:
+        can be served (always, open loop or before any odometry; with a coil
+        model, once that odometry's head position is in too)."""
+        if odom_stamp_ns < 0:
+            return True
+        if self.wants_position and odom_stamp_ns not in self._positions:
+            return False
+        if not self.closed_loop:
             return True
         return self.answered_ns >= odom_stamp_ns
 
     def on_frame(self, t_ns: int, odom_stamp_ns: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The batches (times ns, B (K, 2), dB (K, 2)) to send on a frame."""
+        if self.wants_position and odom_stamp_ns in self._positions:
+            x, y = self._positions[odom_stamp_ns]
+            self.coils.set_point((x, y, 0.0))
+            self._positions = {k: v for k, v in self._positions.items() if k >= odom_stamp_ns}
         if self.closed_loop:
             use = [h for s, h in self._headings if s <= odom_stamp_ns]
             if use:

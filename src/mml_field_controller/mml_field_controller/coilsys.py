@@ -407,6 +407,14 @@ class CoilDriver:
         self.energy_j = 0.0
         self._pinv = None
 
+    def set_point(self, x) -> None:
+        """Where the field is made and felt (m, 3): the swimmer's head."""
+        x = np.asarray(x, dtype=float).reshape(3)
+        if not np.array_equal(x, self.point):
+            self.point = x
+            self.A = self.cs.actuation(x)
+            self._pinv = None
+
     # ---- the limits of CoilLimits (the generator's b_max / slew): here the
     # coils' own limits act; kept so the generator can treat both alike
     def set(self, b_max_t: float, slew_t_per_s: float) -> None:

@@ -29,6 +29,7 @@ import time
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Vector3Stamped
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, MagneticField, TimeReference
 from std_msgs.msg import Float64, String
@@ -130,6 +131,8 @@ class FieldGeneratorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.LATCHED)
         if self.coil_model != "ideal":
+            # the field is made and felt at the swimmer's head
+            self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
             self.pub_setpoints = self.create_publisher(JointState, names.COIL_SETPOINTS, qos.STATE)
             self.pub_currents = self.create_publisher(JointState, names.COIL_CURRENTS, qos.STATE)
             self.pub_produced = self.create_publisher(MagneticField, names.FIELD_PRODUCED,
@@ -210,6 +213,18 @@ class FieldGeneratorNode(Node):
             self._serve()
         else:
             self._set_heading(th)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        """With a coil model: the head's position, where the field is made."""
+        x, y = msg.pose.pose.position.x, msg.pose.pose.position.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.warn.warn("odom", "non-finite odometry ignored")
+            return
+        if self.lockstep:
+            self.emitter.position(time_to_ns(msg.header.stamp), (x, y))
+            self._serve()
+        else:
+            self.coils.set_point((x, y, 0.0))
 
     # ------------------------------------------------------------- lockstep
     def _on_frame(self, msg: TimeReference):

@@ -105,6 +105,7 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
         odom.append((stamp_ns, np.array(head, dtype=float), yaw))
         h = g.update(stamp_ns * 1e-9, head, yaw)
         theta = heading_of_axis(*axis_of_heading(math.nan if h is None else h))
+        em.position(stamp_ns, head)        # (a coil model's generator reads the odometry too)
         em.heading(stamp_ns, theta)
 
     def consume(outs) -> None:

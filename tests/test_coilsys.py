@@ -278,3 +278,26 @@ def test_lockstep_frames_wait_for_the_heads_position():
     em.on_frame(0, 0)
     np.testing.assert_array_equal(d.point, [2e-3, 1e-3, 0.0])
     np.testing.assert_allclose(d.A, cs.emns8().actuation([2e-3, 1e-3, 0.0]))
+
+
+def test_wall_mode_generator_drives_the_coils(ros):
+    """Wall mode with coil_model:=emns8: mml/field carries the field the
+    currents make (the paper's 10 mT along x after the loops settle), and
+    the currents are published with the coil names."""
+    from geometry_msgs.msg import Vector3
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from mml_field_controller.field_generator_node import FieldGeneratorNode
+    from mml_msgs_py import names, qos
+    gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter("mode", value="constant"), Parameter("coil_model", value="emns8"),
+        Parameter("output_rate_hz", value=200.0)]))
+    fields, cur = [], []
+    probe = ros.node("wall_probe")
+    probe.create_subscription(Vector3, names.FIELD, fields.append, qos.READER)
+    probe.create_subscription(JointState, names.COIL_CURRENTS, cur.append, qos.READER)
+    assert ros.spin_until(lambda: len(fields) > 40 and len(cur) > 40, 20)
+    b = fields[-1]
+    assert b.x == pytest.approx(0.01, rel=1e-3) and b.y == pytest.approx(0.01, rel=1e-3)
+    assert list(cur[-1].name) == [f"c{k}" for k in range(8)]
+    assert gen._coil_values()["max_current_a"] > 1.0

@@ -147,3 +147,20 @@ def test_eq16_ratio_tends_to_one():
         errs.append(abs(dx / (loop_area(L, R) * curl) - 1))
     assert errs[0] > errs[1] > errs[2]
     assert errs[2] < 1e-3
+    # with the exact (spectral) loop area the approach is cleanly second
+    # order in By: halving By quarters the error (the shoelace's 1e-4 bias
+    # on the area used to blur this)
+    for a, b in zip(errs, errs[1:]):
+        assert 3.6 < a / b < 4.4
+
+
+def test_loop_area_is_exact_for_a_smooth_loop():
+    """A band-limited loop sampled 16 times: the spectral area is exact to
+    rounding; the inscribed polygon (shoelace) falls short by O(1/n^2)."""
+    t = np.linspace(0, 2 * np.pi, 17)
+    a, b = 2 * np.cos(t), np.sin(t) + 0.3 * np.sin(2 * t)
+    assert loop_area(a, b) == pytest.approx(2 * np.pi, rel=1e-13)
+    assert loop_area(a[:-1], b[:-1]) == pytest.approx(2 * np.pi, rel=1e-13)
+    assert loop_area(a, -b) == pytest.approx(-2 * np.pi, rel=1e-13)
+    short = 1 - loop_area(a, b, "shoelace") / (2 * np.pi)
+    assert 0.02 < short < 0.03          # sin(2 pi/16)/(2 pi/16) - 1 = -2.6 %

@@ -49,7 +49,7 @@ Constraints, as penalties on the objective (each stated in result.json):
 
 The objective is one steady speed (or displacement per cycle) at one
 frequency: the swimmer from the straight start, 10 slowest relaxation times
-of transient (:func:`periods_for`), then 4 steady periods, measured at the
+of transient (:func:`periods_for`), then 4 or 5 steady periods, measured at the
 head's free end as science.md defines it.  The global stage is scipy's
 ``differential_evolution`` (seeded, ``workers`` = the cores, deferred
 updating, so the result depends on the seed only), then Powell's method
@@ -74,12 +74,11 @@ import numpy as np
 
 from .fields import Oscillating, Waveform
 from .model import ChainModel, SwimmerParams
-from .model.analysis import run_periods
+from .model.analysis import default_periods, relaxation_time, run_periods
 from .model.params import E2_AL, TABLE1, central_joint, multilayer, table1
 
 B_LIMIT_T = math.hypot(TABLE1.Bx, TABLE1.By)      # the paper's field at its peak: 14.1 mT
 RATIO_PAPER = math.atan2(TABLE1.By, TABLE1.Bx)    # By/Bx = 1: 45 degrees
-STEADY_PERIODS = 4
 # a steady (periodic) state: the body turns less than this per period
 MAX_TURN_PER_PERIOD = 1e-3
 # the waveform study: the field never points backwards
@@ -238,20 +237,14 @@ def decode(x, space: Space) -> Design:
 
 # ---------------------------------------------------------------- evaluation
 def relaxation_s(model: ChainModel, bx_t: float) -> float:
-    """The slowest relaxation time (s): the smallest non-zero rate of the
-    linearised swimmer, straight along a constant field (Bx, 0) -- its
-    alignment with the mean field (Table 1: 26.7 ms; multilayer: 53.3 ms)."""
-    J = model.jac(0.0, model.straight_state(), lambda t: np.array([bx_t, 0.0]))
-    rates = np.sort(-np.linalg.eigvals(J).real)
-    nz = rates[rates > 1e-9 * max(1.0, rates.max())]
-    return float(1.0 / nz[0]) if nz.size else math.inf
+    """The slowest relaxation time (s): :func:`.model.analysis.relaxation_time`."""
+    return relaxation_time(model, bx_t)
 
 
 def periods_for(tau_s: float, frequency_hz: float) -> tuple[int, int]:
-    """(total, steady) periods: 10 relaxation times of transient (at least
-    2 periods), then STEADY_PERIODS measured."""
-    transient = max(2, math.ceil(10.0 * tau_s * frequency_hz))
-    return transient + STEADY_PERIODS, STEADY_PERIODS
+    """(total, steady) periods: the core's rule (:func:`default_periods`,
+    10 relaxation times of transient), the same mml-sweep uses."""
+    return default_periods(frequency_hz, tau_s)
 
 
 def evaluate(params: SwimmerParams, frequency_hz: float, bx_t: float = TABLE1.Bx,

@@ -73,19 +73,117 @@ def peak(rows, key):
     return r[key], r["frequency_hz"], r
 
 
+# ------------------------------------------------- prose from computed values
+def transient_prose() -> str:
+    """How the steady values are measured, with the relaxation times."""
+    from .model.analysis import TRANSIENT_RELAXATIONS, relaxation_time
+    taus = {name: relaxation_time(ChainModel(p), 0.01) for name, p in
+            (("Table 1", table1()), ("multilayer", multilayer()),
+             ("central joint", central_joint()), ("multilayer with Table 1's M",
+                                                  multilayer(magnetization="table1")))}
+    t = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in taus.items())
+    return ("Displacements at the head's free end x_1; steady values over the last whole "
+            f"periods (4 up to 12 Hz, 5 above) after a start-up transient of "
+            f"{TRANSIENT_RELAXATIONS} slowest relaxation times (the body's alignment with the "
+            f"mean field: {t}), at least 2 periods; speed = steady displacement per cycle x "
+            "frequency (science.md).")
+
+
+def joint_harmonic_spread(psi: np.ndarray) -> tuple[float, int, int]:
+    """The joint angles' first harmonic |psi_{i+1} - psi_i| between tail
+    segments: (half its relative spread (max - min) / (2 mean), 0 for
+    constant curvature; the joint where it is largest, 1-based; joints)."""
+    j = np.abs(np.diff(np.asarray(psi)[1:]))
+    if not j.size:
+        return 0.0, 0, 0
+    return float((j.max() - j.min()) / (2 * j.mean())), int(np.argmax(j)) + 1, int(j.size)
+
+
+def bending_prose(bend: dict) -> str:
+    """Fig. 3's reading, from the computed spreads (frequency -> spread)."""
+    per = ", ".join(f"+-{100 * v[0]:.0f} % at {f:g} Hz" for f, v in sorted(bend.items()))
+    worst = max(bend.values(), key=lambda v: v[0])
+    shape = ("so the bending is close to constant curvature" if worst[0] < 0.1 else
+             "so the bending is not of constant curvature: it is largest at joint "
+             f"{worst[1]} of the {worst[2]} between tail segments (counted from the head)")
+    return ("Psi_1 lies on a straight line in the complex plane: a global rotation plus a "
+            "bending, both at the field frequency with a phase shift (eq. 12); no travelling "
+            f"wave.  The joint angles' first harmonic varies along the tail ({per}), {shape}.")
+
+
+def central_joint_prose(cj: list) -> str:
+    """The central joint under other mappings, from the computed ratios."""
+    d = [x[1] for x in cj]
+    v = [x[2] for x in cj]
+    further = all(abs(b - 1) > abs(a - 1) for a, b in zip(d, d[1:])) and \
+        all(abs(b - 1) > abs(a - 1) for a, b in zip(v, v[1:]))
+    return (f"Under these mappings the paper's central-joint numbers are {min(d):.2f}-"
+            f"{max(d):.2f} x (displacement) and {min(v):.2f}-{max(v):.2f} x (speed) 2 pi x "
+            "ours" + ("; the softer mapping moves further from them" if further else "") +
+            ", so that design is either modelled differently there or its figures were not "
+            "computed with the same factor.")
+
+
+def gap_prose(ratios: list, cj: list) -> str:
+    """The closing reading of the gap, every number computed."""
+    r = {(k, l): (rd / (2 * math.pi), rv / (2 * math.pi)) for k, l, rd, rv in ratios}
+    t1 = r[("table1", "Table 1")]
+    ml_t = r[("multilayer", "M = Ms t w (Table 1's t)")]
+    ml_c = r[("multilayer", "M = Ms t1 w (text)")]
+    cj_t = r[("central_joint", "M = Ms t w (Table 1's t)")]
+    dev = lambda p: 100 * max(abs(p[0] - 1), abs(p[1] - 1))   # noqa: E731
+    allc = [cj_t[0], cj_t[1]] + [x[1] for x in cj] + [x[2] for x in cj]
+    return (f"for Table 1 they match 2 pi x the steady values within {dev(t1):.1f} % at the "
+            "frequencies it names, a factor that points to omega used where f belongs when "
+            "the per-cycle displacement was scaled (e.g. a per-radian quantity reported per "
+            "cycle). The first-cycle reading explains the 5 um but not the speed. The same "
+            f"factor reproduces the multilayer's numbers within {dev(ml_t):.1f} % -- but only "
+            "if M = Ms t w with Table 1's t = 0.1 um; the text's M = Ms t1 w leaves them "
+            f"{min(ml_c):.1f}-{max(ml_c):.1f} x 2 pi x ours: the paper most likely kept "
+            "Table 1's magnetisation for Figs. 9-10. For the central joint the paper's numbers "
+            f"are {min(allc):.2f}-{max(allc):.2f} x 2 pi x ours over every mapping tried.")
+
+
 def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> Path:
+    """Every figure and the report.  Each piece below computes, plots and
+    reports one figure (or group) and returns its report lines; this puts
+    them together in order."""
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     freqs = [3, 5, 8, 12, 20, 30, 50, 70] if quick else \
         [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
     rtol = 1e-6 if quick else 1e-7
+    m = ChainModel(table1())
     rep = ["# Reproduction of Alouges, DeSimone, Giraldi, Zoppello", "",
-           "Generated by `mml-reproduce`" + (" --quick" if quick else "") + ". Displacements at the "
-           "head's free end x_1; steady values over the last whole periods after the start-up "
-           "transient (10 periods, last 4, up to 12 Hz; 30 periods, last 5, above); speed = steady "
-           "displacement per cycle x frequency (science.md).", ""]
+           "Generated by `mml-reproduce`" + (" --quick" if quick else "") + ". " +
+           transient_prose(), ""]
+    lines, sweeps, ratios, cj = figs_2_9_10(out, freqs, rtol, jobs, log)
+    rep += lines
+    rep += fig_3(out, m, quick, rtol, log)
+    rep += figs_4_6(out, m, rtol, sweeps, log)
+    lines, m2 = figs_7_8(out, m, rtol, log)
+    rep += lines
+    rep += eq_16(m2, quick, log)
+    rep += closing(ratios, cj)
+    rep += [f"_Run time: {time.perf_counter() - t_start:.0f} s._", ""]
+    path = out / "report.md"
+    text = "\n".join(rep)
+    # the design optimum (mml-optimize --report) is a longer study of its
+    # own: its generated section is kept when the figures are redone
+    from .optimize import BEGIN, END
+    old = path.read_text() if path.exists() else ""
+    if BEGIN in old and END in old:
+        text = text.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    path.write_text(text)
+    return path
 
-    # ---------------------------------------------------------- Figs. 2, 9, 10
+
+
+def figs_2_9_10(out: Path, freqs, rtol: float, jobs, log):
+    """Figs. 2, 9, 10: the sweeps, every magnitude the paper states beside
+    ours, which explanation of the gap holds, the central-joint mappings.
+    Returns (lines, sweeps, ratios, central-joint mapping ratios)."""
+    rep = []
     designs = {
         "table1": {"Table 1": table1()},
         "multilayer": {"M = Ms t1 w (text)": multilayer(magnetization="core"),
@@ -152,6 +250,7 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
     pp = PAPER["central_joint"]
     rep += ["", "The central joint under other mappings of the 10 um uncoated gap onto the "
             "springs (M = Ms t w); ratio paper / (2 pi x ours):", ""]
+    cj = []
     for name, idx in (("the joint at 50 um (ours: its stretch 45-55 um is the gap)", [5]),
                       ("both joints of an uncoated segment (40-50 um)", [4, 5])):
         k = base.kappa.copy()
@@ -159,25 +258,29 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
         rows = sweep(base.replace(kappa=k), [f for f in freqs if 4 <= f <= 40], jobs=jobs, rtol=rtol)
         d, _, _ = peak(rows, "steady_m")
         v, _, _ = peak(rows, "speed_m_s")
-        rep.append(f"- {name}: displacement {pp['disp_um'] / (2 * math.pi * d * 1e6):.2f}, "
-                   f"speed {pp['speed_um_s'] / (2 * math.pi * v * 1e6):.2f}")
-    rep += ["", "Softer mappings move further from the paper: its central-joint numbers stay "
-            "~12% below 2 pi x ours, so that design is either modelled differently there or its "
-            "figures were not computed with the same factor.", "",
-            "See the closing section for what this means.", ""]
+        cj.append((name, pp["disp_um"] / (2 * math.pi * d * 1e6),
+                   pp["speed_um_s"] / (2 * math.pi * v * 1e6)))
+        rep.append(f"- {name}: displacement {cj[-1][1]:.2f}, speed {cj[-1][2]:.2f}")
+    rep += ["", central_joint_prose(cj), "", "See the closing section for what this means.", ""]
 
-    # -------------------------------------------------------------- Fig. 3
+    return rep, sweeps, ratios, cj
+
+
+def fig_3(out: Path, m: ChainModel, quick: bool, rtol: float, log) -> list:
+    """Fig. 3: the tail's first Fourier mode, its line in C, the bending."""
+    rep = []
     log("Fourier modes ...")
     plt = _plt()
-    m = ChainModel(table1())
     fig, ax = plt.subplots(figsize=(5.5, 5))
     rep += ["## Fig. 3: the tail's Fourier mode", "",
             "| f (Hz) | lambda | mu (1/m) | phi (rad) | rel. residual of the line | "
             "max |Psi_3| / max |Psi_1| |", "|---|---|---|---|---|---|"]
+    bend = {}
     for f, col in ((50.0, "k"), (8.0, "r"), (3.0, "b")):
         w = Oscillating(0.01, 0.01, f)
         sol = run_periods(m, w, 30 if f > 12 else 10, 64 if quick else 128, rtol=rtol)
         s, psi = fourier_mode(m, sol, w.period, 1)
+        bend[f] = joint_harmonic_spread(psi)
         fit = fit_linear_mode(s, psi)
         _, psi3 = fourier_mode(m, sol, w.period, 3)
         z = fit.normalised
@@ -191,11 +294,15 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
     fig.tight_layout()
     fig.savefig(out / "fig3_fourier.png", dpi=120)
     plt.close(fig)
-    rep += ["", "Psi_1 lies on a straight line in the complex plane: a global rotation plus a "
-            "bending of constant curvature, both at the field frequency with a phase shift "
-            "(eq. 12); no travelling wave.", ""]
+    rep += ["", bending_prose(bend), ""]
 
-    # -------------------------------------------------------------- Fig. 4
+    return rep
+
+
+def figs_4_6(out: Path, m: ChainModel, rtol: float, sweeps: dict, log) -> list:
+    """Figs. 4-6: straight, circular and abruptly turning paths."""
+    plt = _plt()
+    rep = []
     log("trajectories ...")
     w8 = Oscillating(0.01, 0.01, 8.0)
     sol = run_periods(m, w8, 10, 64, rtol=rtol)
@@ -257,7 +364,14 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
             f"- Fig. 6: heading of motion {hb:.1f} deg before the turn, {ha:.1f} deg after "
             "(eq. 15 turns the axis from 0 to 90 deg).", ""]
 
-    # ---------------------------------------------------------- Figs. 7, 8
+    return rep
+
+
+def figs_7_8(out: Path, m: ChainModel, rtol: float, log):
+    """Figs. 7-8: the (theta_L, theta_R) loops; returns (lines, two-link model)."""
+    plt = _plt()
+    w8 = Oscillating(0.01, 0.01, 8.0)
+    rep = []
     log("loops ...")
     sol7 = run_periods(m, w8, 10, 256, rtol=rtol)
     L, R, second = theta_loop(m, sol7, w8.period)
@@ -289,7 +403,12 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
             f"{loop_area(L2h, R2h):.2e} rad^2 (no loop, no net motion: "
             f"{(sol8h.y[-1, 0] - sol8h.y[-257, 0]) * 1e6:.2e} um per cycle).", ""]
 
-    # ----------------------------------------------------------------- eq. 16
+    return rep, m2
+
+
+def eq_16(m2: ChainModel, quick: bool, log) -> list:
+    """Eq. 16: the two-link curl formula against the model."""
+    rep = []
     log("eq. 16 ...")
     cf, cn = curl_closed_form(), curl_numerical(m2)
     rep += ["## Eq. 16: the two-link curl formula", "",
@@ -307,31 +426,20 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
     rep += ["", "With the loop's signed area (counter-clockwise positive) eq. 16 reads "
             "Delta x = area x curl(0,0); the paper's minus sign goes with its clockwise loops.", ""]
 
-    # ----------------------------------------------------------------- close
+    return rep
+
+
+def closing(ratios, cj) -> list:
+    """What the gap means, from the computed ratios."""
+    rep = []
     rep += ["## What the gap means", "",
             "The model is reproduced as written: an independent dense formulation (eq. 10) "
             "agrees to 1e-14, the numbers of two independent implementations (0.814 um steady, "
             "4.98 um first cycle) are matched, the shapes of Figs. 2-10 and eq. 16 hold. The "
-            "paper's magnitudes are not those of its model: for Table 1 they match 2 pi x the "
-            "steady values within a few percent at the frequencies it names, a factor that "
-            "points to omega used where f belongs when the per-cycle displacement was scaled "
-            "(e.g. a per-radian quantity reported per cycle). The first-cycle reading explains "
-            "the 5 um but not the speed. The same factor reproduces the multilayer's 6.5 um and "
-            "90 um/s within 3% -- but only if M = Ms t w with Table 1's t = 0.1 um, not the "
-            "text's M = Ms t1 w (which gives 2-3.5x less): the paper most likely kept Table 1's "
-            "magnetisation for Figs. 9-10. The central joint stays ~12% high under every mapping "
-            "tried. The tool does not tune the model to the paper's numbers.", "",
-            f"_Run time: {time.perf_counter() - t_start:.0f} s._", ""]
-    path = out / "report.md"
-    text = "\n".join(rep)
-    # the design optimum (mml-optimize --report) is a longer study of its
-    # own: its generated section is kept when the figures are redone
-    from .optimize import BEGIN, END
-    old = path.read_text() if path.exists() else ""
-    if BEGIN in old and END in old:
-        text = text.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
-    path.write_text(text)
-    return path
+            "paper's magnitudes are not those of its model: " + gap_prose(ratios, cj) +
+            " The tool does not tune the model to the paper's numbers.", "",
+            ]
+    return rep
 
 
 def main(argv=None):

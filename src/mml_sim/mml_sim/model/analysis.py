@@ -20,19 +20,44 @@ from .params import SwimmerParams
 __all__ = ["run_periods", "CycleStats", "cycle_stats", "fourier_mode", "LinearModeFit",
            "fit_linear_mode", "loop_area", "theta_loop", "curl_closed_form",
            "curl_numerical", "two_link_g", "cycle_average", "period_means", "fit_circle",
-           "heading_of_motion", "default_periods"]
+           "heading_of_motion", "default_periods", "relaxation_time", "TRANSIENT_RELAXATIONS",
+           "mean_field_along_axis"]
 
 
-def default_periods(frequency_hz: float) -> tuple[int, int]:
-    """(total periods, steady periods) used for a frequency.
+TRANSIENT_RELAXATIONS = 10      # the transient: this many slowest relaxation times
 
-    The start-up transient decays within a few periods at low frequency and
-    within about half a period at 50 Hz (science.md); we always average the
-    last ``steady`` whole periods of ``total``.
-    """
-    if frequency_hz <= 12:
-        return 10, 4
-    return 30, 5
+
+def relaxation_time(model: ChainModel, bx_t: float) -> float:
+    """The slowest relaxation time (s): the smallest non-zero decay rate of
+    the linearised swimmer lying straight along a constant field (Bx, 0).
+    It is the body's alignment with the mean field -- 26.7 ms for Table 1,
+    53.3 ms for the multilayer -- far slower than the elastic modes
+    (< 2 ms), so it sets how long the start-up transient lasts."""
+    J = model.jac(0.0, model.straight_state(), lambda t: np.array([bx_t, 0.0]))
+    rates = np.sort(-np.linalg.eigvals(J).real)
+    nz = rates[rates > 1e-9 * max(1.0, rates.max())]
+    return float(1.0 / nz[0]) if nz.size else math.inf
+
+
+def default_periods(frequency_hz: float, relaxation_s: float) -> tuple[int, int]:
+    """(total, steady) periods for a frequency: TRANSIENT_RELAXATIONS slowest
+    relaxation times of transient (at least 2 periods; the drift is then
+    settled to e^-10 ~ 5e-5 of itself), then the steady periods averaged
+    (4 up to 12 Hz, 5 above)."""
+    f = float(frequency_hz)
+    if not (f > 0 and math.isfinite(relaxation_s) and relaxation_s > 0):
+        raise ValueError(f"default_periods: need f > 0 and a finite relaxation time, got "
+                         f"{frequency_hz!r}, {relaxation_s!r}")
+    steady = 4 if f <= 12 else 5
+    transient = max(2, math.ceil(TRANSIENT_RELAXATIONS * relaxation_s * f))
+    return transient + steady, steady
+
+
+def mean_field_along_axis(wave) -> float:
+    """|mean B| over a period of a periodic waveform (T): what aligns the body."""
+    T = wave.period
+    ts = np.arange(64) * T / 64
+    return float(np.hypot(*np.mean([wave(t) for t in ts], axis=0)))
 
 
 def run_periods(model: ChainModel, wave, n_periods: int, samples_per_period: int = 0,
@@ -80,9 +105,10 @@ def cycle_stats(model: ChainModel, wave, n_periods: int | None = None,
                 steady: int | None = None, rtol: float = 1e-8, atol: float = 1e-10) -> CycleStats:
     """Run the swimmer from the straight start and measure its cycles."""
     f = 1.0 / wave.period
-    tot, st = default_periods(f)
-    n_periods = tot if n_periods is None else n_periods
-    steady = st if steady is None else steady
+    if n_periods is None or steady is None:
+        tot, st = default_periods(f, relaxation_time(model, mean_field_along_axis(wave)))
+        n_periods = tot if n_periods is None else n_periods
+        steady = st if steady is None else steady
     if not (1 <= steady < n_periods):
         raise ValueError("steady: need 1 <= steady < n_periods")
     sol = run_periods(model, wave, n_periods, 0, rtol=rtol, atol=atol)
@@ -154,10 +180,31 @@ def fit_linear_mode(s: np.ndarray, psi: np.ndarray, tail_only: bool = True,
                          float(res), s, z)
 
 
-def loop_area(a: np.ndarray, b: np.ndarray) -> float:
-    """Signed area (shoelace) of the closed curve (a(t), b(t)); > 0 counter-clockwise."""
+def loop_area(a: np.ndarray, b: np.ndarray, method: str = "spectral") -> float:
+    """Signed area of the closed curve (a(t), b(t)) sampled uniformly over one
+    period (the last sample may repeat the first); > 0 counter-clockwise.
+
+    ``spectral`` (default): A = 1/2 of the integral of a b' - b a' over the
+    period with the samples' Fourier series, -4 pi sum_k k Im(conj(a_k) b_k),
+    exact for a band-limited curve (to rounding at 256 samples of these
+    loops); ``shoelace``: the inscribed polygon, which understates a smooth
+    loop by O(1/n^2) (1e-4 at 256 samples)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    return 0.5 * float(np.sum(a * np.roll(b, -1) - np.roll(a, -1) * b))
+    if method == "shoelace":
+        return 0.5 * float(np.sum(a * np.roll(b, -1) - np.roll(a, -1) * b))
+    if method != "spectral":
+        raise ValueError(f"method: spectral or shoelace, got {method!r}")
+    if len(a) > 2 and a[0] == a[-1] and b[0] == b[-1] or \
+            len(a) > 2 and np.hypot(a[-1] - a[0], b[-1] - b[0]) < 1e-9 * (np.ptp(a) + np.ptp(b)):
+        a, b = a[:-1], b[:-1]
+    n = len(a)
+    A = np.fft.rfft(a) / n
+    B = np.fft.rfft(b) / n
+    k = np.arange(A.size)
+    if n % 2 == 0:                     # the Nyquist term is its own conjugate: no area
+        k = k[:-1]
+        A, B = A[:-1], B[:-1]
+    return float(-4 * math.pi * np.sum(k * np.imag(np.conj(A) * B)))
 
 
 def theta_loop(model: ChainModel, sol: Solution, period: float):

@@ -17,7 +17,7 @@ import numpy as np
 
 __all__ = ["Waveform", "Constant", "Oscillating", "RotatingAxis", "AbruptTurn",
            "Steered", "UserField", "SampledHold", "SampleTrack", "circle_heading",
-           "turn_heading"]
+           "turn_heading", "SpatialField", "LinearGradient"]
 
 
 def _finite(name: str, v) -> float:
@@ -332,3 +332,53 @@ class SampleTrack(Waveform):
 
     def value(self, t):
         return self.values(np.array([t]))[0]
+
+
+class SpatialField(Waveform):
+    """A field that varies in space as well as time, B(x, t) (beyond the
+    paper, whose field is uniform).  Subclasses implement
+    ``at(t, X) -> (B (K, 2), G (K, 2, 2))`` at points X (K, 2) (m), with
+    G[k, i, j] = dB_i / dx_j (T/m); ``value(t)`` is the field at the
+    origin (for plots and the integrator's approximate Jacobian).  A static
+    magnetic field in free space is curl- and divergence-free: G symmetric
+    and traceless in the plane when B has no z-dependence."""
+
+    def at(self, t: float, X: np.ndarray):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def value(self, t):
+        B, _ = self.at(t, np.zeros((1, 2)))
+        return B[0]
+
+
+class LinearGradient(SpatialField):
+    """B(x, t) = base(t) + G (x - origin): a uniform waveform plus a constant
+    gradient (a Maxwell pair's, or an eMNS's near its centre).  ``G`` must be
+    symmetric (curl-free) and traceless (divergence-free) to rounding."""
+
+    def __init__(self, base: Waveform, gradient_t_per_m, origin_m=(0.0, 0.0)):
+        if not callable(base):
+            raise ValueError("base: must be a waveform B(t)")
+        G = np.asarray(gradient_t_per_m, dtype=float)
+        if G.shape != (2, 2) or not np.all(np.isfinite(G)):
+            raise ValueError("gradient_t_per_m: expected a finite 2 x 2 matrix (T/m)")
+        scale = max(1e-30, float(np.abs(G).max()))
+        if abs(G[0, 1] - G[1, 0]) > 1e-9 * scale or abs(G[0, 0] + G[1, 1]) > 1e-9 * scale:
+            raise ValueError("gradient_t_per_m: a free-space field has a symmetric, traceless "
+                             "gradient (curl B = 0, div B = 0)")
+        self.base, self.G = base, G
+        self.origin = np.asarray(origin_m, dtype=float).reshape(2)
+        self.period = getattr(base, "period", None)
+
+    def at(self, t, X):
+        X = np.asarray(X, dtype=float).reshape(-1, 2)
+        B = np.asarray(self.base(t), dtype=float) + (X - self.origin) @ self.G.T
+        return B, np.broadcast_to(self.G, (len(X), 2, 2))
+
+    def rate(self, t):
+        return np.asarray(self.base.rate(t), dtype=float) if hasattr(self.base, "rate") \
+            else super().rate(t)
+
+    def breakpoints(self, t0, t1):
+        bp = getattr(self.base, "breakpoints", None)
+        return bp(t0, t1) if bp else []

@@ -142,8 +142,17 @@ class _Core:
         m = self.m
         M = ROS34PW2
         gam = M.gamma
+        if getattr(field, "at", None) is not None:
+            # a field that varies in space: the exact generalised forces at
+            # every stage; the W matrix keeps the uniform field's Jacobian at
+            # the origin (a W-method keeps its order with any matrix)
+            def vel(yy, tt):
+                return m.velocity_spatial(yy, field, tt)
+        else:
+            def vel(yy, tt):
+                return m.velocity_internal(yy, np.asarray(field(tt), dtype=float))
         if g is None:
-            g = m.velocity_internal(y, np.asarray(field(t), dtype=float))
+            g = vel(y, t)
         if self.h is None:
             self.h = self._initial_step(y, g)
         h_min = 1e-14 * max(1.0, abs(t_end))
@@ -179,7 +188,7 @@ class _Core:
                     acc = gam * h * gi[2:]
                 else:
                     Yi = y + M.alpha[i, :i] @ k[:i]
-                    gi = m.velocity_internal(Yi, np.asarray(field(t + M.c[i] * h), dtype=float))
+                    gi = vel(Yi, t + M.c[i] * h)
                     acc = gam * h * gi[2:] + (M.gam[i, :i] @ k[:i])[2:]
                 tq = h * m.jf_apply(jac, acc)
                 if M.gsum[i] != 0.0:
@@ -200,7 +209,7 @@ class _Core:
                 t_new = t_end if last else t + h
                 # at the end of an interval the field may jump: evaluate from the left
                 t_g = np.nextafter(t_end, -np.inf) if last else t_new
-                g_new = m.velocity_internal(y_new, np.asarray(field(t_g), dtype=float))
+                g_new = vel(y_new, t_g)
                 if on_step is not None:
                     on_step(t, y, g, t_new, y_new, g_new)
                 t, y, g = t_new, y_new, g_new
@@ -224,7 +233,7 @@ METHODS = ("radau", "ros34pw2")
 def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
               t_eval=None, rtol: float = 1e-6, atol: float = 1e-9,
               max_step: float = np.inf, breakpoints: Sequence[float] = (),
-              method: str = "radau", stages: int = 5,
+              method: str | None = None, stages: int = 5,
               fixed_step: float | None = None,
               kernel: bool | None = None) -> Solution:
     """Integrate the swimmer from ``t_span[0]`` to ``t_span[1]``.
@@ -242,8 +251,10 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     rtol, atol : tolerances (atol in units of the longest segment / rad)
     max_step : s
     breakpoints : times where the input jumps or values must be exact
-    method : "radau" (Radau IIA, order 2 stages - 1; the default) or
-        "ros34pw2" (the Rosenbrock-W method the node's Stepper uses)
+    method : "radau" (Radau IIA, order 2 stages - 1; the default for a
+        uniform field) or "ros34pw2" (the Rosenbrock-W method the node's
+        Stepper uses; the default, and the only choice, for a field that
+        varies in space, :class:`mml_sim.fields.SpatialField`)
     stages : Radau IIA stages, odd (3: order 5, 5: order 9, 7: order 13)
     fixed_step : Radau IIA only: steps of exactly this size (s), no error
         control (the Newton iteration still converges to rtol); for
@@ -266,8 +277,14 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
         raise ValueError(f"t_span: need finite t1 > t0, got {t_span!r}")
     if not callable(field):
         raise ValueError("field: must be callable field(t) -> (Bx, By)")
+    spatial = getattr(field, "at", None) is not None
+    if method is None:
+        method = "ros34pw2" if spatial else "radau"
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if spatial and method != "ros34pw2":
+        raise ValueError("a field that varies in space (fields.SpatialField) integrates with "
+                         "method='ros34pw2' (the compiled Radau kernel takes a uniform field)")
     y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
     te = None
     if t_eval is not None:

@@ -1,0 +1,92 @@
+"""Fields that vary in space (issue 14, item 2): each magnetic segment feels
+the field at its midpoint and the gradient force grad(m . B); checked
+against analytic cases.  The uniform path (the paper's) is untouched: its
+tests elsewhere hold bit for bit."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mml_sim import fields
+from mml_sim.model import ChainModel, SwimmerParams
+from mml_sim.model.integrate import integrate
+from mml_sim.model.params import table1
+
+N, L_SEG = 10, 10e-6
+M = 8e5 * 0.1e-6 * 1e-6             # Table 1's M = Ms t w (A m)
+ZP, ZL = 12.4e-3, 6.2e-3
+ROD = ChainModel(SwimmerParams([L_SEG] * N, [ZL] * N, [ZP] * N, [M] * N, [math.inf] * (N - 1),
+                               name="rod"))
+
+
+def _speed(field, y0, axis):
+    s = integrate(ROD, field, (0.0, 1.0), y0, rtol=1e-8, atol=1e-12, t_eval=[0.5, 1.0])
+    return (s.y[1, axis] - s.y[0, axis]) / 0.5, s
+
+
+def test_a_rod_in_an_axial_gradient_translates_at_F_over_zeta_parallel():
+    """B = (B0 + g x, -g y): on the rod along x, F = grad(m . B) = M L g
+    along the rod, drag zeta_par L: v = M g / zeta_par (exact, no rotation)."""
+    g = 1.0
+    v, s = _speed(fields.LinearGradient(fields.Constant(0.01, 0.0), [[g, 0], [0, -g]]),
+                  ROD.straight_state(-N * L_SEG / 2, 0.0, 0.0), 0)
+    assert v == pytest.approx(M * g / ZL, rel=1e-10)
+    assert abs(s.y[-1, 1]) < 1e-18 and abs(s.y[-1, 2]) < 1e-15
+
+
+def test_a_rod_in_a_transverse_gradient_translates_at_F_over_zeta_perp():
+    """B = (B0 + g y, g x) (curl- and divergence-free): on the rod along x
+    centred at the origin every segment is pushed along y by M l g, and the
+    torques cancel: v = M g / zeta_perp."""
+    g = 1.0
+    v, s = _speed(fields.LinearGradient(fields.Constant(0.01, 0.0), [[0, g], [g, 0]]),
+                  ROD.straight_state(-N * L_SEG / 2, 0.0, 0.0), 1)
+    assert v == pytest.approx(M * g / ZP, rel=1e-10)
+    assert abs(s.y[-1, 2]) < 1e-12
+
+
+def test_uniform_field_has_no_force_and_the_same_path():
+    """A zero gradient: no force, and the path of the uniform field on the
+    same integrator to rounding."""
+    m = ChainModel(table1())
+    w = fields.Oscillating(0.01, 0.01, 8.0)
+    lg = fields.LinearGradient(w, np.zeros((2, 2)))
+    f, _ = m.spatial_forces(m.to_internal(m.straight_state()), lg, 0.0)
+    assert np.all(f == 0.0)
+    a = integrate(m, w, (0.0, 0.5), method="ros34pw2", rtol=1e-6)
+    b = integrate(m, lg, (0.0, 0.5), rtol=1e-6)
+    assert np.abs(a.y[-1] - b.y[-1]).max() < 1e-13
+
+
+def test_a_rotated_field_gives_the_rotated_path():
+    """Rotate the field (its uniform part and its gradient, G -> R G R^T) and
+    the start by phi: the swimmer's path is the rotated path."""
+    m = ChainModel(table1())
+    G = np.array([[2.0, 0.5], [0.5, -2.0]])
+    phi = 0.7
+    R = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    f0 = fields.LinearGradient(fields.Steered(lambda t: 0.0, 0.01, 0.01, 8.0), G)
+    f1 = fields.LinearGradient(fields.Steered(lambda t: phi, 0.01, 0.01, 8.0), R @ G @ R.T)
+    p0 = np.array([3e-6, -2e-6])
+    y0 = m.straight_state(*p0, 0.0)
+    y1 = m.straight_state(*(R @ p0), phi)
+    te = np.linspace(0.0, 1.0, 9)
+    a = integrate(m, f0, (0.0, 1.0), y0, rtol=1e-9, atol=1e-12, t_eval=te)
+    b = integrate(m, f1, (0.0, 1.0), y1, rtol=1e-9, atol=1e-12, t_eval=te)
+    np.testing.assert_allclose(b.y[:, :2], a.y[:, :2] @ R.T, atol=1e-12)
+    np.testing.assert_allclose(b.y[:, 2:], a.y[:, 2:] + phi, atol=1e-7)
+    # the gradient moved it: against the uniform field the path differs
+    c = integrate(m, fields.Steered(lambda t: 0.0, 0.01, 0.01, 8.0), (0.0, 1.0), y0,
+                  method="ros34pw2", rtol=1e-9, atol=1e-12, t_eval=te)
+    assert np.abs(c.y[-1, :2] - a.y[-1, :2]).max() > 1e-8
+
+
+def test_bad_spatial_fields_are_refused():
+    w = fields.Constant(0.01, 0.0)
+    with pytest.raises(ValueError, match="symmetric, traceless"):
+        fields.LinearGradient(w, [[1.0, 0.0], [0.0, 1.0]])          # div B != 0
+    with pytest.raises(ValueError, match="symmetric, traceless"):
+        fields.LinearGradient(w, [[0.0, 1.0], [0.0, 0.0]])          # curl B != 0
+    with pytest.raises(ValueError, match="ros34pw2"):
+        integrate(ROD, fields.LinearGradient(w, np.zeros((2, 2))), (0, 0.1), method="radau")

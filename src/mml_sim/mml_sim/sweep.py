@@ -87,11 +87,17 @@ def main(argv=None):
                     help="periods simulated (default: default_periods of each frequency)")
     ap.add_argument("--steady", type=int, default=None,
                     help="of them, the last ones averaged (with --periods)")
+    ap.add_argument("--wall-height", type=float, default=None, metavar="H",
+                    help="a plane no-slip wall parallel to the swimming plane, H metres below "
+                         "the swimmer's axis (mml_sim.model.walls: Katz et al. tail, Faxen head)")
     ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
     a = ap.parse_args(argv)
     try:
         p = load_params(a.params) if a.params else preset(a.preset)
+        if a.wall_height is not None:
+            from .model.walls import near_wall
+            p = near_wall(p, a.wall_height)
         t0 = time.perf_counter()
 
         def prog(i, n, r):

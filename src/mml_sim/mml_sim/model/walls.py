@@ -1,0 +1,127 @@
+"""A plane no-slip wall parallel to the swimming plane (beyond the paper):
+the usual lab condition, sperm-like swimmers swim near the coverslip.
+
+The swimmer lies in a plane at height h above the wall (its axis; h
+measured to the centre line).  Its motion stays parallel to the wall, so
+the wall only changes the resistance coefficients, the same along the body
+for a given h -- the chain model takes them as they are:
+
+* tail segments (slender, radius a = half the tail's width): near a wall,
+  for a << h << l, Katz, Blake & Paveri-Fontana (1975) give
+  C_perp = 4 pi mu / ln(2h/a), C_par = 2 pi mu / ln(2h/a) (Brennen & Winet
+  1977): ratio 2, the paper's free-space ratio too.  Far from walls
+  slender-body theory for a rod segment gives C_perp = 4 pi mu /
+  (ln(l/a) + 1/2).  We keep the paper's free-space coefficients (Table 1)
+  and multiply both by the ratio of the two logarithms where the wall's is
+  the smaller, f(h) = max(1, (ln(l/a) + 1/2) / ln(2h/a)): continuous, 1
+  beyond h* = (a/2) e^(ln(l/a) + 1/2) (8.3 um for Table 1's 10 um segments
+  1 um wide), the ratio stays 2 as Katz et al.  (The paper's ratio is not
+  slender-body theory's free (ln(l/a) + 1/2) / (ln(l/a) - 1/2) x 2, so one
+  factor for both keeps the model consistent with both limits.)
+* the head (a sphere of radius l_head / 2): Faxen's wall correction for a
+  sphere translating parallel to a wall, 1 / (1 - 9/16 s + 1/8 s^3 -
+  45/256 s^4 - 1/16 s^5), s = a / h, applied to both of its coefficients
+  (its rotation near a wall rises similarly; the series is the method of
+  reflections' and loses accuracy as the gap closes, below h ~ 1.5 a).
+
+So the limit h -> infinity is the paper's RFT: exactly for the tail beyond
+h* (a few tens of um), and for the head as 1 + 9/16 a/h -- 2.9 % at
+h = 100 body widths (100 um), 1 % only from h ~ 280 um: the head's wall
+correction decays as a/h, slowly, because a sphere's disturbance of the
+flow decays as 1/r.  A wall perpendicular to the plane (a channel side)
+makes the drag depend on position along the body and is not modelled here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import SwimmerParams
+
+
+def faxen_parallel(radius_m: float, height_m: float) -> float:
+    """Drag of a sphere moving parallel to a plane wall, over its free value."""
+    s = radius_m / height_m
+    if not (0 < s < 1):
+        raise ValueError(f"wall: the head (radius {radius_m:g} m) must clear the wall "
+                         f"(centre height {height_m:g} m)")
+    return 1.0 / (1 - 9 / 16 * s + s ** 3 / 8 - 45 / 256 * s ** 4 - s ** 5 / 16)
+
+
+def slender_factor(segment_m: float, radius_m: float, height_m: float) -> float:
+    """A slender segment's resistance near the wall over its free-space
+    value, both directions (see the module docstring)."""
+    if not (height_m > radius_m > 0):
+        raise ValueError(f"wall: height {height_m:g} m must exceed the tail's radius "
+                         f"{radius_m:g} m")
+    return max(1.0, (math.log(segment_m / radius_m) + 0.5) / math.log(2 * height_m / radius_m))
+
+
+def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5e-6,
+              head_radius_m: float | None = None) -> SwimmerParams:
+    """The swimmer at height ``height_m`` above a parallel no-slip wall:
+    its coefficients scaled as the module docstring says (segment 0 is the
+    head when its drag differs from the tail's; a headless chain has only
+    slender segments)."""
+    if not (math.isfinite(height_m) and height_m > 0):
+        raise ValueError(f"wall height: must be finite and > 0, got {height_m!r}")
+    xi, eta = params.xi.copy(), params.eta.copy()
+    has_head = params.n_segments > 1 and (xi[0] != xi[1] or eta[0] != eta[1])
+    start = 1 if has_head else 0
+    for i in range(start, params.n_segments):
+        f = slender_factor(params.lengths[i], tail_radius_m, height_m)
+        eta[i] *= f
+        xi[i] *= f
+    if has_head:
+        a = params.lengths[0] / 2 if head_radius_m is None else head_radius_m
+        k = faxen_parallel(a, height_m)
+        xi[0] *= k
+        eta[0] *= k
+    return params.replace(xi=xi, eta=eta, name=f"{params.name}_wall_{height_m * 1e6:g}um",
+                          notes=f"{params.notes}; plane wall at {height_m * 1e6:g} um "
+                                "(Katz et al. tail, Faxen head)")
+
+
+def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000), frequency_hz=8.0,
+               jobs=None) -> dict:
+    """Steady drift per cycle and speed of the paper's three designs against
+    the wall height (eq. 11 at the paper's field), with the free-space
+    values."""
+    from ..sweep import sweep
+    from .params import central_joint, multilayer, table1
+    out = {}
+    for name, p in (("table1", table1()), ("multilayer", multilayer()),
+                    ("central_joint", central_joint())):
+        rows = []
+        free = sweep(p, [frequency_hz], jobs=1)[0]
+        for h in heights_um:
+            r = sweep(near_wall(p, h * 1e-6), [frequency_hz], jobs=1)[0]
+            rows.append({"height_um": h, "steady_m": r["steady_m"], "speed_m_s": r["speed_m_s"],
+                         "relative_to_free": r["steady_m"] / free["steady_m"]})
+        out[name] = {"free": free, "rows": rows}
+    return out
+
+
+def main(argv=None) -> int:
+    """python -m mml_sim.model.walls [--frequency 8]: drift against the wall height."""
+    import argparse
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--frequency", type=float, default=8.0)
+    a = ap.parse_args(argv)
+    res = wall_study(frequency_hz=a.frequency)
+    hs = [r["height_um"] for r in next(iter(res.values()))["rows"]]
+    print(f"steady displacement per cycle at {a.frequency:g} Hz (um), wall at height h (um); "
+          "free = no wall")
+    print("| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |")
+    print("|---" * (len(hs) + 2) + "|")
+    for name, d in res.items():
+        print(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"]) +
+              f" | {d['free']['steady_m'] * 1e6:.4f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""A plane wall parallel to the swimming plane (mml_sim.model.walls): the
+near-wall coefficients against their published forms and limits, and the
+paper's swimmers against the wall height."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mml_sim.fields import Oscillating
+from mml_sim.model import ChainModel
+from mml_sim.model.analysis import cycle_stats
+from mml_sim.model.params import multilayer, table1
+from mml_sim.model.walls import faxen_parallel, near_wall, slender_factor
+
+A, L = 0.5e-6, 10e-6                # Table 1's tail: half-width, segment
+
+
+def test_slender_factor_is_katz_near_the_wall_and_one_far_from_it():
+    """Near the wall C = 4 pi mu / ln(2h/a): the factor scales as
+    1 / ln(2h/a); it is 1 beyond h* = (a/2) e^(ln(l/a) + 1/2) and
+    continuous there."""
+    h_star = A / 2 * math.exp(math.log(L / A) + 0.5)
+    assert h_star == pytest.approx(8.24e-6, rel=1e-2)
+    assert slender_factor(L, A, h_star * 1.0001) == 1.0
+    assert slender_factor(L, A, h_star * 0.9999) == pytest.approx(1.0, abs=1e-4)
+    f1, f2 = slender_factor(L, A, 2e-6), slender_factor(L, A, 4e-6)
+    assert f1 / f2 == pytest.approx(math.log(16) / math.log(8), rel=1e-12)
+    assert slender_factor(L, A, 1.0) == 1.0
+
+
+def test_faxen_sphere_series():
+    """Faxen's parallel-wall drag: 1 + 9/16 (a/h) to first order (the
+    method of reflections' leading term), rising as the wall nears."""
+    for s in (1e-3, 1e-2):
+        assert faxen_parallel(s, 1.0) == pytest.approx(1 + 9 / 16 * s, rel=2 * s * s)
+    f = [faxen_parallel(s, 1.0) for s in (0.1, 0.3, 0.5, 0.7)]
+    assert all(b > a for a, b in zip(f, f[1:])) and f[0] > 1
+    with pytest.raises(ValueError, match="clear the wall"):
+        faxen_parallel(5e-6, 4e-6)
+
+
+def test_near_wall_scales_the_tail_and_the_head():
+    p = table1()
+    w = near_wall(p, 5.5e-6)
+    f = slender_factor(L, A, 5.5e-6)
+    np.testing.assert_allclose(w.eta[1:], p.eta[1:] * f)
+    np.testing.assert_allclose(w.xi[1:], p.xi[1:] * f)            # ratio stays 2 (Katz)
+    assert w.xi[0] == pytest.approx(p.xi[0] * faxen_parallel(5e-6, 5.5e-6))
+    np.testing.assert_array_equal(w.kappa, p.kappa)
+    np.testing.assert_array_equal(w.magnetization, p.magnetization)
+    with pytest.raises(ValueError):
+        near_wall(p, -1.0)
+
+
+@pytest.mark.parametrize("preset", [table1, multilayer])
+def test_far_from_the_wall_is_the_papers_rft(preset):
+    """h -> infinity is RFT: the drift at h = 100 body widths (100 um) is
+    within 1 % of free space (the head's coefficient is still 2.9 % up:
+    Faxen's a/h term decays slowly), within 0.1 % at 1 mm."""
+    p = preset()
+    w8 = Oscillating(0.01, 0.01, 8.0)
+    free = cycle_stats(ChainModel(p), w8, rtol=1e-8).steady
+    at100 = cycle_stats(ChainModel(near_wall(p, 100e-6)), w8, rtol=1e-8).steady
+    at1mm = cycle_stats(ChainModel(near_wall(p, 1e-3)), w8, rtol=1e-8).steady
+    assert abs(at100 / free - 1) < 1e-2 and abs(at1mm / free - 1) < 1e-3
+    assert faxen_parallel(5e-6, 100e-6) == pytest.approx(1.0286, abs=1e-3)
+
+
+def test_a_close_wall_slows_every_design_and_keeps_their_ranking():
+    """At 6 um (the head just clears the wall) the drift per cycle falls
+    (Table 1 by ~10 %, the multilayer by ~23 %); the ranking of the
+    designs holds."""
+    w8 = Oscillating(0.01, 0.01, 8.0)
+    from mml_sim.model.params import central_joint
+    d = {}
+    for name, p in (("t1", table1()), ("ml", multilayer()), ("cj", central_joint())):
+        d[name] = (cycle_stats(ChainModel(near_wall(p, 6e-6)), w8, rtol=1e-8).steady,
+                   cycle_stats(ChainModel(p), w8, rtol=1e-8).steady)
+    for name, (near, free) in d.items():
+        assert near < 0.95 * free
+    assert d["t1"][0] > d["cj"][0] > d["ml"][0]

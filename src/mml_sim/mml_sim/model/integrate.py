@@ -86,7 +86,10 @@ class Solution:
     t : (K,) array, s
     y : (K, n) array, the reduced state (x_1, y_1, theta_1..theta_B) in m, rad
     B : (K, 2) array, T, the field at ``t``
-    nsteps, nrejected, nfev, nlu : int, solver counters
+    nsteps, nrejected, nfev, nlu : int, solver counters (accepted steps,
+        rejected steps, velocity solves, matrix factorisations)
+    status, message : as scipy.integrate.solve_ivp's: 0 and why it stopped
+        (a failure raises SolverError instead of returning)
     """
 
     t: np.ndarray
@@ -97,6 +100,12 @@ class Solution:
     nfev: int = 0
     nlu: int = 0
     model: ChainModel | None = dc_field(default=None, repr=False)
+    status: int = 0
+    message: str = "The solver successfully reached the end of the integration interval."
+
+    @property
+    def success(self) -> bool:
+        return self.status >= 0
 
 
 def _field_breakpoints(field, t0: float, t1: float) -> list[float]:
@@ -114,8 +123,12 @@ class _Core:
         check_tolerances(rtol, atol, max_step)
         self.m = model
         self.rtol = rtol
-        # atol is in internal units: positions in units of the segment length
-        self.atol = atol
+        # atol: a number in internal units (positions in units of the
+        # segment length), or per component in SI, converted here
+        a = np.asarray(atol, dtype=float)
+        if a.ndim == 1:
+            a = error_scale(model, 0.0, a) if a.size == model.n_state else a
+        self.atol = a if a.ndim == 1 else atol
         self.max_step = max_step
         self.h = first_step
         self.sc = error_scale(model, rtol, atol)
@@ -248,7 +261,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
         also in ``breakpoints`` are hit exactly, others are interpolated with
         the method's own dense output (the collocation polynomial for
         Radau IIA, cubic Hermite for ROS34PW2).
-    rtol, atol : tolerances (atol in units of the longest segment / rad)
+    rtol, atol : tolerances; atol a number in units of the longest segment /
+        rad, or one value per state component in SI (m, m, rad, ...), as
+        scipy's solve_ivp takes it
     max_step : s
     breakpoints : times where the input jumps or values must be exact
     method : "radau" (Radau IIA, order 2 stages - 1; the default for a

@@ -17,12 +17,14 @@ class SolverError(RuntimeError):
     """The integration could not proceed (step size underflow, NaN state)."""
 
 
-def check_tolerances(rtol: float, atol: float, max_step: float) -> None:
+def check_tolerances(rtol: float, atol, max_step: float) -> None:
     """ValueError naming the argument when a tolerance or max_step is invalid."""
     if not (np.isfinite(rtol) and 1e-13 <= rtol < 1):
         raise ValueError(f"rtol: must be in [1e-13, 1), got {rtol!r}")
-    if not (np.isfinite(atol) and atol > 0):
-        raise ValueError(f"atol: must be > 0, got {atol!r}")
+    a = np.asarray(atol, dtype=float)
+    if a.ndim > 1 or not (np.all(np.isfinite(a)) and np.all(a > 0)):
+        raise ValueError(f"atol: must be > 0 (a number, or one per state component), "
+                         f"got {atol!r}")
     if not (max_step > 0):
         raise ValueError(f"max_step: must be > 0, got {max_step!r}")
 
@@ -40,16 +42,24 @@ def first_step(g: np.ndarray, sc: np.ndarray, h_floor: float) -> float:
     return 1e-4 if d0 < 1e-12 else min(1e-4, max(h_floor, 0.01 / d0))
 
 
-def error_scale(model: ChainModel, rtol: float, atol: float) -> np.ndarray:
+def error_scale(model: ChainModel, rtol: float, atol) -> np.ndarray:
     """Per-component error scale of the internal state.
 
     Positions and angles are frame-dependent, so the tolerance is absolute:
     rtol * (body length) on x_1, y_1 and rtol * (1 rad) on the angles, plus
-    atol (internal units: the longest segment, rad).
+    atol.  ``atol`` is a number in internal units (the longest segment for
+    x_1, y_1; rad) or, as scipy's solve_ivp takes it, one value per state
+    component in SI units (m, m, rad, ...).
     """
     ref = np.ones(model.n_state)
     ref[:2] = model.params.total_length / model.units.L
-    return atol + rtol * ref
+    a = np.asarray(atol, dtype=float)
+    if a.ndim == 1:
+        if a.shape != (model.n_state,):
+            raise ValueError(f"atol: one per state component, {model.n_state}, got {a.size}")
+        a = a.copy()
+        a[:2] /= model.units.L
+    return a + rtol * ref
 
 
 def out_of_budget(attempts: int, max_steps: int | None, deadline: float | None,

@@ -4,7 +4,7 @@ sperm-like swimmers?) answered over the whole design space instead of three
 hand-picked designs.
 
     mml-optimize [--seed 1] [--budget 3000] [--out optimum/] [--objective speed]
-                 [--free frequency,ratio,segments,length] [--jobs 2]
+                 [--free frequency,ratio,segments,length] [--profile-points 5] [--jobs 2]
                  [--report reproduce/report.md] [--waveform-budget 400]
 
 The design space (every bound is a parameter of :class:`Space`, printed in
@@ -803,6 +803,9 @@ def main(argv=None) -> int:
     ap.add_argument("--objective", choices=("speed", "displacement"), default="speed")
     ap.add_argument("--free", default="frequency",
                     help="comma list of frequency, ratio, segments, length (default: frequency)")
+    ap.add_argument("--profile-points", type=int, default=5,
+                    help="control points of the thickness profile (as many as tail segments: "
+                         "one thickness per segment)")
     ap.add_argument("--frequency", type=float, default=8.0,
                     help="the driving frequency when it is not free (Hz)")
     ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
@@ -819,7 +822,7 @@ def main(argv=None) -> int:
     if a.budget < 50:
         print("mml-optimize: --budget: at least 50 evaluations", file=sys.stderr)
         return 2
-    kw = {"objective": a.objective}
+    kw = {"objective": a.objective, "profile_points": a.profile_points}
     if "frequency" not in free:
         if not (a.frequency > 0):
             print("mml-optimize: --frequency: must be > 0", file=sys.stderr)

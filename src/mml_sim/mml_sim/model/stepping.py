@@ -32,7 +32,8 @@ def check_tolerances(rtol: float, atol, max_step: float) -> None:
 def scaled_rms(x: np.ndarray, sc: np.ndarray) -> float:
     """Root mean square of x / sc: the integrators' error norm (1 = at tolerance)."""
     z = (x / sc).ravel()
-    return float(np.sqrt(z @ z / z.size))
+    with np.errstate(over="ignore"):      # a diverging step: inf, which callers reject
+        return float(np.sqrt(z @ z / z.size))
 
 
 def first_step(g: np.ndarray, sc: np.ndarray, h_floor: float) -> float:

@@ -1,0 +1,223 @@
+"""Hydrodynamic interactions (beyond the paper, its conclusion's first next
+step): the swimmer's segments and head interact through the fluid, by
+regularised Stokeslets (Cortez, Fauci & Medovikov 2005).
+
+The body is a cloud of points: ``points_per_segment`` along each tail
+segment's centre line and a sphere of ``head_points`` on the head's
+surface.  A point force f_j at x_j moves the fluid at x_i by S(x_i - x_j)
+f_j with the regularised Stokeslet
+
+    S(r) = [(|r|^2 + 2 eps^2) I + r r^T] / (8 pi mu (|r|^2 + eps^2)^(3/2)).
+
+The points move with the chain (u = J q', J from its kinematics), so the
+forces on the fluid are f = S^-1 J q' and the generalised drag is
+R_HI(q) q' with R_HI = J^T S^-1 J (symmetric, positive): it replaces the
+resistive-force drag of eqs. 3-5 and couples every segment with every
+other.  The magnetic and elastic torques are the chain model's own.  The
+system R_HI(q) q' = f(q, t) is integrated by scipy's Radau (stiff; dense,
+O(M^3) per evaluation for M points: this is the slow, offline path).
+
+Calibration against the paper: ``mu`` and the tail's blob follow from a
+physical radius (Table 1's tail is 1 um wide: a = 0.5 um, eps = a / 0.65,
+the blob's equivalent slender-body radius, measured), with mu set so that
+one isolated tail segment has the paper's zeta_perp; the head is a sphere
+with the paper's head drag, 6 pi mu R = zeta_head l_head.  An isolated
+10 um segment then has zeta_perp / zeta_par ~ 1.5 (slender-body theory's
+log correction at l / a = 20), not the paper's 2: :func:`compare` reports
+the designs' speeds under RFT, under "local" hydrodynamics (each segment
+and the head alone: the coefficients' own change) and with the full
+interactions, so the two effects are told apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .chain import ChainModel
+from .params import SwimmerParams
+
+BLOB_RADIUS = 0.65     # a line of these regularised Stokeslets acts as a rod of radius 0.65 eps
+
+
+def stokeslet_matrix(X: np.ndarray, eps, mu: float) -> np.ndarray:
+    """(3P, 3P) mobility of P regularised Stokeslets at X (P, 3); ``eps``
+    one blob size or one per point (the pair uses their mean)."""
+    X = np.asarray(X, dtype=float)
+    P = len(X)
+    e = np.broadcast_to(np.asarray(eps, dtype=float), (P,))
+    e2 = ((e[:, None] + e[None, :]) / 2) ** 2
+    d = X[:, None, :] - X[None, :, :]
+    r2 = np.einsum("ijk,ijk->ij", d, d)
+    den = 8 * math.pi * mu * (r2 + e2) ** 1.5
+    S = np.einsum("ij,ab->iajb", (r2 + 2 * e2) / den, np.eye(3))
+    S += np.einsum("ija,ijb->iajb", d, d) / den[:, None, :, None]
+    return S.reshape(3 * P, 3 * P)
+
+
+def sphere_points(n: int, radius: float) -> np.ndarray:
+    """n points spread evenly on a sphere (a Fibonacci lattice)."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    th = math.pi * (1 + 5 ** 0.5) * i
+    return radius * np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)
+
+
+def sphere_drag(n: int, radius: float, mu: float, blob: float = 0.3) -> float:
+    """Translational drag of a sphere of n surface points (blob = blob size
+    over the points' spacing): tends to 6 pi mu a as n grows."""
+    X = sphere_points(n, radius)
+    h = math.sqrt(4 * math.pi * radius ** 2 / n)
+    f = np.linalg.solve(stokeslet_matrix(X, blob * h, mu), np.tile([1.0, 0.0, 0.0], n))
+    return float(f.reshape(n, 3)[:, 0].sum())
+
+
+def rod_drag(length: float, eps: float, mu: float, spacing: float | None = None):
+    """(zeta_par, zeta_perp) per unit length of a straight line of
+    regularised Stokeslets (a rod), translating along and across itself."""
+    ds = eps / 2 if spacing is None else spacing
+    n = max(2, int(round(length / ds)))
+    X = np.zeros((n, 3))
+    X[:, 0] = (np.arange(n) + 0.5) * length / n
+    S = stokeslet_matrix(X, eps, mu)
+    out = []
+    for U in ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]):
+        f = np.linalg.solve(S, np.tile(U, n))
+        out.append(float(f.reshape(n, 3) @ np.asarray(U) @ np.ones(n)) / length)
+    return tuple(out)
+
+
+class StokesletSwimmer:
+    """The chain swimmer with hydrodynamic interactions (see the module
+    docstring).  ``local=True`` drops the interactions between segments and
+    the head (each piece with its own points only)."""
+
+    def __init__(self, params: SwimmerParams, tail_radius_m: float = 0.5e-6,
+                 points_per_segment: int = 8, head_points: int = 96, local: bool = False,
+                 mu: float | None = None):
+        self.params = params
+        self.model = ChainModel(params)
+        self.local = local
+        p = params
+        eps_t = tail_radius_m / BLOB_RADIUS
+        has_head = p.n_segments > 1 and (p.xi[0] != p.xi[1] or p.eta[0] != p.eta[1])
+        if mu is None:
+            # one isolated tail segment has the paper's zeta_perp
+            i = 1 if has_head else 0
+            _, zp1 = rod_drag(p.lengths[i], eps_t, 1.0, p.lengths[i] / points_per_segment)
+            mu = float(p.eta[i] / zp1)
+        self.mu = mu
+        # the points: (segment, position in the segment's frame from its first end)
+        pts, seg, eps = [], [], []
+        for i in range(p.n_segments):
+            if i == 0 and has_head:
+                Rh = p.xi[0] * p.lengths[0] / (6 * math.pi * mu)   # the paper's head drag
+                self.head_radius = Rh
+                sp = sphere_points(head_points, Rh)
+                h = math.sqrt(4 * math.pi * Rh ** 2 / head_points)
+                pts.append(sp + np.array([p.lengths[0] / 2, 0.0, 0.0]))
+                eps += [0.3 * h] * head_points
+                seg += [0] * head_points
+            else:
+                n = points_per_segment
+                s = (np.arange(n) + 0.5) / n * p.lengths[i]
+                pts.append(np.stack([s, np.zeros(n), np.zeros(n)], 1))
+                eps += [eps_t] * n
+                seg += [i] * n
+        self.local_pts = np.vstack(pts)
+        self.seg = np.array(seg)
+        self.eps = np.array(eps)
+        self.nfev = 0
+
+    def _geometry(self, y: np.ndarray):
+        """Points (P, 3) in the world and J (3P, n): their velocity per
+        generalised velocity (x_1, y_1, theta_b)."""
+        m = self.model
+        th = y[2:]
+        body = m.body_of_segment[self.seg]
+        # each segment's first end, from the chain (eq. 1)
+        starts = m.segment_starts(y)                      # (N, 2)
+        # local coordinates are from each segment's first end, along it
+        c, s = np.cos(th[body]), np.sin(th[body])
+        lx, ly, lz = self.local_pts.T
+        X = np.stack([starts[self.seg, 0] + c * lx - s * ly,
+                      starts[self.seg, 1] + s * lx + c * ly, lz], 1)
+        P = len(X)
+        n = m.n_state
+        J = np.zeros((P, 3, n))
+        J[:, 0, 0] = 1.0
+        J[:, 1, 1] = 1.0
+        # d X / d theta_b: body b turns about its first end x_b (its points
+        # move as z x (X - x_b)); the bodies after it keep their angles and
+        # are carried along by z x (x_{b+1} - x_b) = L_b n_b (eq. 1)
+        first_seg = np.array([np.argmax(m.body_of_segment == b) for b in range(m.n_bodies)])
+        x_b = starts[first_seg]
+        Lb = m.Lb * m.units.L
+        for b in range(m.n_bodies):
+            on = body == b
+            r = X[on, :2] - x_b[b]
+            J[on, 0, 2 + b] = -r[:, 1]
+            J[on, 1, 2 + b] = r[:, 0]
+            after = body > b
+            J[after, 0, 2 + b] = -Lb[b] * math.sin(th[b])
+            J[after, 1, 2 + b] = Lb[b] * math.cos(th[b])
+        return X, J.reshape(3 * P, n)
+
+    def resistance(self, y: np.ndarray) -> np.ndarray:
+        """R_HI(q) (SI): generalised drag per generalised velocity."""
+        X, J = self._geometry(y)
+        S = stokeslet_matrix(X, self.eps, self.mu)
+        if self.local:
+            piece = np.repeat(self.seg, 3)
+            S = np.where(piece[:, None] == piece[None, :], S, 0.0)
+        return J.T @ np.linalg.solve(S, J)
+
+    def fun(self, t: float, y: np.ndarray, field) -> np.ndarray:
+        """dy/dt (SI): R_HI(q) q' = the chain's magnetic and spring torques."""
+        self.nfev += 1
+        m = self.model
+        yi = m.to_internal(y)
+        tq = m.torques(yi, np.asarray(field(t), dtype=float)) * m.units.torque
+        Q = np.r_[0.0, 0.0, tq]
+        return np.linalg.solve(self.resistance(y), Q)
+
+
+def steady_drift(sw, field, periods: int = 6, steady: int = 2, rtol: float = 1e-6) -> float:
+    """Steady displacement per cycle (m) of x_1 along x: a StokesletSwimmer,
+    or a ChainModel (RFT, for comparison, on the same integrator)."""
+    from scipy.integrate import solve_ivp
+    T = field.period
+    if isinstance(sw, ChainModel):
+        f = lambda t, y: sw.fun(t, y, field)                         # noqa: E731
+        y0 = sw.straight_state()
+    else:
+        f = lambda t, y: sw.fun(t, y, field)                         # noqa: E731
+        y0 = sw.model.straight_state()
+    te = np.arange(periods + 1) * T
+    sol = solve_ivp(f, (0.0, periods * T), y0, method="Radau", t_eval=te, rtol=rtol,
+                    atol=1e-12)
+    if not sol.success:
+        raise RuntimeError(sol.message)
+    x = sol.y[0]
+    return float(x[-1] - x[-1 - steady]) / steady
+
+
+def compare(frequency_hz: float = 8.0, designs=None, **kw) -> dict:
+    """Steady displacement per cycle of the paper's designs: RFT (the
+    paper), local hydrodynamics and full hydrodynamic interactions."""
+    from ..fields import Oscillating
+    from .params import central_joint, multilayer, table1
+    designs = designs or {"table1": table1(), "multilayer": multilayer(),
+                          "central_joint": central_joint()}
+    w = Oscillating(0.01, 0.01, frequency_hz)
+    out = {}
+    for name, p in designs.items():
+        rft = steady_drift(ChainModel(p), w)
+        loc = steady_drift(StokesletSwimmer(p, local=True, **kw), w)
+        full_sw = StokesletSwimmer(p, **kw)
+        full = steady_drift(full_sw, w)
+        out[name] = {"rft_m": rft, "local_m": loc, "full_m": full, "mu_pa_s": full_sw.mu,
+                     "head_radius_m": getattr(full_sw, "head_radius", None),
+                     "points": len(full_sw.seg)}
+    return out

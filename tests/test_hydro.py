@@ -1,0 +1,84 @@
+"""Hydrodynamic interactions by regularised Stokeslets (issue 14, item 4):
+the machinery against analytic results -- a sphere's 6 pi mu a, a slender
+rod against slender-body theory -- convergence in the discretisation, and
+the swimmer's resistance matrix."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mml_sim.model import SwimmerParams
+from mml_sim.model.hydro import (BLOB_RADIUS, StokesletSwimmer, rod_drag, sphere_drag,
+                                 stokeslet_matrix)
+from mml_sim.model.params import table1
+
+
+def test_sphere_drag_tends_to_stokes():
+    """n surface points: the drag approaches 6 pi mu a from below as n grows
+    (regularisation error O(eps)), within 1.1 % at 800 points."""
+    d = [sphere_drag(n, 1.0, 1.0) / (6 * math.pi) for n in (100, 200, 400, 800)]
+    assert all(a < b < 1.0 for a, b in zip(d, d[1:]))
+    assert d[-1] > 0.989
+
+
+def test_a_slender_rod_is_slender_body_theory():
+    """A line of regularised Stokeslets acts as a rod of radius
+    a = 0.65 eps: with a fitted from the parallel drag, the perpendicular
+    drag is slender-body theory's 4 pi mu / (ln(L/a) + 0.193) within 0.6 %
+    at every length, and zeta_perp / zeta_par climbs towards 2 as
+    ln(L/a) grows (its log correction)."""
+    ratios = []
+    for L in (50.0, 200.0, 800.0):
+        zl, zp = rod_drag(L, 1.0, 1.0)
+        a = L / math.exp(2 * math.pi / zl + 0.807)       # SBT, parallel: 2 pi mu / (ln(L/a) - 0.807)
+        assert a == pytest.approx(BLOB_RADIUS, rel=0.06)
+        assert zp == pytest.approx(4 * math.pi / (math.log(L / a) + 0.193), rel=6e-3)
+        ratios.append(zp / zl)
+        assert ratios[-1] == pytest.approx(2 * (math.log(L / a) - 0.807) /
+                                           (math.log(L / a) + 0.193), rel=6e-3)
+    assert ratios[0] < ratios[1] < ratios[2] < 2.0
+
+
+def test_the_rod_converges_in_the_point_spacing():
+    """Halving the spacing (eps = 1) halves the change of the drag (first
+    order): 0.35 % from spacing 0.5 to 0.25."""
+    z = [rod_drag(100.0, 1.0, 1.0, spacing=h) for h in (1.0, 0.5, 0.25)]
+    d1 = abs(z[1][1] - z[0][1])
+    d2 = abs(z[2][1] - z[1][1])
+    assert 0.35 < d2 / d1 < 0.65 and d2 < 4e-3 * z[2][1]
+
+
+def test_stokeslet_mobility_is_symmetric_positive():
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(20, 3))
+    S = stokeslet_matrix(X, 0.3, 1.0)
+    assert np.allclose(S, S.T, atol=1e-14)
+    assert np.linalg.eigvalsh(S).min() > 0
+
+
+def test_the_swimmers_resistance():
+    """R_HI = J^T S^-1 J is symmetric positive definite; for a rigid rod of
+    ten segments it is the rod's own drag (the kinematics J are right); the
+    calibration gives an isolated tail segment the paper's zeta_perp, and
+    the head the paper's drag as a sphere (6 pi mu R = zeta_head l_head)."""
+    n, L = 10, 100e-6
+    rod = SwimmerParams([L / n] * n, [6.2e-3] * n, [12.4e-3] * n, [0.0] * n,
+                        [math.inf] * (n - 1))
+    sw = StokesletSwimmer(rod, points_per_segment=8)
+    R = sw.resistance(sw.model.straight_state())
+    zl, zp = rod_drag(L, 0.5e-6 / BLOB_RADIUS, sw.mu, L / (8 * n))
+    assert R[0, 0] / L == pytest.approx(zl, rel=1e-9) and R[1, 1] / L == pytest.approx(zp, rel=1e-9)
+    p = table1()
+    full = StokesletSwimmer(p)
+    y = full.model.straight_state()
+    y[2:] = np.linspace(0.0, 0.4, y.size - 2)
+    Rf = full.resistance(y)
+    assert np.allclose(Rf, Rf.T, rtol=1e-8, atol=1e-8 * np.abs(Rf).max())
+    assert np.linalg.eigvalsh(Rf).min() > 0
+    _, zp1 = rod_drag(p.lengths[1], 0.5e-6 / BLOB_RADIUS, full.mu, p.lengths[1] / 8)
+    assert zp1 == pytest.approx(p.eta[1], rel=1e-9)
+    assert 6 * math.pi * full.mu * full.head_radius == pytest.approx(p.xi[0] * p.lengths[0])
+    # local mode: no coupling between the pieces -> a different (smaller) matrix
+    Rl = StokesletSwimmer(p, local=True).resistance(y)
+    assert not np.allclose(Rl, Rf)

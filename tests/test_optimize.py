@@ -166,3 +166,18 @@ def test_bad_options_exit_2(args, words):
     r = subprocess.run([sys.executable, "-m", "mml_sim.optimize", *args], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and words in r.stderr
+
+
+def test_mml_reproduce_keeps_the_generated_studies(tmp_path):
+    """The optimiser's and the hydrodynamics study's sections of the report
+    survive a rerun of mml-reproduce (they are longer studies of their own)."""
+    from mml_sim.model import hydro
+    rep = tmp_path / "report.md"
+    rep.write_text("old\n\n" + opt.BEGIN + "\nA\n" + opt.END + "\n\n" + hydro.BEGIN + "\nB\n" +
+                   hydro.END + "\n")
+    r = subprocess.run([sys.executable, "-m", "mml_sim.reproduce", "--quick", "--out",
+                        str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    text = rep.read_text()
+    assert text.startswith("# Reproduction") and "\nA\n" in text and "\nB\n" in text
+    assert text.count(opt.BEGIN) == 1 and text.count(hydro.BEGIN) == 1

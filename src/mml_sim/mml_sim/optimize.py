@@ -700,12 +700,12 @@ def report_section(result: dict, rel: str) -> str:
     return "\n".join(lines)
 
 
-def insert_section(report: Path, section: str) -> None:
+def insert_section(report: Path, section: str, begin: str = BEGIN, end: str = END) -> None:
     """Put the section into the report, replacing an earlier one."""
     text = report.read_text() if report.exists() else ""
-    if BEGIN in text and END in text:
-        a = text.index(BEGIN)
-        b = text.index(END) + len(END)
+    if begin in text and end in text:
+        a = text.index(begin)
+        b = text.index(end) + len(end)
         text = text[:a] + section + text[b:]
     else:
         text = text.rstrip() + "\n\n" + section + "\n"

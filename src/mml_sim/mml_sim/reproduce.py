@@ -168,12 +168,12 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
     rep += [f"_Run time: {time.perf_counter() - t_start:.0f} s._", ""]
     path = out / "report.md"
     text = "\n".join(rep)
-    # the design optimum (mml-optimize --report) is a longer study of its
-    # own: its generated section is kept when the figures are redone
-    from .optimize import BEGIN, END
+    # the longer studies (mml-optimize --report, model.hydro --report)
+    # generate sections of their own: they are kept when the figures are redone
+    import re
     old = path.read_text() if path.exists() else ""
-    if BEGIN in old and END in old:
-        text = text.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    for m_ in re.finditer(r"<!-- (mml-[a-z]+): begin.*?<!-- \1: end -->", old, re.S):
+        text = text.rstrip() + "\n\n" + m_.group(0) + "\n"
     path.write_text(text)
     return path
 

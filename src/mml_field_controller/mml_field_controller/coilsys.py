@@ -460,9 +460,8 @@ class CoilDriver:
         M = [[-(Kp + R)/L, Ki/L], [-1, 0]], g = [Kp/L, 1]; x(t) = Phi x0 + Gamma s
         (from the matrix exponential of [[M, g], [0, 0]]), cached while R
         (which follows the temperature) stays within 1e-4."""
-        key = (t, )
         c = getattr(self, "_cache", None)
-        if c is not None and c[0] == key and np.all(np.abs(c[1] - R) <= 1e-4 * R):
+        if c is not None and c[0] == t and np.all(np.abs(c[1] - R) <= 1e-4 * R):
             return c[2], c[3]
         from scipy.linalg import expm
         n = len(R)
@@ -474,7 +473,7 @@ class CoilDriver:
         aug[:, 1, 2] = 1.0
         E = expm(aug * t)
         Phi, Gam = E[:, :2, :2], E[:, :2, 2]
-        self._cache = (key, R.copy(), Phi, Gam)
+        self._cache = (t, R.copy(), Phi, Gam)
         return Phi, Gam
 
     def step(self, dt: float) -> None:

@@ -209,6 +209,15 @@ def build_layers(thickness_m, coat_m: float, uncoated=(), tail_length_m: float =
     return SwimmerParams(lengths, xi, eta, mag, np.maximum(kappa, 1e-30), name=name, notes=notes)
 
 
+def segment_profile(points, n: int) -> np.ndarray:
+    """The thickness of each of n tail segments (at its midpoint) from the
+    profile's control points, spread evenly from the head end to the free end."""
+    points = np.asarray(points, dtype=float)
+    if points.size == 1:
+        return np.full(n, points[0])
+    return np.interp((np.arange(n) + 0.5) / n, np.linspace(0.0, 1.0, points.size), points)
+
+
 def decode(x, space: Space) -> Design:
     v = dict(zip(space.labels(), np.asarray(x, dtype=float)))
     K = space.profile_points
@@ -220,8 +229,7 @@ def decode(x, space: Space) -> Design:
     L = v.get("tail_length_m", space.tail_length_m[0])
     f = math.exp(v["log_frequency_hz"]) if "log_frequency_hz" in v else space.frequency_hz[0]
     ratio = v.get("ratio_rad", space.ratio_rad[0])
-    s = (np.arange(n) + 0.5) / n
-    t = np.interp(s, np.linspace(0.0, 1.0, K), prof) if K > 1 else np.full(n, prof[0])
+    t = segment_profile(prof, n)
     unc = sorted({int(min(n - 1, max(1, round(1 + p * (n - 2))))) for p in pos[:n_unc]}) \
         if n > 1 else []
     total = t + 2 * coat
@@ -430,11 +438,8 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
                 else:
                     prof = np.array([x[j] for j in range(space.profile_points)]) * space.t_max_m
                     prof[k] *= scale
-                    n = d.thickness_m.size
-                    t = np.interp((np.arange(n) + 0.5) / n,
-                                  np.linspace(0, 1, space.profile_points), prof) \
-                        if space.profile_points > 1 else np.full(n, prof[0])
-                    p = build_layers(t, d.coat_m, d.uncoated, float(d.params.lengths[1:].sum()))
+                    p = build_layers(segment_profile(prof, d.thickness_m.size), d.coat_m,
+                                     d.uncoated, float(d.params.lengths[1:].sum()))
                 d = replace(d, params=p)
             row[key + "_outside"] = bool(over or d.violation > 1e-3)
             r = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, rtol)
@@ -563,6 +568,13 @@ def _plots(out: Path, result: dict, curves: dict) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     files = []
+
+    def save(fig, name: str) -> str:
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+        return name
+
     opt = result["optimum"]["design"]
     t = np.array(opt["permalloy_thickness_m"]) * 1e9
     n = t.size
@@ -582,10 +594,7 @@ def _plots(out: Path, result: dict, curves: dict) -> list[str]:
     ax.set(xlabel="arc length along the tail (um)", ylabel="thickness (nm)",
            title="the optimum's layers (red: uncoated joints)", ylim=(0, 110))
     ax.legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(out / "thickness_profile.png", dpi=120)
-    plt.close(fig)
-    files.append("thickness_profile.png")
+    files.append(save(fig, "thickness_profile.png"))
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for i, (label, rows) in enumerate(curves.items()):
         f = [r["frequency_hz"] for r in rows]
@@ -594,10 +603,7 @@ def _plots(out: Path, result: dict, curves: dict) -> list[str]:
     ax.set(xscale="log", xlabel="frequency (Hz)", ylabel="steady speed (um/s)",
            title="speed against frequency (eq. 11 at the optimum's field)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "speed_vs_frequency.png", dpi=120)
-    plt.close(fig)
-    files.append("speed_vs_frequency.png")
+    files.append(save(fig, "speed_vs_frequency.png"))
     h = -np.array(result["search"]["history"])
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
     ax.plot(np.arange(1, h.size + 1), h, "-", color="C0", label="differential evolution")
@@ -607,10 +613,7 @@ def _plots(out: Path, result: dict, curves: dict) -> list[str]:
     ax.set(xlabel="generation", ylabel=f"best {result['space']['objective']}",
            title="convergence")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "convergence.png", dpi=120)
-    plt.close(fig)
-    files.append("convergence.png")
+    files.append(save(fig, "convergence.png"))
     return files
 
 

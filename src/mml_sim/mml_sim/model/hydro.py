@@ -188,15 +188,10 @@ def steady_drift(sw, field, periods: int = 6, steady: int = 2, rtol: float = 1e-
     or a ChainModel (RFT, for comparison, on the same integrator)."""
     from scipy.integrate import solve_ivp
     T = field.period
-    if isinstance(sw, ChainModel):
-        f = lambda t, y: sw.fun(t, y, field)                         # noqa: E731
-        y0 = sw.straight_state()
-    else:
-        f = lambda t, y: sw.fun(t, y, field)                         # noqa: E731
-        y0 = sw.model.straight_state()
+    y0 = (sw if isinstance(sw, ChainModel) else sw.model).straight_state()
     te = np.arange(periods + 1) * T
-    sol = solve_ivp(f, (0.0, periods * T), y0, method="Radau", t_eval=te, rtol=rtol,
-                    atol=1e-12)
+    sol = solve_ivp(lambda t, y: sw.fun(t, y, field), (0.0, periods * T), y0, method="Radau",
+                    t_eval=te, rtol=rtol, atol=1e-12)
     if not sol.success:
         raise RuntimeError(sol.message)
     x = sol.y[0]

@@ -84,8 +84,8 @@ def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5
                                 "(Katz et al. tail, Faxen head)")
 
 
-def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000), frequency_hz=8.0,
-               jobs=None) -> dict:
+def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000),
+               frequency_hz=8.0) -> dict:
     """Steady drift per cycle and speed of the paper's three designs against
     the wall height (eq. 11 at the paper's field), with the free-space
     values."""

@@ -10,6 +10,7 @@ from mml_sim.fields import Constant, Oscillating
 from mml_sim.model import ChainModel, LiteralEq10, SwimmerParams, integrate
 from mml_sim.model.analysis import cycle_stats, run_periods
 from mml_sim.model.params import central_joint, multilayer, table1, two_link
+from mml_sim.model.forces import rigid_resistance
 
 F8 = Oscillating(0.01, 0.01, 8.0)
 
@@ -68,13 +69,10 @@ def test_constant_field_aligns_at_the_drag_predicted_rate(rigid):
         p = p.replace(kappa=np.full(p.n_segments - 1, np.inf))
     m = ChainModel(p)
     B, a0 = 0.01, 0.5
-    # rigid-body drag moments of the straight swimmer (SI)
-    l, eta = p.lengths, p.eta
-    a = np.r_[0, np.cumsum(l)[:-1]]
-    m0 = np.sum(eta * l)
-    m1 = np.sum(eta * ((a + l) ** 2 - a ** 2) / 2)
-    m2 = np.sum(eta * ((a + l) ** 3 - a ** 3) / 3)
-    k = np.sum(p.magnetization * l) * B / (m2 - m1 ** 2 / m0)
+    # the straight swimmer's rigid-body resistance about x_1 (SI), from the
+    # drag law (test_forces checks it against the closed-form moments)
+    D = rigid_resistance(p)
+    k = np.sum(p.magnetization * p.lengths) * B / (D[2, 2] - D[1, 2] ** 2 / D[1, 1])
     y0 = m.straight_state(0, 0, a0)
     t = np.linspace(0, 3 / k, 31)
     sol = integrate(m, Constant(B, 0.0), (0, t[-1]), y0, t_eval=t, rtol=1e-9, atol=1e-12)

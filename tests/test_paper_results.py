@@ -11,6 +11,7 @@ from mml_sim.model.analysis import (curl_closed_form, curl_numerical, cycle_aver
                                     fit_circle, fit_linear_mode, fourier_mode, loop_area,
                                     run_periods, theta_loop)
 from mml_sim.model.params import table1, two_link
+from mml_sim.model.forces import rigid_resistance
 
 M = None
 
@@ -75,12 +76,10 @@ def test_fig5_circle():
     tc, avg = cycle_average(sol.t, sol.y[:, :2], 1 / 8)
     c, r, resid = fit_circle(avg[8:])
     speed = cycle_stats(model(), Oscillating(0.01, 0.01, 8.0)).speed
-    p = model().params
-    a = np.r_[0, np.cumsum(p.lengths)[:-1]]
-    m0 = np.sum(p.eta * p.lengths)
-    m1 = np.sum(p.eta * ((a + p.lengths) ** 2 - a ** 2) / 2)
+    D = rigid_resistance(model().params)       # the straight body about x_1
     assert resid < 0.05 * r
-    assert r == pytest.approx(math.hypot(speed * T_max / (2 * math.pi), m1 / m0), rel=0.10)
+    assert r == pytest.approx(math.hypot(speed * T_max / (2 * math.pi), D[1, 2] / D[1, 1]),
+                              rel=0.10)
     # and the swimmer's heading follows the field axis (within 5 degrees)
     axis = 2 * math.pi * sol.t[-1] / T_max
     assert abs(math.remainder(sol.y[-32:, 2].mean() - axis, 2 * math.pi)) < math.radians(5)

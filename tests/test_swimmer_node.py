@@ -21,6 +21,7 @@ from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import table1
 from mml_sim.model.integrate import SolverError
 from mml_sim.swimmer_node import SwimmerNode
+from mml_sim.model.forces import rigid_resistance
 
 
 def make(ros, **params):
@@ -86,11 +87,8 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
     assert ros.spin_until(lambda: odom.msgs and time_to_ns(odom.msgs[-1].header.stamp) * 1e-9
                           >= t1 - 0.02, 30)
     p = table1()
-    l, eta = p.lengths, p.eta
-    a = np.r_[0, np.cumsum(l)[:-1]]
-    m0, m1 = np.sum(eta * l), np.sum(eta * ((a + l) ** 2 - a ** 2) / 2)
-    m2 = np.sum(eta * ((a + l) ** 3 - a ** 3) / 3)
-    k = np.sum(p.magnetization * l) * 0.01 / (m2 - m1 ** 2 / m0)
+    D = rigid_resistance(p)            # the straight body about x_1 (test_forces)
+    k = np.sum(p.magnetization * p.lengths) * 0.01 / (D[2, 2] - D[1, 2] ** 2 / D[1, 1])
     expected = 2 * math.atan(math.tan(a0 / 2) * math.exp(-k * (t1 - t0)))
     assert a1 == pytest.approx(expected, rel=0.05)
     yaws = [odometry_to_np(m)["yaw"] for m in odom.msgs[-10:]]

@@ -24,7 +24,8 @@
  *   ictx  int32: nb, s, k, n_ne (Newton-Euler unknowns per system), ldab,
  *                kl, ku, then w_index[nb] (row of body b's torque equation)
  *   ctx   model and method constants, in this order:
- *         Lb[nb], al[nb], be[nb], m1n[nb], m2n[nb], mag[nb], kap[nb-1],
+ *         Lb[nb], al[nb], be_re[nb], be_im[nb], dw_re[nb], dw_im[nb],
+ *         dww[nb], mag[nb], kap[nb-1],
  *         Tinv_re[k*s], Tinv_im[k*s], T_re[s*k], T_im[s*k], sc[ns]
  *   Q, K  (s, ns), updated in place
  *   Bc    complex (s,): the field Bx + i By at each stage
@@ -43,18 +44,22 @@
 typedef double complex cplx;
 
 /* R(Q) K - f(Q, B) for one stage (with_field), or R(Q) K alone (drag).
- * q, kv: (ns,); out: (ns,).  Mirrors ChainModel._residual line by line:
- * eq. 1 for the first-end velocities, eqs. 3-5 for the drag (integrated into
- * the body moments m0x, m0n, m1n, m2n), eqs. 6-7 for the magnetic torque and
- * eq. 2 for the springs; rows are the total force on the chain and, for each
- * body, the torque balance about its first end including the moment of the
- * drag on the bodies after it. */
-static void stage_residual(int nb, const double *Lb, const double *al,
-                           const double *be, const double *m1n,
-                           const double *m2n, const double *mag,
-                           const double *kap, const double *q,
+ * q, kv: (ns,); out: (ns,).  The compiled twin of ChainModel._residual for
+ * the three terms of the paper (mml_sim.model.forces): a drag given by each
+ * body's constant body-frame resistance (its constants al, bec, dw, dww are
+ * ChainModel._drag_constants of the drag law's quadrature, eqs. 3-5), the
+ * magnetic torque of a uniform field (forces.magnetic_torque, eqs. 6-7) and
+ * linear springs (forces.spring_torques, eq. 2).  Eq. 1 gives the first-end
+ * velocities; rows are the total force on the chain and, for each body, the
+ * torque balance about its first end including the moment of the drag on
+ * the bodies after it (eq. 8). */
+typedef struct {
+    const double *Lb, *al, *be_re, *be_im, *dw_re, *dw_im, *dww, *mag, *kap;
+} chain;
+
+static void stage_residual(int nb, const chain *c, const double *q,
                            const double *kv, int with_field, cplx Bc,
-                           cplx *e, cplx *C, double *vli, double *out)
+                           cplx *e, cplx *C, double *out)
 {
     const double *th = q + 2, *w = kv + 2;
     cplx v = kv[0] + I * kv[1];           /* velocity of body 0's first end */
@@ -63,17 +68,17 @@ static void stage_residual(int nb, const double *Lb, const double *al,
         cplx eb = cexp(I * th[b]);
         cplx ec = conj(eb);
         cplx vl = v * ec;                  /* (v.e) + i (v.n) in the body frame */
+        cplx dw = c->dw_re[b] + I * c->dw_im[b];
         e[b] = eb;
-        vli[b] = cimag(vl);
-        /* minus the drag force, eq. 4: m0x (v.e) e + (m0n (v.n) + m1n w) n */
-        acc += (al[b] * vl + be[b] * conj(vl) + I * m1n[b] * w[b]) * eb;
+        /* minus the drag force: al vl + bec conj(vl) + dw w, body frame */
+        acc += (c->al[b] * vl + (c->be_re[b] + I * c->be_im[b]) * conj(vl) + dw * w[b]) * eb;
         C[b] = acc;
-        v += I * Lb[b] * w[b] * eb;        /* eq. 1: on to the next first end */
-        /* torque about x_b: minus the drag torque (eq. 5) and the magnetic
-           torque e_z.(M l e x B) (eq. 7) */
-        double tq = m1n[b] * vli[b] + m2n[b] * w[b];
+        v += I * c->Lb[b] * w[b] * eb;     /* eq. 1: on to the next first end */
+        /* minus the drag torque about x_b, minus the magnetic torque
+           m (cos th By - sin th Bx) */
+        double tq = creal(conj(dw) * vl) + c->dww[b] * w[b];
         if (with_field)
-            tq -= mag[b] * cimag(ec * Bc);
+            tq -= c->mag[b] * (creal(eb) * cimag(Bc) - cimag(eb) * creal(Bc));
         out[2 + b] = tq;
     }
     cplx tot = C[nb - 1];
@@ -81,9 +86,9 @@ static void stage_residual(int nb, const double *Lb, const double *al,
     out[1] = cimag(tot);
     for (int b = 0; b < nb - 1; b++) {
         /* moment about x_b of the drag on the bodies after b */
-        out[2 + b] += Lb[b] * cimag((tot - C[b]) * conj(e[b]));
+        out[2 + b] += c->Lb[b] * cimag((tot - C[b]) * conj(e[b]));
         if (with_field) {
-            double kd = kap[b] * (th[b + 1] - th[b]);   /* springs, eq. 2 */
+            double kd = c->kap[b] * (th[b + 1] - th[b]);   /* springs, eq. 2 */
             out[2 + b] -= kd;
             out[3 + b] += kd;
         }
@@ -136,8 +141,8 @@ static int need(Py_buffer *b, Py_ssize_t bytes, const char *name)
 typedef struct {
     int nb, s, k, nne, ldab, kl, ku, ns, ntot;
     const int *w_index, *piv;
-    const double *Lb, *al, *be, *m1n, *m2n, *mag, *kap, *Ti_re, *Ti_im,
-        *T_re, *T_im, *sc;
+    chain ch;
+    const double *Ti_re, *Ti_im, *T_re, *T_im, *sc;
     const cplx *lu;
 } dims;
 
@@ -160,7 +165,7 @@ static int read_dims(dims *d, Py_buffer *bi, Py_buffer *bc, Py_buffer *bl,
         PyErr_SetString(PyExc_ValueError, "ictx: inconsistent sizes");
         return 0;
     }
-    const Py_ssize_t nctx = 7 * (Py_ssize_t)nb - 1 + 4 * (Py_ssize_t)k * s + d->ns;
+    const Py_ssize_t nctx = 9 * (Py_ssize_t)nb - 1 + 4 * (Py_ssize_t)k * s + d->ns;
     if (!need(bi, (7 + (Py_ssize_t)nb) * (Py_ssize_t)sizeof(int), "ictx") ||
         !need(bc, nctx * 8, "ctx") ||
         !need(bl, (Py_ssize_t)d->ldab * d->ntot * 16, "lu") ||
@@ -178,9 +183,11 @@ static int read_dims(dims *d, Py_buffer *bi, Py_buffer *bc, Py_buffer *bl,
             return 0;
         }
     const double *c = (const double *)bc->buf;
-    d->Lb = c; d->al = c + nb; d->be = d->al + nb; d->m1n = d->be + nb;
-    d->m2n = d->m1n + nb; d->mag = d->m2n + nb; d->kap = d->mag + nb;
-    d->Ti_re = d->kap + (nb - 1); d->Ti_im = d->Ti_re + k * s;
+    chain *ch = &d->ch;
+    ch->Lb = c; ch->al = c + nb; ch->be_re = ch->al + nb; ch->be_im = ch->be_re + nb;
+    ch->dw_re = ch->be_im + nb; ch->dw_im = ch->dw_re + nb; ch->dww = ch->dw_im + nb;
+    ch->mag = ch->dww + nb; ch->kap = ch->mag + nb;
+    d->Ti_re = ch->kap + (nb - 1); d->Ti_im = d->Ti_re + k * s;
     d->T_re = d->Ti_im + k * s; d->T_im = d->T_re + s * k;
     d->sc = d->T_im + s * k;
     d->lu = (const cplx *)bl->buf;
@@ -212,19 +219,18 @@ static PyObject *newton_iteration(PyObject *self, PyObject *args)
     const double *hA = (const double *)bh.buf;
 
     /* scratch: rhs (ntot complex), e and C (nb complex each), then r and dK
-       (s*ns doubles each) and vli (nb) */
+       (s*ns doubles each) */
     work = malloc(((size_t)ntot + 2 * nb) * sizeof(cplx) +
-                  (2 * (size_t)s * ns + nb) * sizeof(double));
+                  (2 * (size_t)s * ns) * sizeof(double));
     if (!work) {
         PyErr_NoMemory();
         goto done;
     }
     cplx *rhs = (cplx *)work, *e = rhs + ntot, *C = e + nb;
-    double *r = (double *)(C + nb), *dK = r + (size_t)s * ns, *vli = dK + (size_t)s * ns;
+    double *r = (double *)(C + nb), *dK = r + (size_t)s * ns;
 
     for (int i = 0; i < s; i++)
-        stage_residual(nb, d.Lb, d.al, d.be, d.m1n, d.m2n, d.mag, d.kap, Q + i * ns,
-                       K + i * ns, 1, Bc[i], e, C, vli, r + i * ns);
+        stage_residual(nb, &d.ch, Q + i * ns, K + i * ns, 1, Bc[i], e, C, r + i * ns);
     /* transformed right-hand sides, placed in the force/torque rows */
     memset(rhs, 0, (size_t)ntot * sizeof(cplx));
     for (int j = 0; j < k; j++) {
@@ -285,15 +291,15 @@ static PyObject *filtered_drag(PyObject *self, PyObject *args)
     if (!need(&bq, (Py_ssize_t)ns * 8, "q") || !need(&bv, (Py_ssize_t)ns * 8, "v") ||
         !need(&bo, (Py_ssize_t)ns * 8, "out"))
         goto done;
-    work = malloc(((size_t)ntot + 2 * nb) * sizeof(cplx) + ((size_t)ns + nb) * sizeof(double));
+    work = malloc(((size_t)ntot + 2 * nb) * sizeof(cplx) + ((size_t)ns) * sizeof(double));
     if (!work) {
         PyErr_NoMemory();
         goto done;
     }
     cplx *rhs = (cplx *)work, *e = rhs + ntot, *C = e + nb;
-    double *r = (double *)(C + nb), *vli = r + ns;
-    stage_residual(nb, d.Lb, d.al, d.be, d.m1n, d.m2n, d.mag, d.kap,
-                   (const double *)bq.buf, (const double *)bv.buf, 0, 0.0, e, C, vli, r);
+    double *r = (double *)(C + nb);
+    stage_residual(nb, &d.ch, (const double *)bq.buf, (const double *)bv.buf, 0, 0.0,
+                   e, C, r);
     memset(rhs, 0, (size_t)ntot * sizeof(cplx));
     for (int m = 0; m < ns; m++)
         rhs[row_of(&d, m)] = r[m];

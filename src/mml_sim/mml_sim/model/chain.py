@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv, zgbtrf, zgbtrs
 
+from .forces import RFT, Drag, body_resistance, magnetic_torque, spring_torques
 from .params import SwimmerParams
 
 __all__ = ["ChainModel", "LiteralEq10", "Units"]
@@ -70,6 +71,10 @@ class ChainModel:
     params : SwimmerParams
         The swimmer.  Segments joined by a rigid joint (``kappa = inf``) are
         merged into one rigid body.
+    drag : forces.Drag, optional
+        The drag law (default: resistive-force theory with the params'
+        coefficients, the paper's eqs. 3-5).  Every form of the drag this
+        model uses is derived from it (see :mod:`.forces`).
 
     Notes
     -----
@@ -80,15 +85,18 @@ class ChainModel:
     ``scipy.integrate`` conventions and returns ``dy/dt`` in m/s and rad/s.
     """
 
-    def __init__(self, params: SwimmerParams):
+    def __init__(self, params: SwimmerParams, drag: Drag | None = None):
         if not isinstance(params, SwimmerParams):
             raise ValueError("params: expected a SwimmerParams")
+        if drag is None:
+            drag = RFT(params)
+        if not isinstance(drag, Drag):
+            raise ValueError("drag: expected a mml_sim.model.forces.Drag")
         self.params = params
+        self.drag = drag
         self.units = u = _units(params)
         p = params
         l = p.lengths / u.L
-        xi = p.xi / u.Z
-        eta = p.eta / u.Z
         # Group segments into rigid bodies.
         body = np.zeros(p.n_segments, dtype=int)
         for j, rigid in enumerate(p.rigid_joints):
@@ -98,40 +106,96 @@ class ChainModel:
         for i in range(1, p.n_segments):
             if body[i] == body[i - 1]:
                 offset[i] = offset[i - 1] + l[i - 1]
-        a, b = offset, offset + l
-        # Drag moments of each body (eqs. 4-5 integrated piece by piece):
-        # F = -m0x (v.e) e - (m0n (v.n) + m1n w) n ;  T(x_b) = -(m1n (v.n) + m2n w)
         self.body_of_segment = body
         self.segment_offset = offset * u.L            # SI, along the body axis
         self.n_bodies = nb
-        self.m0x = np.bincount(body, xi * l, nb)
-        self.m0n = np.bincount(body, eta * l, nb)
-        self.m1n = np.bincount(body, eta * (b ** 2 - a ** 2) / 2, nb)
-        self.m2n = np.bincount(body, eta * (b ** 3 - a ** 3) / 3, nb)
+        self.n_state = nb + 2
         self.Lb = np.bincount(body, l, nb)            # body length (joint to joint)
         # Magnetic moment of each body, eqs. 6-7: |M_i| = M l_i along e_i.
         self.mag = np.bincount(body, p.magnetization * p.lengths, nb) / u.torque
         # Springs between bodies (eq. 2), internal units 1/s.
         self.kap = p.kappa[~p.rigid_joints] / u.torque
-        # spring torques as one matrix: tau_el = K th (tridiagonal, eq. 2 / 8);
-        # one matrix product is the fastest form for a single state (the
-        # batched residual applies the same springs by differences)
-        self._kmat = np.zeros((nb, nb))
-        for j, k in enumerate(self.kap):
-            self._kmat[j, j] -= k
-            self._kmat[j + 1, j + 1] -= k
-            self._kmat[j, j + 1] += k
-            self._kmat[j + 1, j] += k
+        # the springs as one matrix, tau_el = K th, by applying the law to
+        # unit vectors (one matrix product is the fastest form for one state)
+        self._kmat = spring_torques(self.kap, np.eye(nb)).T.copy()
         self._kmat_diag = np.diag(self._kmat).copy()
-        # constants of the complex-number residual (see _residual)
         self._iL = 1j * self.Lb
-        self._al = (self.m0x + self.m0n) / 2
-        self._be = (self.m0x - self.m0n) / 2
-        self._im1n = 1j * self.m1n
-        self.n_state = nb + 2
+        # the drag: each body's body-frame resistance, from the law
+        self.position_dependent = bool(drag.position_dependent)
+        self._set_drag(self._drag_internal(None if not self.position_dependent
+                                           else self._reference_state()))
         self._pattern()
         self.nfev = 0      # velocity solves
         self.nlu = 0       # W factorisations
+
+    # ------------------------------------------------------------ the drag
+    def _reference_state(self) -> np.ndarray:
+        """Internal state where a position-dependent drag's constants are
+        first taken (replaced at every evaluation): the straight swimmer at
+        the origin, or, for a wall, clear of it."""
+        y = np.zeros(self.n_state)
+        wall = getattr(self.drag, "wall_y", None)
+        if wall is not None:
+            y[1] = (wall + self.drag.side * 1e-3) / self.units.L
+        return y
+
+    def _drag_internal(self, yi):
+        """Body-frame resistances (..., nb, 3, 3) in internal units at the
+        internal state(s) yi (None: position-independent drag)."""
+        u = self.units
+        y_si = None
+        if yi is not None:
+            y_si = np.array(yi, copy=True)
+            y_si[..., :2] *= u.L
+        D = body_resistance(self, self.drag, y_si)
+        scale = np.array([[u.Z * u.L, u.Z * u.L, u.Z * u.L ** 2],
+                          [u.Z * u.L, u.Z * u.L, u.Z * u.L ** 2],
+                          [u.Z * u.L ** 2, u.Z * u.L ** 2, u.torque]])
+        return D / scale
+
+    @staticmethod
+    def _drag_constants(D):
+        """What the assembly and the residual need of body-frame resistances D
+        (..., nb, 3, 3): the coefficient table of the banded matrix's
+        angle-dependent entries over the basis (cc, ss, cs, s, c), the
+        rotational entry and the complex-number forms of the residual."""
+        Dee, Den, Dnn = D[..., 0, 0], D[..., 0, 1], D[..., 1, 1]
+        Dew, Dnw, Dww = D[..., 0, 2], D[..., 1, 2], D[..., 2, 2]
+        z = np.zeros_like(Dee)
+        # the world-frame block of body b is R D R^T with R = rot(theta_b):
+        # e e^T Dee + (e n^T + n e^T) Den + n n^T Dnn, e = (c, s), n = (-s, c)
+        coef = np.stack([
+            np.stack([Dee, Dnn, -2 * Den, z, z], -2),      # xx
+            np.stack([Den, -Den, Dee - Dnn, z, z], -2),    # xy
+            np.stack([z, z, z, -Dnw, Dew], -2),            # x-w
+            np.stack([Dnn, Dee, 2 * Den, z, z], -2),       # yy
+            np.stack([z, z, z, Dew, Dnw], -2),             # y-w
+        ], -3)
+        # minus the drag force in the body frame, as complex numbers with
+        # vl = (v.e) + i (v.n): al vl + bec conj(vl) + dw w; minus the torque
+        # Re(conj(dw) vl) + Dww w
+        al = (Dee + Dnn) / 2
+        bec = (Dee - Dnn) / 2 + 1j * Den
+        if not np.any(Den):
+            bec = bec.real
+        dw = Dew + 1j * Dnw
+        return coef, Dww, al, bec, dw
+
+    def _set_drag(self, D) -> None:
+        """Constants of the drag at one configuration (all of them when the
+        drag does not depend on position)."""
+        self.D = D
+        coef5, self.m2n, self._al, self._be, self._dw = self._drag_constants(D)
+        self._coef5 = coef5
+        # the classic names of the paper's moments (eqs. 4-5 integrated)
+        self.m0x, self.m0n, self.m1n = D[:, 0, 0], D[:, 1, 1], D[:, 1, 2]
+
+    def drag_at(self, yi):
+        """(coef5, Dww, al, bec, dw) at internal state(s) yi: the constants
+        themselves for a position-independent drag."""
+        if not self.position_dependent:
+            return self._coef5, self.m2n, self._al, self._be, self._dw
+        return self._drag_constants(self._drag_internal(yi))
 
     # ------------------------------------------------------------------ units
     def to_internal(self, y: np.ndarray) -> np.ndarray:
@@ -217,20 +281,11 @@ class ChainModel:
         m2 = (k == 5)
         tview[flat[m2]] = self.m2n[b[m2]]
         self._tmpl = tmpl
-        # angle-dependent kinds are linear in the basis (cc, ss, cs, s, c)
+        # angle-dependent kinds are linear in the basis (cc, ss, cs, s, c):
+        # the drag's five (from the law, _drag_constants) and the joints'
+        # kinematics (eq. 1 / eq. 9), which are no force law
         vary = [0, 1, 2, 3, 4, 9, 10, 13, 15]
-        coef = np.zeros((len(vary), 5, nb))
-        m0x, m0n, m1n, L = self.m0x, self.m0n, self.m1n, self.Lb
-        coef[0, 0], coef[0, 1] = m0x, m0n              # m0x c^2 + m0n s^2
-        coef[1, 2] = m0x - m0n                         # (m0x - m0n) c s
-        coef[2, 3] = -m1n                              # -m1n s
-        coef[3, 0], coef[3, 1] = m0n, m0x              # m0x s^2 + m0n c^2
-        coef[4, 4] = m1n                               # m1n c
-        coef[5, 3] = -L                                # -L s   (moment of joint force)
-        coef[6, 4] = L                                 # L c
-        coef[7, 3] = L                                 # L s    (constraint)
-        coef[8, 4] = -L                                # -L c
-        self._coef = coef
+        self._coef = self._full_coef(self._coef5)
         sel, where, idx = [], [], []
         for row, kind in enumerate(vary):
             m = np.nonzero(k == kind)[0]
@@ -254,43 +309,68 @@ class ChainModel:
         self._flat_low = flat[k == 7]
         self._flat_up = flat[k == 11]
 
-    def _assemble(self, theta, jdiag=None, jlow=None, jup=None, cs=None):
+    def _full_coef(self, coef5):
+        """The (9, 5, nb) table of every angle-dependent kind (see _pattern)."""
+        nb = self.n_bodies
+        kin = np.zeros((4, 5, nb))
+        L = self.Lb
+        kin[0, 3] = -L                                 # -L s   (moment of joint force)
+        kin[1, 4] = L                                  # L c
+        kin[2, 3] = L                                  # L s    (constraint, eq. 9)
+        kin[3, 4] = -L                                 # -L c
+        return np.concatenate([coef5, kin])
+
+    def _table(self, theta, coef, cs=None):
+        """Values of the angle-dependent kinds, (9, nb); complex theta (a
+        complex step) gives their derivative in the imaginary part."""
+        c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
+        basis = np.stack([c * c, s * s, c * s, s, c])
+        return np.einsum("kjb,jb->kb", coef, basis)
+
+    def _assemble(self, theta, jdiag=None, jlow=None, jup=None, cs=None, drag=None):
         """Banded matrix (LAPACK gbtrf layout) of the Newton-Euler system.
 
         It is minus the linear map from the unknowns to drag + joint forces
         (+ h gamma J_f for W), so that ``A u = applied``.  ``cs = (cos, sin)``
-        of the body angles may be passed to save recomputing them.
+        of the body angles may be passed to save recomputing them; ``drag``
+        (:meth:`drag_at`) for a drag that depends on position.
         """
-        c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
-        basis = np.stack([c * c, s * s, c * s, s, c])
-        table = np.einsum("kjb,jb->kb", self._coef, basis)
-        ab = self._tmpl.astype(basis.dtype, order="F")
+        if drag is None or not self.position_dependent:
+            coef, dww = self._coef, None
+        else:
+            coef, dww = self._full_coef(drag[0]), drag[1]
+        table = self._table(theta, coef, cs)
+        ab = self._tmpl.astype(table.dtype, order="F")
         flat = ab.reshape(-1, order="F")
         flat[self._flat_vary] = table.reshape(-1)[self._sel]
+        if dww is not None:
+            flat[self._flat_diag] = dww[self._body_diag]
         if jdiag is not None:
-            flat[self._flat_diag] = self.m2n[self._body_diag] - jdiag[self._body_diag]
+            flat[self._flat_diag] -= jdiag[self._body_diag]
             flat[self._flat_low] = -jlow
             flat[self._flat_up] = -jup
         return ab
 
     # --------------------------------------------------------------- physics
-    def torques(self, yi: np.ndarray, B, cs=None) -> np.ndarray:
-        """Generalised forces on the body angles (internal units, 1/s).
+    # The applied torques are the terms of .forces: the magnetic torque of
+    # eqs. 6-7 and the springs of eq. 2 / eq. 8; their rate and Jacobian
+    # are derived from those functions (linearity in B, complex step).
+    H_CS = 1e-30      # complex-step size (no cancellation: any tiny h works)
 
-        Magnetic torque of eqs. 6-7, e_z . (M l e x B) = M l (cos th By - sin th Bx),
-        and the springs of eq. 2 / eq. 8 (-kappa (th_k - th_{k-1}) on body k,
-        the opposite on body k-1).
-        """
+    def torques(self, yi: np.ndarray, B, cs=None) -> np.ndarray:
+        """Generalised forces on the body angles (internal units, 1/s): the
+        magnetic torque (:func:`.forces.magnetic_torque`) plus the springs
+        (:func:`.forces.spring_torques`, as the matrix derived from it)."""
         th = yi[2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        Bx, By = float(B[0]), float(B[1])
-        return self.mag * (c * By - s * Bx) + self._kmat @ th
+        return magnetic_torque(self.mag, c, s, float(B[0]), float(B[1])) + self._kmat @ th
 
     def torques_rate(self, yi: np.ndarray, dB, cs=None) -> np.ndarray:
-        """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s)."""
+        """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s):
+        the magnetic torque is linear in B, so it is that torque of dB."""
         th = yi[2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        return self.mag * (c * dB[1] - s * dB[0])
+        return magnetic_torque(self.mag, c, s, dB[0], dB[1])
 
     def jf_apply(self, jac, v: np.ndarray) -> np.ndarray:
         """J_f v for the tridiagonal torque Jacobian ``jac = (diag, low, up)``."""
@@ -302,10 +382,12 @@ class ChainModel:
         return out
 
     def torque_jacobian(self, yi: np.ndarray, B, cs=None):
-        """d(torques)/d(theta): diagonal, sub- and super-diagonal."""
-        th = yi[2:]
-        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        diag = -self.mag * (s * B[1] + c * B[0])
+        """d(torques)/d(theta): diagonal, sub- and super-diagonal.  The
+        magnetic torque on body b depends on theta_b only, so one complex
+        step of all angles gives its diagonal; the springs' entries are
+        their matrix's."""
+        thc = np.asarray(yi[2:], dtype=float) + 1j * self.H_CS
+        diag = magnetic_torque(self.mag, np.cos(thc), np.sin(thc), B[0], B[1]).imag / self.H_CS
         diag += self._kmat_diag
         return diag, self.kap, self.kap
 
@@ -328,9 +410,11 @@ class ChainModel:
         self.nfev += 1
         return u
 
-    def _solve(self, theta, applied_force, applied_torque, cs=None):
-        """Solve the Newton-Euler system for generalised velocities (internal)."""
-        return self._gbsv(self._assemble(theta, cs=cs), applied_force,
+    def _solve(self, theta, applied_force, applied_torque, cs=None, yi=None):
+        """Solve the Newton-Euler system for generalised velocities (internal);
+        ``yi`` (the whole state) when the drag depends on position."""
+        drag = self.drag_at(yi) if self.position_dependent else None
+        return self._gbsv(self._assemble(theta, cs=cs, drag=drag), applied_force,
                           applied_torque)[self._q_index]
 
     def newton_setup(self, yi: np.ndarray, B):
@@ -346,18 +430,25 @@ class ChainModel:
         equals the generalised drag R(th) v placed in the force/torque rows for
         every th, and U* keeps its velocity part v, so eliminating the joint
         forces turns d(A U)/d th into d(R v)/d q.
+
+        A drag that depends on position enters with its body-frame matrices
+        frozen at yi (C0 then holds their rotation only: an approximate
+        Newton matrix, which changes the iteration's rate, not its result).
         """
         th = yi[2:]
         c, s = np.cos(th), np.sin(th)
-        A0 = self._assemble(th, cs=(c, s))
+        drag = self.drag_at(yi) if self.position_dependent else None
+        A0 = self._assemble(th, cs=(c, s), drag=drag)
         u = self._gbsv(A0.copy(order="F"), 0.0, self.torques(yi, B, (c, s)))
-        return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0)
+        return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0, drag)
 
-    def _shape_jacobian(self, yi, B, u, c, s, A0):
-        """C0 of :meth:`newton_setup` (banded, gbtrf layout like A0)."""
-        dbasis = np.stack([-2 * c * s, 2 * c * s, c * c - s * s, c, -s])
-        dtable = np.einsum("kjb,jb->kb", self._coef, dbasis)
-        dvals = dtable.reshape(-1)[self._sel]
+    def _shape_jacobian(self, yi, B, u, c, s, A0, drag=None):
+        """C0 of :meth:`newton_setup` (banded, gbtrf layout like A0): the
+        derivative of the assembly's own entries by one complex step of
+        every angle (each row's entries depend on its body's angle only)."""
+        coef = self._coef if drag is None else self._full_coef(drag[0])
+        dtable = self._table(np.asarray(yi[2:], dtype=float) + 1j * self.H_CS, coef)
+        dvals = dtable.reshape(-1)[self._sel].imag / self.H_CS
         g = np.bincount(self._rows_vary, dvals * u[self._cols_vary], minlength=self._n)
         C0 = np.zeros_like(A0, order="F")
         flat = C0.reshape(-1, order="F")
@@ -398,7 +489,7 @@ class ChainModel:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
         th = yi[2:]
         cs = (np.cos(th), np.sin(th))
-        return self._solve(th, 0.0, self.torques(yi, B, cs), cs)
+        return self._solve(th, 0.0, self.torques(yi, B, cs), cs, yi)
 
     # ------------------------------------------------ fields varying in space
     def _spatial_setup(self) -> None:
@@ -452,7 +543,7 @@ class ChainModel:
         force, tq = self.spatial_forces(yi, field, t)
         th = yi[2:]
         cs = (np.cos(th), np.sin(th))
-        return self._solve(th, force, tq + self._kmat @ th, cs)
+        return self._solve(th, force, tq + self._kmat @ th, cs, yi)
 
     def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
         """R(q) v: minus the generalised drag force of generalised velocity v.
@@ -495,31 +586,31 @@ class ChainModel:
         v -= a
         v += (K[:, 0] + 1j * K[:, 1])[:, None]
         vl = v * ec                             # body frame: (v.e) + i (v.n)
-        # minus the drag force (eq. 4) in the body frame is
-        # m0x (v.e) + i (m0n (v.n) + m1n w) = al vl + be conj(vl) + i m1n w
-        C = np.cumsum((self._al * vl + self._be * vl.conj() + self._im1n * w) * e, axis=1)
+        # the drag from the body-frame resistances (see _drag_constants):
+        # minus the force al vl + bec conj(vl) + dw w, minus the torque about
+        # x_b Re(conj(dw) vl) + Dww w
+        _, dww, al, bec, dw = self.drag_at(Q)
+        C = np.cumsum((al * vl + bec * vl.conj() + dw * w) * e, axis=1)
         out = np.empty_like(K)
         tot = C[:, -1]
         out[:, 0] = tot.real                    # total force on the chain
         out[:, 1] = tot.imag
-        # minus the drag torque about x_b (eq. 5), minus e_z.(M l e x B) (eq. 7),
         # plus the moment about x_b of the drag on the bodies after b
         moment = self.Lb[:-1] * ((tot[:, None] - C[:, :-1]) * ec[:, :-1]).imag
-        if Bc is None:
-            tq = vl.imag * self.m1n + self.m2n * w
-            tq[:, :-1] += moment
-        else:
-            tq = (self.m1n * vl - self.mag * (ec * Bc)).imag + self.m2n * w
-            kd = self.kap * (th[:, 1:] - th[:, :-1])     # springs (eq. 2), as _kmat
-            tq[:, :-1] += moment - kd
-            tq[:, 1:] += kd
+        tq = (dw.conj() * vl).real + dww * w
+        tq[:, :-1] += moment
+        if Bc is not None:
+            # minus the applied torques: magnetic (eqs. 6-7) and springs (eq. 2)
+            tq -= magnetic_torque(self.mag, e.real, e.imag, Bc.real, Bc.imag)
+            tq -= spring_torques(self.kap, th)
         out[:, 2:] = tq
         return out
 
     def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
         """LU factors of W = R(q) - h gamma J_f(q) (banded)."""
         jd, jl, ju = self.torque_jacobian(yi, B, cs) if jac is None else jac
-        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju, cs=cs)
+        drag = self.drag_at(yi) if self.position_dependent else None
+        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju, cs=cs, drag=drag)
         lu, piv, info = dgbtrf(ab, KL, KU, overwrite_ab=1)
         self.nlu += 1
         if info != 0:
@@ -598,15 +689,26 @@ class LiteralEq10:
     baseline.
     """
 
-    def __init__(self, params: SwimmerParams):
+    def __init__(self, params: SwimmerParams, drag: Drag | None = None):
         if np.any(params.rigid_joints):
             raise ValueError("params: LiteralEq10 has no rigid joints (kappa=inf)")
         self.params = params
         self.units = u = _units(params)
         self.N = params.n_segments
         self.l = params.lengths / u.L
-        self.xi = params.xi / u.Z
-        self.eta = params.eta / u.Z
+        # each segment's resistance about its first end from the same drag
+        # law (forces.body_resistance; every segment is its own body here):
+        # eq. 4-5's l xi, l eta, l^2/2 eta, l^3/3 eta for RFT
+        chain = ChainModel(params, drag)
+        if chain.position_dependent:
+            raise ValueError("drag: the literal eq. 10 has constant coefficients; this drag "
+                             "depends on position")
+        D = chain.D
+        if np.any(D[:, 0, 1]) or np.any(D[:, 0, 2]):
+            raise ValueError("drag: eq. 10's form needs a drag without tangential-normal "
+                             "coupling (K = xi e e^T + eta n n^T)")
+        self.d_par, self.d_perp = D[:, 0, 0], D[:, 1, 1]
+        self.d_1, self.d_2 = D[:, 1, 2], D[:, 2, 2]
         self.ml = params.magnetization * params.lengths / u.torque
         self.kap = params.kappa / u.torque
         self.nfev = 0
@@ -625,23 +727,25 @@ class LiteralEq10:
         N = self.N
         x, y, th = Yi[:N], Yi[N:2 * N], Yi[2 * N:]
         c, s = np.cos(th), np.sin(th)
-        l, xi, eta = self.l, self.xi, self.eta
+        l = self.l
+        lxi, leta, d1, d2 = self.d_par, self.d_perp, self.d_1, self.d_2
         A = np.zeros((3 * N, 3 * N))
         ix, iy, it = np.arange(N), N + np.arange(N), 2 * N + np.arange(N)
-        # eq. 4: F_i = a_xx x' + a_xy y' + a_xt th'  (x comp.) etc.
-        fxx = -l * (xi * c * c + eta * s * s)
-        fxy = -l * (xi - eta) * s * c
-        fxt = l * l / 2 * eta * s
+        # eq. 4: F_i = a_xx x' + a_xy y' + a_xt th'  (x comp.) etc., with
+        # lxi = l xi, leta = l eta, d1 = l^2/2 eta, d2 = l^3/3 eta
+        fxx = -(lxi * c * c + leta * s * s)
+        fxy = -(lxi - leta) * s * c
+        fxt = d1 * s
         fyx = fxy
-        fyy = -l * (xi * s * s + eta * c * c)
-        fyt = -l * l / 2 * eta * c
+        fyy = -(lxi * s * s + leta * c * c)
+        fyt = -d1 * c
         # eq. 8, first line: total force = 0
         A[0, ix], A[0, iy], A[0, it] = fxx, fxy, fxt
         A[1, ix], A[1, iy], A[1, it] = fyx, fyy, fyt
         # eq. 5: torque of segment i about x_i, plus the moment of F_i about x_k
-        tx = l * l / 2 * eta * s          # -l^2/2 eta (x'.e_perp), x' part
-        ty = -l * l / 2 * eta * c
-        tt = -l ** 3 / 3 * eta
+        tx = d1 * s                       # -l^2/2 eta (x'.e_perp), x' part
+        ty = -d1 * c
+        tt = -d2
         up = np.triu(np.ones((N, N)))     # up[k, i] = 1 for i >= k
         dx = (x[None, :] - x[:, None]) * up   # x_i - x_k
         dy = (y[None, :] - y[:, None]) * up

@@ -349,16 +349,14 @@ def load_params(path: str | Path) -> SwimmerParams:
     return SwimmerParams.from_dict(data)
 
 
-def pivot_offset(params: SwimmerParams) -> float:
+def pivot_offset(params: SwimmerParams, drag=None) -> float:
     """Distance (m) from the head's centre to the straight swimmer's centre of
-    rotation, along the body: where a pure torque turns it.  With drag
-    eta_i per unit length on segment i (x from the head's free end x_1, the
-    segment spanning [a_i, a_i + l_i]), a rigid rotation about x_1 + c is
-    force-free for c = m1 / m0, m0 = sum eta_i l_i, m1 = sum eta_i
-    ((a_i + l_i)^2 - a_i^2) / 2 (the first moment of the normal drag, eqs. 3-4
-    with the straight body); minus l_head / 2 from the head's centre."""
-    l, eta = params.lengths, params.eta
-    a = np.r_[0.0, np.cumsum(l)[:-1]]
-    m0 = float(np.sum(eta * l))
-    m1 = float(np.sum(eta * ((a + l) ** 2 - a ** 2) / 2))
-    return m1 / m0 - float(l[0]) / 2
+    rotation, along the body: where a pure torque turns it.  A rigid rotation
+    about x_1 + c e is force-free where the straight body's resistance about
+    x_1 (forces.rigid_resistance, from the drag law; RFT by default) gives
+    zero normal force: c = D_nw / D_nn (for RFT the first moment of the
+    normal drag over its total, eqs. 3-4); minus l_head / 2 from the head's
+    centre."""
+    from .forces import rigid_resistance
+    D = rigid_resistance(params, drag)
+    return float(D[1, 2] / D[1, 1]) - float(params.lengths[0]) / 2

@@ -173,7 +173,10 @@ class RadauCore:
         # the Newton iteration and the error filter: compiled (kernel None or
         # True, when built) or the numpy reference (kernel=False); the same
         # arithmetic either way
-        self.kernel = kernel is not False and _kernel is not None
+        if kernel and model.position_dependent:
+            raise ValueError("kernel: this model's drag depends on position; the compiled "
+                             "kernel takes constant body-frame resistances (kernel=None or False)")
+        self.kernel = kernel is not False and _kernel is not None and not model.position_dependent
         if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
             self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
@@ -422,7 +425,12 @@ def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
     is documented at the top of _kernel.c)."""
     nb, s, k = m.n_bodies, M.s, len(M.shifts)
     ictx = np.r_[nb, s, k, m._n, 2 * KL + KU + 1, KL, KU, m._w_index].astype(np.int32)
-    ctx = np.concatenate([m.Lb, m._al, m._be, m.m1n, m.m2n, m.mag, m.kap,
+    if m.position_dependent:
+        raise ValueError("kernel: the compiled kernel takes a drag with constant body-frame "
+                         "resistances; this model's depends on position (use kernel=False)")
+    bec = np.broadcast_to(np.asarray(m._be, dtype=complex), (nb,))
+    ctx = np.concatenate([m.Lb, m._al, bec.real, bec.imag, m._dw.real, m._dw.imag, m.m2n,
+                          m.mag, m.kap,
                           M.Tinv_re.ravel(), M.Tinv_im.ravel(),
                           M.T_re.ravel(), M.T_im.ravel(), sc]).astype(float)
     return ictx, ctx

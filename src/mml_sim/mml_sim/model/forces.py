@@ -1,0 +1,261 @@
+"""The chain's force laws, each written once (beyond the paper's fixed form).
+
+A law is a *term*: the chain model (``ChainModel``) is the rigid-body
+mechanics (eq. 1's kinematics, eq. 8's balances, eq. 9's joints) and takes
+its forces from three terms, in the spirit of PyElastica's
+``add_forcing_to(rod).using(Law, ...)``::
+
+    ChainModel(params)                          # RFT drag, the paper's model
+    ChainModel(params, drag=SideWall(params, wall_y_m=-20e-6))
+
+* **drag** (:class:`Drag`): a *local* resistance, force per unit length
+  ``f = -K(x, e) u`` at the point x of a segment with axis e moving at u
+  (eq. 4 is ``K = xi e e^T + eta n n^T``).  Every other form the model needs
+  is derived from this one density:
+
+  - each rigid body's resistance about its first end, the 3x3 map from
+    (v, w) to minus (force, torque) (eqs. 3-5 integrated), by Gauss-Legendre
+    quadrature of the density along its segments (:func:`body_resistance`);
+    exact for the paper's constant coefficients (degree-2 integrands);
+  - from those, the banded Newton-Euler matrix (a generic rotation of the
+    body-frame matrices), its exact shape derivative (complex step of that
+    same assembly), the batched collocation residual and the constants of
+    the compiled kernel (``ChainModel``), the literal eq. 10
+    (``LiteralEq10``) and the pivot of a straight swimmer
+    (``params.pivot_offset``).
+
+  A drag whose density depends on position (:class:`SideWall`) is evaluated
+  at the current state; the Newton matrices then freeze its body-frame
+  matrices (a simplified Newton / W-method keeps its accuracy with an
+  approximate matrix; only the convergence rate depends on it).
+* **magnetic torque** of a uniform field, eqs. 6-7 (:func:`magnetic_torque`),
+  and, for a field varying in space, torque and gradient force at each
+  segment (``ChainModel.spatial_forces``).
+* **springs**, eq. 2 / eq. 8 (:func:`spring_torques`).
+
+The torque Jacobians are derived from the same two functions (complex step;
+the springs' matrix by applying the law to unit vectors), and the field's
+rate term by linearity in B.  The compiled kernel (``_kernel.c``) is the
+compiled twin of the three terms the paper has -- a constant body-frame
+resistance, a uniform magnetic torque and linear springs -- and takes its
+constants from them; the model falls back to the numpy reference for any
+other term (tests hold the two to rounding).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import SwimmerParams
+
+__all__ = ["Drag", "RFT", "SideWall", "body_resistance", "rigid_resistance",
+           "magnetic_torque", "spring_torques", "GAUSS_NODES", "GAUSS_WEIGHTS"]
+
+# 3-point Gauss-Legendre on [0, 1]: exact to degree 5 (RFT needs degree 2)
+GAUSS_NODES = 0.5 + 0.5 * np.array([-math.sqrt(3 / 5), 0.0, math.sqrt(3 / 5)])
+GAUSS_WEIGHTS = np.array([5 / 18, 8 / 18, 5 / 18])
+
+
+# ------------------------------------------------------------------ drag
+class Drag:
+    """A local drag law: ``tensor(seg, X, e)`` is the resistance per unit
+    length K (N s m^-2, symmetric 2x2) at points X (SI, (..., 2)) of the
+    segments ``seg`` (int, broadcastable) with unit axes e (..., 2); the
+    force per unit length on a point moving at u is -K u.
+
+    ``position_dependent``: False when K depends on the segment and the
+    axis only (then each body's body-frame resistance is a constant).
+    """
+
+    position_dependent = False
+    name = "drag"
+
+    def tensor(self, seg, X, e):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return self.name
+
+
+def _axis_tensor(par, perp, e):
+    """par e e^T + perp n n^T, n = e rotated by +90 degrees: (..., 2, 2)."""
+    ex, ey = e[..., 0], e[..., 1]
+    K = np.empty(e.shape[:-1] + (2, 2), dtype=np.result_type(e, par, perp))
+    K[..., 0, 0] = par * ex * ex + perp * ey * ey
+    K[..., 1, 1] = par * ey * ey + perp * ex * ex
+    K[..., 0, 1] = K[..., 1, 0] = (par - perp) * ex * ey
+    return K
+
+
+class RFT(Drag):
+    """Resistive-force theory, eqs. 3-4: K = xi_i e e^T + eta_i n n^T with
+    the segment's own coefficients (Table 1)."""
+
+    name = "rft"
+
+    def __init__(self, params: SwimmerParams):
+        self.xi = np.asarray(params.xi, dtype=float)
+        self.eta = np.asarray(params.eta, dtype=float)
+
+    def tensor(self, seg, X, e):
+        return _axis_tensor(self.xi[seg], self.eta[seg], e)
+
+
+class SideWall(Drag):
+    """A plane no-slip wall perpendicular to the swimming plane (a channel's
+    side), the line y = ``wall_y_m``, the fluid on the side of ``side`` (+1:
+    y > wall_y_m).  The drag depends on each point's distance d to it:
+
+    * tail segments (slender, radius a): near-wall resistive coefficients of
+      Katz, Blake & Paveri-Fontana (1975) / Brennen & Winet (1977) for a
+      slender body parallel to a wall at distance d, tangential
+      2 pi mu / ln(2d/a), normal and parallel to the wall 4 pi mu / ln(2d/a),
+      normal and towards the wall 4 pi mu / (ln(2d/a) - 1).  As for the
+      parallel wall (``walls``), the paper's free coefficients are kept and
+      scaled by the ratio of the logarithms to free slender-body theory's
+      ln(l/a) + 1/2, where the wall's is the smaller: factors
+      f_t = max(1, L / ln(2d/a)), f_w = max(1, L / (ln(2d/a) - 1)).  The
+      segment's normal n is split into its parts along the wall (f_t) and
+      towards it (f_w): K = f_t xi e e^T + eta (f_t n_par^2 + f_w n_wall^2)
+      n n^T, evaluated at each quadrature point (the distance varies along a
+      tilted segment).
+    * the head (a sphere of radius l_head / 2, isotropic drag zeta): the
+      method of reflections' wall corrections, parallel (Faxen)
+      1 / (1 - 9/16 s + 1/8 s^3 - 45/256 s^4 - 1/16 s^5) and normal
+      (Lorentz / Brenner's far field) 1 / (1 - 9/8 s + 1/2 s^3), s = a / d,
+      as K = zeta (f_par t t^T + f_norm w w^T), t along the wall, w its normal.
+
+    Far from the wall every factor is 1 exactly for the tail (beyond
+    (a/2) e^(L + 1), 22 um for Table 1) and 1 + O(a/d) for the head.
+    """
+
+    position_dependent = True
+    name = "side_wall"
+
+    def __init__(self, params: SwimmerParams, wall_y_m: float, side: int = 1,
+                 tail_radius_m: float = 0.5e-6, head_radius_m: float | None = None):
+        if not math.isfinite(wall_y_m):
+            raise ValueError(f"wall_y_m: must be finite, got {wall_y_m!r}")
+        if side not in (1, -1):
+            raise ValueError(f"side: +1 or -1, got {side!r}")
+        if not (math.isfinite(tail_radius_m) and tail_radius_m > 0):
+            raise ValueError(f"tail_radius_m: must be > 0, got {tail_radius_m!r}")
+        self.wall_y, self.side, self.a = float(wall_y_m), side, float(tail_radius_m)
+        self.xi = np.asarray(params.xi, dtype=float)
+        self.eta = np.asarray(params.eta, dtype=float)
+        n = params.n_segments
+        self.head = np.zeros(n, dtype=bool)
+        self.head[0] = n > 1 and (params.xi[0] != params.xi[1] or params.eta[0] != params.eta[1])
+        self.head_radius = (params.lengths[0] / 2 if head_radius_m is None else head_radius_m)
+        self.log_free = np.log(params.lengths / self.a) + 0.5
+
+    def distance(self, X):
+        """Signed distance of points X from the wall, positive in the fluid."""
+        return self.side * (X[..., 1] - self.wall_y)
+
+    def tensor(self, seg, X, e):
+        d = self.distance(X)
+        tail = ~self.head[np.broadcast_to(seg, np.shape(d))]
+        if np.any(np.real(d)[tail] < 2 * self.a) or \
+                np.any(np.real(d)[~tail] <= 1.05 * self.head_radius):
+            raise ValueError("side wall: the swimmer touches the wall (a tail point closer "
+                             "than two tail radii or the head closer than its radius)")
+        seg = np.broadcast_to(seg, d.shape)
+        lg = np.log(2 * d / self.a)
+        lf = self.log_free[seg]
+        f_t = _at_least_one(lf / lg)
+        f_w = _at_least_one(lf / (lg - 1))
+        nx, ny = -e[..., 1], e[..., 0]           # normal; the wall's normal is y
+        perp = self.eta[seg] * (f_t * nx * nx + f_w * ny * ny)
+        K = _axis_tensor(self.xi[seg] * f_t, perp, e)
+        if self.head.any():
+            s = self.head_radius / d
+            f_par = 1.0 / (1 - 9 / 16 * s + s ** 3 / 8 - 45 / 256 * s ** 4 - s ** 5 / 16)
+            f_nor = 1.0 / (1 - 9 / 8 * s + s ** 3 / 2)
+            z = self.xi[seg]
+            H = np.zeros_like(K)
+            H[..., 0, 0] = z * f_par
+            H[..., 1, 1] = z * f_nor
+            K = np.where(self.head[seg][..., None, None], H, K)
+        return K
+
+    def describe(self) -> str:
+        return f"side wall at y = {self.wall_y * 1e6:g} um"
+
+
+def _at_least_one(r):
+    """max(1, r), also for a complex step (the derivative of the active branch)."""
+    if np.iscomplexobj(r):
+        return np.where(r.real > 1.0, r, 1.0 + 0j)
+    return np.maximum(1.0, r)
+
+
+def body_resistance(model, drag: Drag, y_si=None):
+    """Each body's resistance about its first end, in its own frame (e, n):
+    (..., nb, 3, 3) mapping (v.e, v.n, w) to minus (force.e, force.n, torque),
+    by quadrature of ``drag``'s density (eqs. 3-5).  ``y_si`` (..., n_state):
+    where the bodies are (needed when the drag depends on position; None:
+    the straight swimmer at the origin along x).  SI units; complex states
+    (a complex step) are carried through."""
+    p = model.params
+    n = p.n_segments
+    l = p.lengths
+    s_local = l[:, None] * GAUSS_NODES[None, :]              # from the segment's start
+    off = model.segment_offset[:, None] + s_local            # from the body's first end
+    w = l[:, None] * GAUSS_WEIGHTS[None, :]
+    seg = np.arange(n)
+    if y_si is None:
+        y_si = np.zeros(model.n_state)
+    y_si = np.asarray(y_si)
+    th = y_si[..., 2:][..., model.body_of_segment]            # (..., N)
+    e = np.stack([np.cos(th), np.sin(th)], -1)               # (..., N, 2)
+    step = l[:, None] * e                                    # eq. 1
+    starts = y_si[..., None, :2] + np.cumsum(step, -2) - step
+    X = starts[..., :, None, :] + s_local[:, :, None] * e[..., :, None, :]
+    K = drag.tensor(seg[:, None], X, np.broadcast_to(e[..., :, None, :], X.shape))  # (..., N, G, 2, 2)
+    # body frame: K_b = R^T K R with R = [e n]
+    c, s = e[..., 0][..., None], e[..., 1][..., None]        # (..., N, 1)
+    Kee = c * c * K[..., 0, 0] + 2 * c * s * K[..., 0, 1] + s * s * K[..., 1, 1]
+    Knn = s * s * K[..., 0, 0] - 2 * c * s * K[..., 0, 1] + c * c * K[..., 1, 1]
+    Ken = -c * s * K[..., 0, 0] + (c * c - s * s) * K[..., 0, 1] + c * s * K[..., 1, 1]
+    # a point at offset o moves at v + o w n: minus the force is K (v + o w n),
+    # minus its torque about the first end o n.K (v + o w n)
+    per = np.stack([
+        np.stack([Kee, Ken, Ken * off], -1),
+        np.stack([Ken, Knn, Knn * off], -1),
+        np.stack([Ken * off, Knn * off, Knn * off * off], -1)], -2)   # (..., N, G, 3, 3)
+    seg_sum = np.einsum("...ngij,ng->...nij", per, w)
+    onehot = np.zeros((model.n_bodies, n))
+    onehot[model.body_of_segment, seg] = 1.0
+    return np.einsum("bn,...nij->...bij", onehot, seg_sum)
+
+
+def rigid_resistance(params: SwimmerParams, drag: Drag | None = None):
+    """The straight swimmer as one rigid body: its 3x3 body-frame resistance
+    about the head's free end x_1 (SI), by the same quadrature."""
+    from .chain import ChainModel
+    rigid = params.replace(kappa=np.full(params.n_segments - 1, np.inf)) \
+        if params.n_segments > 1 else params
+    m = ChainModel(rigid, drag=drag)
+    return body_resistance(m, m.drag)[0]
+
+
+# ---------------------------------------------------------- applied torques
+def magnetic_torque(mag, c, s, Bx, By):
+    """Eqs. 6-7: e_z . (m e x B) = m (cos(theta) By - sin(theta) Bx) on a
+    body of moment m along its axis e = (cos, sin) in a uniform field B.
+    Analytic in theta (complex-step differentiable) and linear in B."""
+    return mag * (c * By - s * Bx)
+
+
+def spring_torques(kap, th):
+    """Eq. 2 / eq. 8: the spring between bodies k-1 and k acts with
+    -kappa (theta_k - theta_{k-1}) on body k and the opposite on body k-1.
+    ``th`` (..., nb), ``kap`` (nb - 1,)."""
+    out = np.zeros_like(th)
+    d = kap * (th[..., 1:] - th[..., :-1])
+    out[..., :-1] += d
+    out[..., 1:] -= d
+    return out

@@ -82,3 +82,51 @@ def test_the_swimmers_resistance():
     # local mode: no coupling between the pieces -> a different (smaller) matrix
     Rl = StokesletSwimmer(p, local=True).resistance(y)
     assert not np.allclose(Rl, Rf)
+
+
+# a coarse discretisation: the machinery, not the converged numbers (those
+# are in the report, reproduce/hydro.json)
+COARSE = dict(points_per_segment=2, head_points=24)
+
+
+def test_coupled_swimmers_far_apart_move_as_alone_and_close_ones_do_not():
+    """Two swimmers in one Stokes flow: 5 mm apart each moves as alone
+    (the coupling decays with distance: its head velocity within 1e-4), 20 um
+    apart (side by side, the same shape) it changes by more than 1 %; the
+    group's resistance is symmetric positive definite."""
+    from mml_sim.model.hydro import StokesletGroup
+    p = table1()
+    a, b = StokesletSwimmer(p, **COARSE), StokesletSwimmer(p, **COARSE)
+    B = (lambda t: np.array([0.01, 0.008]))
+    ya = a.straight_state()
+    ya[2:] += 0.2 * np.sin(np.arange(a.n_bodies))           # a bent shape: it moves
+    alone = a.fun(0.0, ya, B)
+    for gap, near in ((5e-3, False), (20e-6, True)):
+        yb = ya.copy()
+        yb[1] += gap
+        g = StokesletGroup([a, b])
+        v = g.split(g.fun(0.0, np.r_[ya, yb], B))
+        rel = np.abs(v[0][:2] - alone[:2]).max() / np.abs(alone[:2]).max()
+        assert (rel > 1e-2) if near else (rel < 1e-4)
+    R = g.resistance(np.r_[ya, yb])
+    assert np.allclose(R, R.T, rtol=0, atol=1e-9 * np.abs(R).max())
+    assert np.all(np.linalg.eigvalsh((R + R.T) / 2) > 0)
+    with pytest.raises(ValueError, match="viscosity"):
+        StokesletGroup([a, StokesletSwimmer(p, mu=2 * a.mu, **COARSE)])
+
+
+def test_the_dense_model_runs_on_the_shared_integrator_and_analysis():
+    """integrate / cycle_stats take a StokesletSwimmer (scipy's Radau on its
+    dense resistance): the drift per cycle equals a direct solve_ivp run of
+    the same equations (1e-4), and the RFT-only options are refused."""
+    from mml_sim import fields
+    from mml_sim.model import integrate
+    from mml_sim.model.analysis import cycle_stats
+    from mml_sim.model.hydro import steady_drift
+    w = fields.Oscillating(0.01, 0.01, 8.0)
+    sw = StokesletSwimmer(table1(), **COARSE)
+    cs = cycle_stats(sw, w, 3, 1, rtol=1e-6, atol=1e-8)
+    ref = steady_drift(sw, w, periods=3, steady=1, rtol=1e-8)
+    assert cs.steady == pytest.approx(ref, rel=1e-4)
+    with pytest.raises(ValueError, match="dense"):
+        integrate(sw, w, (0, 0.1), method="ros34pw2")

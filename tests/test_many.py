@@ -39,3 +39,16 @@ def test_one_field_moves_one_swimmer_and_not_the_other():
     r = selective(ChainModel(table1()), ChainModel(multilayer()), 50.0, 8.0, n1=50)
     assert abs(r["stayer_drift_m_per_cycle"]) < 0.1 * abs(r["mover_drift_m_per_cycle"])
     assert r["mover_drift_m_per_cycle"] > 2e-6
+
+
+def test_cycle_stats_of_several_swimmers_under_rft_are_each_alone():
+    """cycle_stats_many without coupling is each swimmer's own cycle_stats,
+    number for number; the periods default to the slowest swimmer's."""
+    from mml_sim.model.analysis import cycle_stats
+    from mml_sim.model.many import cycle_stats_many
+    w = fields.Oscillating(0.01, 0.01, 20.0)
+    a, b = ChainModel(table1()), ChainModel(multilayer())
+    both = cycle_stats_many([a, b], w, 6, 2)
+    assert both[0] == cycle_stats(a, w, 6, 2, rtol=1e-7, atol=1e-9)
+    assert both[1] == cycle_stats(b, w, 6, 2, rtol=1e-7, atol=1e-9)
+    assert both[0].steady > 2 * both[1].steady       # different frequency responses

@@ -3,6 +3,16 @@ against frequency for a preset or a parameter file (eq. 11 drive).
 
     mml-sweep --preset table1 --freqs 3 5 8 12 20 50 [--json] [--jobs 2]
     mml-sweep --params my_swimmer.json --bx 0.01 --by 0.01
+    mml-sweep --hydro wall --wall-height 10e-6        # near a coverslip
+    mml-sweep --hydro wall --side-wall=-45e-6          # along a channel side
+    mml-sweep --hydro stokeslet --freqs 8              # hydrodynamic interactions
+    mml-sweep --swimmers table1 multilayer@0,60 --hydro stokeslet --freqs 8
+
+``--hydro`` picks the hydrodynamics (:mod:`mml_sim.model.medium`).
+``--swimmers`` puts several swimmers (presets or JSON files, each optionally
+``@x,y``: its head's start in um; default 200 um apart along y) under the
+same field: independent under RFT and near walls, coupled through the fluid
+with ``--hydro stokeslet``.
 
 Runs in parallel over cores (one process per frequency), shows progress on
 stderr, prints a table (um, um/s) or JSON (SI).  Steady values use the last
@@ -19,58 +29,112 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from .fields import Oscillating
-from .model import ChainModel, SwimmerParams, load_params, preset
+from .model import SwimmerParams, load_params, preset
 from .model.analysis import cycle_stats
+from .model.many import cycle_stats_many
+from .model.medium import HYDRO, build
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
 
 
 def _one(args):
-    params_dict, f, bx, by, rtol, periods = args
-    p = SwimmerParams.from_dict(params_dict)
+    specs, f, bx, by, rtol, periods, hydro = args
     t0 = time.perf_counter()
     n, k = periods if periods else (None, None)
-    cs = cycle_stats(ChainModel(p), Oscillating(bx, by, f), n, k, rtol=rtol, atol=rtol * 1e-2)
-    d = cs.as_dict()
-    d["wall_s"] = time.perf_counter() - t0
-    return d
+    wave = Oscillating(bx, by, f)
+    models = [build(SwimmerParams.from_dict(d), **hydro) for d, _ in specs]
+    if len(models) == 1:
+        stats = [cycle_stats(models[0], wave, n, k, rtol=rtol, atol=rtol * 1e-2)]
+    else:
+        starts = [models[i].straight_state(*xy) for i, (_, xy) in enumerate(specs)]
+        stats = cycle_stats_many(models, wave, n, k, starts,
+                                 coupled=hydro.get("hydro") == "stokeslet", rtol=rtol,
+                                 atol=rtol * 1e-2)
+    wall = time.perf_counter() - t0
+    out = []
+    labels = [d.get("name", "") for d, _ in specs]
+    if len(set(labels)) < len(labels):
+        labels = [f"{n}#{k}" for k, n in enumerate(labels)]
+    for (d, xy), cs, label in zip(specs, stats, labels):
+        r = cs.as_dict()
+        r["wall_s"] = wall
+        r["swimmer"] = label
+        r["start_m"] = list(xy)
+        out.append(r)
+    return out
 
 
 def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs: int | None = None,
-          rtol: float = 1e-7, progress=None, periods: tuple[int, int] | None = None) -> list[dict]:
+          rtol: float = 1e-7, progress=None, periods: tuple[int, int] | None = None,
+          hydro: dict | None = None, swimmers=None) -> list[dict]:
     """CycleStats dicts for each frequency, in frequency order; ``periods``
-    (total, steady) overrides :func:`default_periods`."""
+    (total, steady) overrides :func:`default_periods`.  ``hydro``: keyword
+    arguments of :func:`mml_sim.model.medium.build` (default RFT).
+    ``swimmers``: several swimmers under the same field, a list of
+    (SwimmerParams, (x0, y0)) instead of ``params``: then one dict per
+    swimmer and frequency, frequency-major, with its ``swimmer`` name."""
     freqs = [float(f) for f in freqs]
     if not freqs or any(not (f > 0) for f in freqs):
         raise ValueError(f"freqs: need positive frequencies, got {freqs!r}")
     jobs = jobs or os.cpu_count() or 1
     if periods is not None and not (1 <= periods[1] < periods[0]):
         raise ValueError(f"periods: need 1 <= steady < total, got {periods!r}")
-    work = [(params.to_dict(), f, bx, by, rtol, periods) for f in freqs]
-    out = []
+    hydro = dict(hydro or {})
+    if swimmers is None:
+        specs = [(params.to_dict(), (0.0, 0.0))]
+    else:
+        specs = [(p.to_dict(), tuple(float(v) for v in xy)) for p, xy in swimmers]
+        if not specs:
+            raise ValueError("swimmers: need at least one")
+    for d, _ in specs:                      # refuse a bad setting before any work
+        build(SwimmerParams.from_dict(d), **hydro)
+    work = [(specs, f, bx, by, rtol, periods, hydro) for f in freqs]
+    done = []
     if jobs == 1:
         for i, w in enumerate(work):
-            out.append(_one(w))
+            done.append(_one(w))
             if progress:
-                progress(i + 1, len(work), out[-1])
+                progress(i + 1, len(work), done[-1][0])
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             futs = [ex.submit(_one, w) for w in work]
             for i, fu in enumerate(as_completed(futs)):
                 r = fu.result()
-                out.append(r)
+                done.append(r)
                 if progress:
-                    progress(i + 1, len(work), r)
-    return sorted(out, key=lambda r: r["frequency_hz"])
+                    progress(i + 1, len(work), r[0])
+    done.sort(key=lambda rs: rs[0]["frequency_hz"])
+    if swimmers is None:
+        return [rs[0] for rs in done]
+    return [r for rs in done for r in rs]
+
+
+def parse_swimmer(spec: str):
+    """'table1', 'my.json' or either with '@x,y' (um): (SwimmerParams, (x, y) m)."""
+    name, _, at = spec.partition("@")
+    p = load_params(name) if name.endswith(".json") else preset(name)
+    if not at:
+        return p, None
+    try:
+        x, y = (float(v) * 1e-6 for v in at.split(","))
+    except ValueError:
+        raise ValueError(f"--swimmers: expected NAME[@x,y] with x, y in um, got {spec!r}") \
+            from None
+    return p, (x, y)
 
 
 def table(rows: list[dict]) -> str:
-    lines = [f"{'f (Hz)':>8} {'steady disp/cycle (um)':>24} {'speed (um/s)':>13} "
+    many = len({r.get("swimmer", "") for r in rows}) > 1 or \
+        len(rows) > len({r["frequency_hz"] for r in rows})
+    lines = [(f"{'swimmer':>14} " if many else "") +
+             f"{'f (Hz)':>8} {'steady disp/cycle (um)':>24} {'speed (um/s)':>13} "
              f"{'first cycle (um)':>17} {'periods':>9}"]
     for r in rows:
         a, b = r["steady_periods"]
-        lines.append(f"{r['frequency_hz']:8.2f} {r['steady_m'] * 1e6:24.4f} {r['speed_m_s'] * 1e6:13.3f} "
-                     f"{r['first_cycle_m'] * 1e6:17.4f} {a:>4}-{b:<4}")
+        lines.append((f"{r.get('swimmer', ''):>14} " if many else "") +
+                     f"{r['frequency_hz']:8.2f} {r['steady_m'] * 1e6:24.4f} "
+                     f"{r['speed_m_s'] * 1e6:13.3f} {r['first_cycle_m'] * 1e6:17.4f} "
+                     f"{a:>4}-{b:<4}")
     return "\n".join(lines)
 
 
@@ -87,17 +151,35 @@ def main(argv=None):
                     help="periods simulated (default: default_periods of each frequency)")
     ap.add_argument("--steady", type=int, default=None,
                     help="of them, the last ones averaged (with --periods)")
+    ap.add_argument("--hydro", choices=HYDRO, default=None,
+                    help="hydrodynamics: rft (free space, the paper), wall (near-wall RFT: "
+                         "--wall-height and/or --side-wall), stokeslet (hydrodynamic "
+                         "interactions, regularised Stokeslets; slow). Default: rft, or wall "
+                         "when a wall is given")
     ap.add_argument("--wall-height", type=float, default=None, metavar="H",
                     help="a plane no-slip wall parallel to the swimming plane, H metres below "
                          "the swimmer's axis (mml_sim.model.walls: Katz et al. tail, Faxen head)")
+    ap.add_argument("--side-wall", type=float, default=None, metavar="Y",
+                    help="a plane wall perpendicular to the swimming plane, the line y = Y "
+                         "(m), fluid above it (mml_sim.model.forces.SideWall)")
+    ap.add_argument("--swimmers", nargs="+", default=None, metavar="NAME[@x,y]",
+                    help="several swimmers under one field: presets or JSON files, each "
+                         "optionally @x,y (um) for its head's start (default 200 um apart "
+                         "along y); coupled with --hydro stokeslet")
     ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
     a = ap.parse_args(argv)
     try:
         p = load_params(a.params) if a.params else preset(a.preset)
-        if a.wall_height is not None:
-            from .model.walls import near_wall
-            p = near_wall(p, a.wall_height)
+        walls = a.wall_height is not None or a.side_wall is not None
+        hydro = {"hydro": a.hydro or ("wall" if walls else "rft"),
+                 "wall_height_m": a.wall_height, "side_wall_y_m": a.side_wall}
+        swimmers = None
+        if a.swimmers:
+            swimmers = []
+            for k, spec in enumerate(a.swimmers):
+                sp, xy = parse_swimmer(spec)
+                swimmers.append((sp, xy if xy is not None else (0.0, 200e-6 * k)))
         t0 = time.perf_counter()
 
         def prog(i, n, r):
@@ -106,16 +188,18 @@ def main(argv=None):
         if (a.periods is None) != (a.steady is None):
             raise ValueError("--periods and --steady go together")
         per = (a.periods, a.steady) if a.periods is not None else None
-        rows = sweep(p, a.freqs, a.bx, a.by, a.jobs, a.rtol, prog, per)
+        rows = sweep(p, a.freqs, a.bx, a.by, a.jobs, a.rtol, prog, per, hydro, swimmers)
     except ValueError as exc:
         print(f"mml-sweep: {exc}", file=sys.stderr)
         return 2
     if a.json:
-        print(json.dumps({"swimmer": p.to_dict(), "bx_t": a.bx, "by_t": a.by,
-                          "results": rows}, indent=1))
+        print(json.dumps({"swimmer": p.to_dict() if swimmers is None else
+                          [sp.to_dict() for sp, _ in swimmers], "hydro": hydro,
+                          "bx_t": a.bx, "by_t": a.by, "results": rows}, indent=1))
     else:
-        print(f"# {p.name}: Bx = {a.bx} T, By = {a.by} T; x_1, steady = last periods "
-              f"(see default_periods); {time.perf_counter() - t0:.1f} s")
+        who = p.name if swimmers is None else ", ".join(sp.name for sp, _ in swimmers)
+        print(f"# {who}: Bx = {a.bx} T, By = {a.by} T; hydro {hydro['hydro']}; x_1, steady = "
+              f"last periods (see default_periods); {time.perf_counter() - t0:.1f} s")
         print(table(rows))
     return 0
 

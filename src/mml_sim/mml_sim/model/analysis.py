@@ -112,7 +112,12 @@ def cycle_stats(model: ChainModel, wave, n_periods: int | None = None,
     if not (1 <= steady < n_periods):
         raise ValueError("steady: need 1 <= steady < n_periods")
     sol = run_periods(model, wave, n_periods, 0, rtol=rtol, atol=atol)
-    x, y = sol.y[:, 0], sol.y[:, 1]
+    return stats_from_periods(f, sol.y[:, 0], sol.y[:, 1], steady)
+
+
+def stats_from_periods(f: float, x: np.ndarray, y: np.ndarray, steady: int) -> CycleStats:
+    """CycleStats of x_1, y_1 sampled at the period boundaries 0, T, .., nT."""
+    n_periods = len(x) - 1
     per = np.diff(x)[-steady:]
     k0 = n_periods - steady
     d = (x[-1] - x[k0]) / steady

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.linalg
 
 from .chain import ChainModel
 from .params import SwimmerParams
@@ -164,6 +165,20 @@ class StokesletSwimmer:
             J[after, 1, 2 + b] = Lb[b] * math.cos(th[b])
         return X, J.reshape(3 * P, n)
 
+    # integrated by the dense core (integrate.DenseCore: scipy's Radau),
+    # never by the banded ones; the chain model supplies the geometry
+    dense = True
+    _FROM_CHAIN = ("params", "units", "n_state", "n_bodies", "straight_state", "check_state",
+                   "to_internal", "to_si", "segment_starts", "segment_angles", "head_center",
+                   "body_of_segment", "torques")
+
+    def __getattr__(self, name):
+        if name in StokesletSwimmer._FROM_CHAIN:
+            return getattr(self.__dict__["model"], name)
+        raise AttributeError(name)
+
+    nlu = 0
+
     def resistance(self, y: np.ndarray) -> np.ndarray:
         """R_HI(q) (SI): generalised drag per generalised velocity."""
         X, J = self._geometry(y)
@@ -171,16 +186,112 @@ class StokesletSwimmer:
         if self.local:
             piece = np.repeat(self.seg, 3)
             S = np.where(piece[:, None] == piece[None, :], S, 0.0)
-        return J.T @ np.linalg.solve(S, J)
+        return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+
+    def generalised_forces(self, t: float, y: np.ndarray, field) -> np.ndarray:
+        """The chain's magnetic and spring torques on the angles (SI), no force."""
+        m = self.model
+        tq = m.torques(m.to_internal(y), np.asarray(field(t), dtype=float)) * m.units.torque
+        return np.r_[0.0, 0.0, tq]
 
     def fun(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """dy/dt (SI): R_HI(q) q' = the chain's magnetic and spring torques."""
         self.nfev += 1
+        return np.linalg.solve(self.resistance(y), self.generalised_forces(t, y, field))
+
+    def fun_internal(self, t: float, yi: np.ndarray, field) -> np.ndarray:
         m = self.model
-        yi = m.to_internal(y)
-        tq = m.torques(yi, np.asarray(field(t), dtype=float)) * m.units.torque
-        Q = np.r_[0.0, 0.0, tq]
-        return np.linalg.solve(self.resistance(y), Q)
+        return m.to_internal(self.fun(t, m.to_si(yi), field))
+
+    def jac(self, t: float, y: np.ndarray, field) -> np.ndarray:
+        """d fun / d y (SI) by central differences (1e-7 of a body length / rad)."""
+        y = np.asarray(y, dtype=float)
+        n = y.size
+        h = np.full(n, 1e-7)
+        h[:2] *= self.params.total_length
+        J = np.empty((n, n))
+        for j in range(n):
+            d = np.zeros(n)
+            d[j] = h[j]
+            J[:, j] = (self.fun(t, y + d, field) - self.fun(t, y - d, field)) / (2 * h[j])
+        return J
+
+
+class StokesletGroup:
+    """K swimmers in one fluid, coupled by their hydrodynamic interactions:
+    all their points in one regularised-Stokeslet system, so the resistance
+    of the group, J^T S^-1 J with J block-diagonal (each swimmer's own
+    kinematics), couples every swimmer with every other.  The state is the
+    swimmers' states one after the other; one field drives them all.  The
+    swimmers must share the fluid's viscosity."""
+
+    dense = True
+    nlu = 0
+
+    def __init__(self, swimmers):
+        self.swimmers = list(swimmers)
+        if not self.swimmers or not all(isinstance(s, StokesletSwimmer) for s in self.swimmers):
+            raise ValueError("swimmers: need one or more StokesletSwimmer")
+        mus = [s.mu for s in self.swimmers]
+        if max(mus) > min(mus) * (1 + 1e-12):
+            raise ValueError(f"swimmers: one fluid, one viscosity; got {mus}")
+        self.mu = mus[0]
+        self.sizes = [s.n_state for s in self.swimmers]
+        self.cuts = np.cumsum([0] + self.sizes)
+        self.n_state = int(self.cuts[-1])
+        self.nfev = 0
+        self.local = False
+
+    def split(self, Y: np.ndarray) -> list:
+        """Each swimmer's part of a group state (..., n_state)."""
+        return [Y[..., a:b] for a, b in zip(self.cuts[:-1], self.cuts[1:])]
+
+    def straight_state(self, starts=None) -> np.ndarray:
+        """Straight swimmers at rest, swimmer k's head free end at starts[k]
+        (x, y[, theta]) (default: 200 um apart along y)."""
+        if starts is None:
+            starts = [(0.0, 200e-6 * k) for k in range(len(self.swimmers))]
+        if len(starts) != len(self.swimmers):
+            raise ValueError("starts: one per swimmer")
+        return np.concatenate([s.straight_state(*st) for s, st in zip(self.swimmers, starts)])
+
+    def check_state(self, Y, name="y"):
+        Y = np.asarray(Y, dtype=float)
+        if Y.shape != (self.n_state,) or not np.all(np.isfinite(Y)):
+            raise ValueError(f"{name}: expected {self.n_state} finite values")
+        return Y
+
+    def to_internal(self, Y):
+        return np.concatenate([s.to_internal(y) for s, y in zip(self.swimmers, self.split(Y))],
+                              -1)
+
+    def to_si(self, Y):
+        return np.concatenate([s.to_si(y) for s, y in zip(self.swimmers, self.split(Y))], -1)
+
+    def resistance(self, Y: np.ndarray) -> np.ndarray:
+        parts = [s._geometry(y) for s, y in zip(self.swimmers, self.split(Y))]
+        X = np.vstack([p[0] for p in parts])
+        J = scipy.linalg.block_diag(*[p[1] for p in parts])
+        eps = np.concatenate([s.eps for s in self.swimmers])
+        S = stokeslet_matrix(X, eps, self.mu)
+        return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+
+    def fun(self, t: float, Y: np.ndarray, field) -> np.ndarray:
+        self.nfev += 1
+        Q = np.concatenate([s.generalised_forces(t, y, field)
+                            for s, y in zip(self.swimmers, self.split(Y))])
+        return np.linalg.solve(self.resistance(Y), Q)
+
+    def fun_internal(self, t: float, Yi: np.ndarray, field) -> np.ndarray:
+        return self.to_internal(self.fun(t, self.to_si(Yi), field))
+
+    @property
+    def params(self):
+        return self.swimmers[0].params
+
+    @property
+    def units(self):
+        return self.swimmers[0].units
 
 
 def steady_drift(sw, field, periods: int = 6, steady: int = 2, rtol: float = 1e-6) -> float:

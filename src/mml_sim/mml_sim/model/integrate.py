@@ -243,6 +243,79 @@ class _Core:
 METHODS = ("radau", "ros34pw2")
 
 
+def _dense_scale(model, rtol: float, atol) -> np.ndarray:
+    """error_scale for a dense model, swimmer by swimmer for a group."""
+    parts = getattr(model, "swimmers", None)
+    if parts is None:
+        return error_scale(model, rtol, atol)
+    if np.ndim(atol) != 0:
+        raise ValueError("atol: one number for a group of swimmers")
+    return np.concatenate([error_scale(sw, rtol, atol) for sw in parts])
+
+
+class DenseCore:
+    """The core for a model with a dense resistance (``model.dense``: the
+    hydrodynamic interactions of :mod:`.hydro`): scipy's Radau IIA (order 5)
+    with its finite-difference Jacobian on ``model.fun_internal``, the same
+    absolute error scale as the banded cores and the same ``step_to``
+    contract (dense output, ``jump``, ``deadline``, ``max_steps``).  Each
+    call starts the scipy solver afresh (a one-step method carries nothing
+    across a call but its step size)."""
+
+    def __init__(self, model, rtol: float, atol, max_step: float, first_step):
+        check_tolerances(rtol, atol, max_step)
+        self.m = model
+        self.rtol, self.max_step = rtol, max_step
+        self.sc = _dense_scale(model, rtol, atol)
+        self.h = first_step
+        self.nsteps = self.nrejected = 0
+        self.t_reached = None
+
+    def step_to(self, t: float, y: np.ndarray, t_end: float, field, g=None, on_step=None, *,
+                jump: bool | None = None, deadline: float | None = None,
+                max_steps: int | None = None):
+        from scipy.integrate import Radau
+        left = np.nextafter(t_end, -np.inf)
+
+        def fun(tt, yy):
+            # the field may jump at t_end: it is seen from the left there
+            return self.m.fun_internal(min(tt, left), yy, field)
+
+        solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12, atol=self.sc,
+                       max_step=self.max_step, first_step=self.h)
+        attempts = 0
+        self.t_reached = t
+        while solver.status == "running":
+            attempts += 1
+            if out_of_budget(attempts, max_steps, deadline, solver.t, t_end):
+                break
+            msg = solver.step()
+            if solver.status == "failed":
+                raise SolverError(f"dense Radau: {msg} at t={solver.t:.6g} s")
+            self.nsteps += 1
+            if on_step is not None:
+                on_step(solver.t_old, solver.t, _ScipyStep(solver.dense_output(),
+                                                           solver.t_old, solver.t))
+            self.t_reached = solver.t
+            self.h = solver.step_size if solver.step_size else self.h
+        if solver.status == "finished":
+            self.t_reached = t_end
+        return solver.y, fun(solver.t, solver.y)
+
+
+class _ScipyStep:
+    """One scipy step's dense output as a function of the step fraction tau."""
+
+    __slots__ = ("d", "t0", "h")
+
+    def __init__(self, d, t0, t1):
+        self.d, self.t0, self.h = d, t0, t1 - t0
+
+    def __call__(self, tau):
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        return np.asarray(self.d(self.t0 + tau * self.h)).T
+
+
 def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
               t_eval=None, rtol: float = 1e-6, atol: float = 1e-9,
               max_step: float = np.inf, breakpoints: Sequence[float] = (),
@@ -282,8 +355,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     -------
     Solution
     """
-    if not isinstance(model, ChainModel):
-        raise ValueError("model: expected a ChainModel")
+    dense_model = bool(getattr(model, "dense", False))
+    if not (isinstance(model, ChainModel) or dense_model):
+        raise ValueError("model: expected a ChainModel (or a dense model of .hydro)")
     try:
         t0, t1 = (float(v) for v in t_span)
     except (TypeError, ValueError):
@@ -297,6 +371,10 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
         method = "ros34pw2" if spatial else "radau"
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if dense_model:
+        if spatial or method != "radau" or fixed_step is not None or kernel is not None:
+            raise ValueError("a dense (hydrodynamic) model integrates with scipy's Radau: "
+                             "uniform field, method='radau', no fixed_step or kernel")
     if spatial and method != "ros34pw2":
         raise ValueError("a field that varies in space (fields.SpatialField) integrates with "
                          "method='ros34pw2' (the compiled Radau kernel takes a uniform field)")
@@ -310,7 +388,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     tiny = 1e-12 * max(1.0, abs(t0), abs(t1))
     bps = sorted(b for b in {float(b) for b in breakpoints if t0 < b < t1} |
                  set(_field_breakpoints(field, t0, t1)) if t0 + tiny < b < t1 - tiny)
-    if method == "radau":
+    if dense_model:
+        core = DenseCore(model, rtol, atol, max_step, None)
+    elif method == "radau":
         from .radau import RadauCore
         core = RadauCore(model, rtol, atol, max_step, None, stages, fixed_step, kernel)
     else:
@@ -410,6 +490,79 @@ class _Hold:
 STEPPER_METHODS = ("radau", "ros34pw2")
 
 
+def _dense_scale(model, rtol: float, atol) -> np.ndarray:
+    """error_scale for a dense model, swimmer by swimmer for a group."""
+    parts = getattr(model, "swimmers", None)
+    if parts is None:
+        return error_scale(model, rtol, atol)
+    if np.ndim(atol) != 0:
+        raise ValueError("atol: one number for a group of swimmers")
+    return np.concatenate([error_scale(sw, rtol, atol) for sw in parts])
+
+
+class DenseCore:
+    """The core for a model with a dense resistance (``model.dense``: the
+    hydrodynamic interactions of :mod:`.hydro`): scipy's Radau IIA (order 5)
+    with its finite-difference Jacobian on ``model.fun_internal``, the same
+    absolute error scale as the banded cores and the same ``step_to``
+    contract (dense output, ``jump``, ``deadline``, ``max_steps``).  Each
+    call starts the scipy solver afresh (a one-step method carries nothing
+    across a call but its step size)."""
+
+    def __init__(self, model, rtol: float, atol, max_step: float, first_step):
+        check_tolerances(rtol, atol, max_step)
+        self.m = model
+        self.rtol, self.max_step = rtol, max_step
+        self.sc = _dense_scale(model, rtol, atol)
+        self.h = first_step
+        self.nsteps = self.nrejected = 0
+        self.t_reached = None
+
+    def step_to(self, t: float, y: np.ndarray, t_end: float, field, g=None, on_step=None, *,
+                jump: bool | None = None, deadline: float | None = None,
+                max_steps: int | None = None):
+        from scipy.integrate import Radau
+        left = np.nextafter(t_end, -np.inf)
+
+        def fun(tt, yy):
+            # the field may jump at t_end: it is seen from the left there
+            return self.m.fun_internal(min(tt, left), yy, field)
+
+        solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12, atol=self.sc,
+                       max_step=self.max_step, first_step=self.h)
+        attempts = 0
+        self.t_reached = t
+        while solver.status == "running":
+            attempts += 1
+            if out_of_budget(attempts, max_steps, deadline, solver.t, t_end):
+                break
+            msg = solver.step()
+            if solver.status == "failed":
+                raise SolverError(f"dense Radau: {msg} at t={solver.t:.6g} s")
+            self.nsteps += 1
+            if on_step is not None:
+                on_step(solver.t_old, solver.t, _ScipyStep(solver.dense_output(),
+                                                           solver.t_old, solver.t))
+            self.t_reached = solver.t
+            self.h = solver.step_size if solver.step_size else self.h
+        if solver.status == "finished":
+            self.t_reached = t_end
+        return solver.y, fun(solver.t, solver.y)
+
+
+class _ScipyStep:
+    """One scipy step's dense output as a function of the step fraction tau."""
+
+    __slots__ = ("d", "t0", "h")
+
+    def __init__(self, d, t0, t1):
+        self.d, self.t0, self.h = d, t0, t1 - t0
+
+    def __call__(self, tau):
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        return np.asarray(self.d(self.t0 + tau * self.h)).T
+
+
 class Stepper:
     """Piecewise integration for a node or a loop: the input is given one
     stretch of time at a time, and the caller says where it jumps.
@@ -441,7 +594,9 @@ class Stepper:
         self._y = self.model.to_internal(y0)
         if t0 is not None:
             self.t = float(t0)
-        if self.method == "radau":
+        if getattr(self.model, "dense", False):
+            self._core = DenseCore(self.model, self.rtol, self.atol, np.inf, None)
+        elif self.method == "radau":
             from .radau import RadauCore
             self._core = RadauCore(self.model, self.rtol, self.atol, np.inf, None)
         else:

@@ -1,8 +1,10 @@
 """Several swimmers under one field (beyond the paper; its conclusion's
 "several swimmers" and a known problem of microrobotics: one global field,
-many robots).  Under resistive-force theory the swimmers do not interact,
-so each follows the shared field on its own model (possibly different
-designs); hydrodynamic coupling is not modelled.
+many robots).  Under resistive-force theory (free space or near walls) the
+swimmers do not interact, so each follows the shared field on its own model
+(possibly different designs); with hydrodynamic interactions
+(``coupled=True``, :class:`.hydro.StokesletGroup`) all their points share
+one Stokes flow and every swimmer moves the others.
 
 :func:`simulate` runs K swimmers through one field; :func:`selective` is
 the classic use of their different frequency responses: alternate the field
@@ -18,21 +20,59 @@ import math
 import numpy as np
 
 from .. import fields
+from .analysis import (cycle_stats, default_periods, mean_field_along_axis, relaxation_time,
+                       stats_from_periods)
 from .chain import ChainModel
-from .integrate import integrate
+from .integrate import Solution, integrate
 
 
 def simulate(models, field, t_span, y0s=None, *, t_eval=None, rtol: float = 1e-6,
-             atol: float = 1e-9) -> list:
-    """One :class:`.integrate.Solution` per swimmer, all in the same field."""
+             atol: float = 1e-9, coupled: bool = False) -> list:
+    """One :class:`.integrate.Solution` per swimmer, all in the same field.
+
+    ``coupled``: the swimmers (each a :class:`.hydro.StokesletSwimmer`)
+    interact through the fluid, integrated as one system; otherwise each
+    runs on its own (they cannot feel each other under RFT)."""
     models = list(models)
     if not models:
         raise ValueError("models: need at least one swimmer")
     y0s = [None] * len(models) if y0s is None else list(y0s)
     if len(y0s) != len(models):
         raise ValueError("y0s: one start state per swimmer")
-    return [integrate(m, field, t_span, y0, t_eval=t_eval, rtol=rtol, atol=atol)
-            for m, y0 in zip(models, y0s)]
+    if not coupled:
+        return [integrate(m, field, t_span, y0, t_eval=t_eval, rtol=rtol, atol=atol)
+                for m, y0 in zip(models, y0s)]
+    from .hydro import StokesletGroup
+    group = StokesletGroup(models)
+    Y0 = np.concatenate([m.straight_state() if y0 is None else m.check_state(y0, "y0")
+                         for m, y0 in zip(models, y0s)])
+    sol = integrate(group, field, t_span, Y0, t_eval=t_eval, rtol=rtol, atol=atol)
+    return [Solution(sol.t, part, sol.B, sol.nsteps, sol.nrejected, sol.nfev, sol.nlu, m)
+            for m, part in zip(models, group.split(sol.y))]
+
+
+def cycle_stats_many(models, wave, n_periods: int | None = None, steady: int | None = None,
+                     y0s=None, *, coupled: bool = False, rtol: float = 1e-7,
+                     atol: float = 1e-9) -> list:
+    """:func:`.analysis.cycle_stats` of each swimmer, all under ``wave`` at
+    once (coupled or not, as :func:`simulate`); the default periods are the
+    slowest swimmer's."""
+    models = list(models)
+    f = 1.0 / wave.period
+    if n_periods is None or steady is None:
+        tau = max(relaxation_time(m, mean_field_along_axis(wave)) for m in models)
+        tot, st = default_periods(f, tau)
+        n_periods = tot if n_periods is None else n_periods
+        steady = st if steady is None else steady
+    if not (1 <= steady < n_periods):
+        raise ValueError("steady: need 1 <= steady < n_periods")
+    if not coupled and y0s is None:
+        # independent swimmers: each exactly as cycle_stats measures it alone
+        return [cycle_stats(m, wave, n_periods, steady, rtol=rtol, atol=atol) for m in models]
+    te = np.arange(n_periods + 1) * wave.period
+    sols = simulate(models, wave, (0.0, te[-1]), y0s, t_eval=te, rtol=rtol, atol=atol,
+                    coupled=coupled)
+    return [stats_from_periods(f, s.y[:, 0], s.y[:, 1], steady) for s in sols]
 
 
 class TwoFrequencyField(fields.Waveform):

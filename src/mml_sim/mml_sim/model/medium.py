@@ -1,0 +1,70 @@
+"""What the swimmer swims in: one place that builds the model for a
+hydrodynamic setting, for the CLI (``mml-sweep --hydro``), the Python API
+and the swimmer node's parameters.
+
+* ``rft`` -- free space, resistive-force theory: the paper's model.
+* ``wall`` -- near-wall resistive-force theory: a plane wall parallel to the
+  swimming plane at ``wall_height_m`` below the axis (:mod:`.walls`: the
+  coefficients change, the same along the body) and/or a wall perpendicular
+  to it, the line y = ``side_wall_y_m`` (:class:`.forces.SideWall`: the drag
+  depends on each point's distance).  With both, their factors multiply
+  (each wall's correction on top of the other's; fine while one of them is
+  far compared with the body's width).
+* ``stokeslet`` -- hydrodynamic interactions among the segments and the head
+  by regularised Stokeslets (:mod:`.hydro`), in free space; dense and slow
+  (the offline path; ~0.1-10 s per simulated period, see
+  benchmarks/bench_hydro.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .chain import ChainModel
+from .params import SwimmerParams
+
+HYDRO = ("rft", "wall", "stokeslet")
+
+
+def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | None = None,
+          side_wall_y_m: float | None = None, side_wall_side: int = 1,
+          tail_radius_m: float = 0.5e-6, points_per_segment: int = 8, head_points: int = 96,
+          local: bool = False):
+    """The swimmer model for a hydrodynamic setting (see the module
+    docstring): a ChainModel for ``rft`` and ``wall``, a
+    :class:`.hydro.StokesletSwimmer` for ``stokeslet``.  Bad combinations
+    are refused with a clear error."""
+    if hydro not in HYDRO:
+        raise ValueError(f"hydro: expected one of {HYDRO}, got {hydro!r}")
+    walls = wall_height_m is not None or side_wall_y_m is not None
+    for name, v in (("wall_height_m", wall_height_m), ("side_wall_y_m", side_wall_y_m)):
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"{name}: must be finite, got {v!r}")
+    if hydro == "rft":
+        if walls:
+            raise ValueError("walls need hydro='wall' (hydro='rft' is free space)")
+        return ChainModel(params)
+    if hydro == "wall":
+        if not walls:
+            raise ValueError("hydro='wall': give wall_height_m and/or side_wall_y_m")
+        from .forces import SideWall
+        from .walls import near_wall
+        p = near_wall(params, wall_height_m, tail_radius_m) if wall_height_m is not None \
+            else params
+        drag = None if side_wall_y_m is None else \
+            SideWall(p, side_wall_y_m, side_wall_side, tail_radius_m)
+        return ChainModel(p, drag=drag)
+    if walls:
+        raise ValueError("hydro='stokeslet' is free space: walls with Stokeslets need the "
+                         "wall's image system (Blake), not modelled")
+    from .hydro import StokesletSwimmer
+    return StokesletSwimmer(params, tail_radius_m, points_per_segment, head_points, local)
+
+
+def describe(model) -> str:
+    """One line: which hydrodynamics a built model has."""
+    if getattr(model, "dense", False):
+        return (f"stokeslet ({'local' if model.local else 'full'} interactions, "
+                f"{len(model.seg)} points, mu {model.mu:.3g} Pa s)")
+    d = model.drag
+    return d.describe() if d.position_dependent else f"{d.describe()} ({model.params.name})"

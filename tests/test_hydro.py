@@ -130,3 +130,21 @@ def test_the_dense_model_runs_on_the_shared_integrator_and_analysis():
     assert cs.steady == pytest.approx(ref, rel=1e-4)
     with pytest.raises(ValueError, match="dense"):
         integrate(sw, w, (0, 0.1), method="ros34pw2")
+
+
+def test_a_deadline_does_not_change_the_dense_steps():
+    """The node cuts a stretch wherever its wall-clock budget ends; the dense
+    core goes on with the same solver, so the states are those of one
+    uncut call, bit for bit (the result does not depend on the CPU load)."""
+    from mml_sim.model.integrate import Stepper
+    sw = StokesletSwimmer(table1(), **COARSE)
+    B = np.array([0.01, 0.005])
+    one = Stepper(sw, rtol=1e-4)
+    one.advance_to(0.01, B)
+    cut = Stepper(sw, rtol=1e-4)
+    cut.advance_to(0.01, B, deadline=0.0)             # returns after one step
+    calls = 1
+    while cut.t < 0.01:
+        cut.advance_to(0.01, B, jump=False, deadline=0.0)
+        calls += 1
+    assert calls > 2 and np.array_equal(one.y, cut.y)

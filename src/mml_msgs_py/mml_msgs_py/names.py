@@ -66,3 +66,10 @@ def resolve(name: str, namespace: str = "/") -> str:
         return name
     ns = "/" + namespace.strip("/")
     return (ns.rstrip("/") + "/" + name) if ns != "/" else "/" + name
+
+
+def is_token(name: str) -> bool:
+    """A valid ROS 2 name token (one path element of a topic or namespace):
+    letters, digits and underscores, not starting with a digit, no '__'."""
+    import re
+    return bool(re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name or "")) and "__" not in name

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fields import SampleTrack
+from .fields import Constant, LinearGradient, SampleTrack
 from .model import ChainModel, Stepper
 from .model.tracking import Camera
 
@@ -88,9 +88,21 @@ class SwimmerSim:
 
     def __init__(self, model: ChainModel, y0=None, *, rtol: float = 1e-4,
                  method: str = "radau", publish_period_ns: int = 10_000_000,
-                 marker_period_ns: int = 0, camera: Camera | None = None):
+                 marker_period_ns: int = 0, camera: Camera | None = None,
+                 gradient_t_per_m=None):
         if publish_period_ns <= 0:
             raise ValueError(f"publish_period_ns: must be > 0, got {publish_period_ns!r}")
+        # a field gradient about the origin (the coil centre): the input is
+        # then B(t) + G x, each magnetic segment feels it where it is
+        # (fields.LinearGradient; the Rosenbrock-W core takes such fields)
+        self.gradient = None
+        if gradient_t_per_m is not None and np.any(np.asarray(gradient_t_per_m) != 0):
+            LinearGradient(Constant(0.0), gradient_t_per_m)      # checks it
+            if method != "ros34pw2" or getattr(model, "dense", False):
+                raise ValueError("a field gradient integrates with method='ros34pw2' on a "
+                                 "chain model")
+            self.gradient = np.array(gradient_t_per_m, dtype=float)
+        self._gfield = (None, None)
         self.model = model
         self.y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
         self.stepper = Stepper(model, self.y0, 0.0, rtol=rtol, method=method)
@@ -249,7 +261,10 @@ class SwimmerSim:
             self._apply_changes()
             nxt = self.next_event_ns(limit_ns)
             field = self.track if self.using_track else self.hold
-            if self.using_track:
+            if self.gradient is not None:
+                self.stepper.advance_field(nxt * 1e-9, self._spatial(field), jump=self._jump,
+                                           deadline=deadline, max_steps=max_steps)
+            elif self.using_track:
                 self.stepper.advance_field(nxt * 1e-9, field, jump=self._jump,
                                            deadline=deadline, max_steps=max_steps)
             else:
@@ -269,6 +284,18 @@ class SwimmerSim:
             if until_frame and any(isinstance(o, Frame) for o in new):
                 break
         return out
+
+    def _spatial(self, base):
+        """The input with the gradient: one LinearGradient per input (a new
+        hold is a new one; the track is one all along)."""
+        key, wave = self._gfield
+        same = key is base if not isinstance(base, np.ndarray) else \
+            isinstance(key, np.ndarray) and np.array_equal(key, base)
+        if not same:
+            b = base if not isinstance(base, np.ndarray) else Constant(base[0], base[1])
+            wave = LinearGradient(b, self.gradient)
+            self._gfield = (base, wave)
+        return wave
 
     # ------------------------------------------------------------- outputs
     def outputs(self, force: bool = False) -> list:

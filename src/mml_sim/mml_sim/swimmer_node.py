@@ -45,7 +45,8 @@ from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Sp
                                     drain, ns_to_time, run_node, steady_clock, time_to_ns)
 
 from . import rig
-from .model import ChainModel, SolverError, load_params, preset
+from .model import SolverError, load_params, preset
+from .model.medium import HYDRO, build, describe
 from .model.params import PRESETS, pivot_offset
 from .model.tracking import Camera
 
@@ -66,6 +67,42 @@ def _check_params_file(v: str):
     return None
 
 
+def parse_swimmer(entry: str):
+    """'NAME=DESIGN[@x,y[,theta]]' -> (name, SwimmerParams, (x, y, theta)):
+    DESIGN a preset or a JSON file, x and y in um, theta in rad."""
+    name, eq, rest = entry.partition("=")
+    if not eq or not names.is_token(name):
+        raise ValueError(f"{entry!r}: expected NAME=DESIGN[@x,y[,theta]], NAME a ROS name "
+                         "token (letters, digits, _)")
+    design, _, at = rest.partition("@")
+    p = load_params(design) if design.endswith(".json") else preset(design)
+    pose = [0.0, 0.0, 0.0]
+    if at:
+        try:
+            v = [float(c) for c in at.split(",")]
+        except ValueError:
+            raise ValueError(f"{entry!r}: the start must be x,y[,theta] (um, um, rad)") from None
+        if len(v) not in (2, 3) or not all(math.isfinite(c) for c in v):
+            raise ValueError(f"{entry!r}: the start must be x,y[,theta] (um, um, rad)")
+        pose = [v[0] * 1e-6, v[1] * 1e-6, v[2] if len(v) == 3 else 0.0]
+    return name, p, tuple(pose)
+
+
+def _check_swimmers(v) -> str | None:
+    seen = set()
+    for e in v:
+        if e == "":
+            continue
+        try:
+            name = parse_swimmer(e)[0]
+        except ValueError as exc:
+            return str(exc)
+        if name in seen:
+            return f"swimmer name {name!r} given twice"
+        seen.add(name)
+    return None
+
+
 SPECS = {
     # structural (read-only after start)
     "preset": Spec("table1", "swimmer design: a preset of the paper", read_only=True,
@@ -80,6 +117,29 @@ SPECS = {
                        choices=CLOCK_MODES),
     "integrator": Spec("radau", "radau (Radau IIA, order 9) or ros34pw2 (Rosenbrock-W, "
                        "order 3)", read_only=True, choices=("radau", "ros34pw2")),
+    "hydro": Spec("rft", "hydrodynamics: rft (free space, the paper), wall (near-wall RFT: "
+                  "wall_height_m and/or side_wall) or stokeslet (hydrodynamic interactions; "
+                  "dense and ~100x slower than real time: lockstep)", read_only=True,
+                  choices=HYDRO),
+    "wall_height_m": Spec(0.0, "hydro wall: a plane wall parallel to the swimming plane this "
+                          "far below the swimmer's axis (m); 0 = none", 0.0, 1.0, read_only=True),
+    "side_wall": Spec(False, "hydro wall: a wall perpendicular to the plane, the line y = "
+                      "side_wall_y_m (the drag depends on the distance to it)", read_only=True),
+    "side_wall_y_m": Spec(-50e-6, "where the side wall is (m); the fluid is above it",
+                          -1.0, 1.0, read_only=True),
+    "stokeslet_points_per_segment": Spec(4, "hydro stokeslet: points per tail segment (the "
+                                         "head sphere gets 12 times as many)", 1, 64,
+                                         read_only=True),
+    "gradient_axial_t_per_m": Spec(0.0, "a field gradient about the origin: dBx/dx = -dBy/dy "
+                                   "(T/m); each magnetic segment feels B where it is and the "
+                                   "force grad(m.B); takes integrator ros34pw2", -1e3, 1e3,
+                                   read_only=True),
+    "gradient_shear_t_per_m": Spec(0.0, "the gradient's dBx/dy = dBy/dx (T/m)", -1e3, 1e3,
+                                   read_only=True),
+    "swimmers": Spec([""], "more swimmers under the same field, each NAME=DESIGN[@x,y[,theta]] "
+                     "(DESIGN a preset or JSON file, x and y in um): topics NAME/mml/segments, "
+                     "NAME/mml/head/odom, NAME/mml/markers, NAME/mml/swimmer/design "
+                     "(uncoupled: RFT or walls)", read_only=True, check=_check_swimmers),
     "start_paused": Spec(False, "start with the physics paused (resume: /mml/pause false), "
                          "e.g. until the other nodes and a recorder have subscribed",
                          read_only=True),
@@ -119,6 +179,18 @@ SPECS = {
 }
 
 
+class Passenger:
+    """One more swimmer of the node (its own rig.SwimmerSim, the same
+    input) and its namespaced publishers."""
+
+    def __init__(self, name: str, sim, pose):
+        self.name, self.sim, self.pose = name, sim, pose
+        self.failures = 0
+
+    def initial_state(self):
+        return self.sim.model.straight_state(*self.pose)
+
+
 class SwimmerNode(Node):
     """The swimmer: mml/field and mml/field/samples in; mml/segments,
     mml/head/odom, mml/markers, mml/frame, /clock, /diagnostics out;
@@ -131,7 +203,14 @@ class SwimmerNode(Node):
         v = self.params.values()
         p = load_params(v["params_file"]) if v["params_file"] else \
             preset(v["preset"], **({"n_tail": v["n_tail"]} if v["preset"] != "two_link" else {}))
-        self.model = ChainModel(p)
+        self.model = self._build_model(v, p)
+        self.gradient = np.array([[v["gradient_axial_t_per_m"], v["gradient_shear_t_per_m"]],
+                                  [v["gradient_shear_t_per_m"], -v["gradient_axial_t_per_m"]]])
+        method = v["integrator"]
+        if np.any(self.gradient != 0) and method != "ros34pw2":
+            self.get_logger().info("a field gradient: integrator ros34pw2 (the Rosenbrock-W "
+                                   "core takes fields that vary in space)")
+            method = "ros34pw2"
         self.lockstep = v["clock_mode"] == "lockstep"
         self.warn = RateLimited(self.get_logger())
         self.stats = dict(commands=0, rejected_nonfinite=0, clamped=0, z_ignored=0,
@@ -139,9 +218,10 @@ class SwimmerNode(Node):
                           frames=0, watchdog_trips=0, solver_failures=0, resets=0)
         self._cfg(v)
         self.sim = rig.SwimmerSim(self.model, self._initial_state(), rtol=v["rtol"],
-                                  method=v["integrator"], publish_period_ns=self.pub_period_ns,
+                                  method=method, publish_period_ns=self.pub_period_ns,
                                   marker_period_ns=self.marker_period_ns,
-                                  camera=self._make_camera(v))
+                                  camera=self._make_camera(v), gradient_t_per_m=self.gradient)
+        self._method = method
         self.last_cmd_wall = None
         self.watchdog = False
         self.paused = bool(v["start_paused"])
@@ -176,7 +256,8 @@ class SwimmerNode(Node):
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_design = self.create_publisher(String, names.DESIGN, qos.LATCHED)
-        self.pub_design.publish(String(data=json.dumps(self._design(v, p))))
+        self.pub_design.publish(String(data=json.dumps(self._design(v, p, self.model))))
+        self.passengers = [self._passenger(v, e) for e in v["swimmers"] if e]
         self.owns_clock = True
         self.clock_owner = self.get_fully_qualified_name()
         self._check_clock_owner()
@@ -249,13 +330,48 @@ class SwimmerNode(Node):
             self._sync_clock()
 
     @staticmethod
-    def _design(v: dict, p) -> dict:
+    def _build_model(v: dict, p):
+        """The model for the hydrodynamic setting of the parameters."""
+        return build(p, v["hydro"],
+                     wall_height_m=v["wall_height_m"] if v["wall_height_m"] > 0 else None,
+                     side_wall_y_m=v["side_wall_y_m"] if v["side_wall"] else None,
+                     points_per_segment=v["stokeslet_points_per_segment"],
+                     head_points=12 * v["stokeslet_points_per_segment"])
+
+    @staticmethod
+    def _design(v: dict, p, model, source: str | None = None) -> dict:
         """What the rest of the rig needs to know about this swimmer (latched
         on mml/swimmer/design as JSON)."""
-        return {"name": p.name, "source": f"params_file {v['params_file']}" if v["params_file"]
-                else f"preset {v['preset']}", "n_segments": int(p.n_segments),
+        if source is None:
+            source = f"params_file {v['params_file']}" if v["params_file"] \
+                else f"preset {v['preset']}"
+        return {"name": p.name, "source": source, "n_segments": int(p.n_segments),
                 "total_length_m": float(p.total_length), "head_length_m": float(p.lengths[0]),
-                "pivot_offset_m": float(pivot_offset(p)), "params": p.to_dict()}
+                "pivot_offset_m": float(pivot_offset(p)), "hydro": describe(model),
+                "params": p.to_dict()}
+
+    def _passenger(self, v: dict, entry: str) -> "Passenger":
+        """One more swimmer under this node's field (the ``swimmers`` parameter)."""
+        name, p, pose = parse_swimmer(entry)
+        model = self._build_model(v, p)
+        if getattr(model, "dense", False):
+            raise ValueError("swimmers: more swimmers with hydro stokeslet would interact; "
+                             "the node hosts uncoupled ones (rft, wall) -- mml-sweep "
+                             "--swimmers --hydro stokeslet couples them offline")
+        sim = rig.SwimmerSim(model, model.straight_state(*pose), rtol=v["rtol"],
+                             method=self._method, publish_period_ns=self.pub_period_ns,
+                             marker_period_ns=self.marker_period_ns,
+                             gradient_t_per_m=self.gradient)
+        ps = Passenger(name, sim, pose)
+        ps.pub_seg = self.create_publisher(PoseArray, f"{name}/{names.SEGMENTS}", qos.STATE)
+        ps.pub_odom = self.create_publisher(Odometry, f"{name}/{names.HEAD_ODOM}", qos.STATE)
+        ps.pub_mark = self.create_publisher(MarkerArray, f"{name}/{names.MARKERS}", qos.VIEW)
+        ps.pub_design = self.create_publisher(String, f"{name}/{names.DESIGN}", qos.LATCHED)
+        ps.pub_design.publish(String(data=json.dumps(
+            self._design(v, p, model, f"swimmers entry {entry}"))))
+        self.get_logger().info(f"swimmer {name}: {p.name} at ({pose[0] * 1e6:g}, "
+                               f"{pose[1] * 1e6:g}) um under the same field")
+        return ps
 
     def _check_clock_owner(self) -> None:
         """/clock is one per domain: of the swimmers publishing it, the one
@@ -310,6 +426,8 @@ class SwimmerNode(Node):
         """The state at t = 0 (and, in lockstep, the frame that asks for input)."""
         self._started = True
         self._sync_clock()
+        for ps in self.passengers:
+            self._publish_passenger(ps, ps.sim.outputs(force=True))
         self._publish(self.sim.outputs(force=True))
         if self.lockstep:
             self._publish([self.sim.frame()])
@@ -341,6 +459,8 @@ class SwimmerNode(Node):
         at = self._sim_at(int(info["source_timestamp" if self.command_sent else
                                    "received_timestamp"])) if timed else self.sim.now_ns
         used, merged = self.sim.command(at, B, self.min_hold_ns)
+        for ps in self.passengers:
+            ps.sim.command(used, B, self.min_hold_ns)    # the same input, same instant
         if timed and used > at and not merged:
             self.stats["late"] += 1            # its instant was integrated already: at once
         if merged:
@@ -362,6 +482,8 @@ class SwimmerNode(Node):
         try:
             t, B, dB = self._batch(msg)
             self.sim.samples(t, B, dB)
+            for ps in self.passengers:
+                ps.sim.samples(t, B, dB)
         except ValueError as exc:
             self.stats["rejected_batches"] += 1
             self.warn.warn("batch", f"field samples refused: {exc}")
@@ -409,6 +531,8 @@ class SwimmerNode(Node):
 
     def _on_reset(self, request, response):
         self._publish(self.sim.reset(self._initial_state()))
+        for ps in self.passengers:
+            self._publish_passenger(ps, ps.sim.reset(ps.initial_state()))
         self.stats["resets"] += 1
         response.success = True
         response.message = f"reset to the straight start at t = {self.sim_ns * 1e-9:.6f} s"
@@ -482,7 +606,9 @@ class SwimmerNode(Node):
                 now - self.last_cmd_wall > self.timeout:
             self.watchdog = True
             self.stats["watchdog_trips"] += 1
-            self.sim.command(self.sim.now_ns, np.zeros(2))
+            at, _ = self.sim.command(self.sim.now_ns, np.zeros(2))
+            for ps in self.passengers:
+                ps.sim.command(at, np.zeros(2))
             self.get_logger().warn(
                 f"no field command for {self.timeout} s: coils to zero (safe state)")
         lim = self._limit(wall_ns) if self._started else None
@@ -500,6 +626,9 @@ class SwimmerNode(Node):
             except (SolverError, ValueError, np.linalg.LinAlgError) as exc:
                 self._solver_failure(exc)
                 outs = []
+            # the other swimmers to the same instant, their outputs before
+            # the frame goes out (a loop then sees every swimmer's state)
+            self._advance_passengers()
             self._publish(outs)
         if self._step_target is not None and self.sim.t_ns >= self._step_target:
             self._step_target = None
@@ -527,6 +656,30 @@ class SwimmerNode(Node):
         if n > self._frame_readers and self._frame_msg is not None:
             self.pub_frame.publish(self._frame_msg)
         self._frame_readers = n
+
+    def _advance_passengers(self) -> None:
+        for ps in self.passengers:
+            if ps.sim.t_ns >= self.sim.t_ns:
+                continue
+            try:
+                outs = ps.sim.advance(self.sim.t_ns)
+            except (SolverError, ValueError, np.linalg.LinAlgError) as exc:
+                ps.failures += 1
+                self.stats["solver_failures"] += 1
+                self.get_logger().error(f"swimmer {ps.name}: solver failure ({exc}); it is "
+                                        "reset to its start")
+                outs = ps.sim.reset(ps.initial_state())
+            self._publish_passenger(ps, outs)
+
+    def _publish_passenger(self, ps: Passenger, outs) -> None:
+        for o in outs:
+            if isinstance(o, rig.State):
+                ps.pub_seg.publish(posearray_cdr(o.starts, o.angles, o.t_ns))
+                ps.pub_odom.publish(make_odometry(o.head, o.yaw, o.v, o.yaw_rate,
+                                                  stamp=ns_to_time(o.t_ns)))
+            elif isinstance(o, rig.Markers):
+                ps.pub_mark.publish(self._markers(o.starts, o.angles, ns_to_time(o.t_ns),
+                                                  ps.sim.model.params))
 
     def _solver_failure(self, exc) -> None:
         self.stats["solver_failures"] += 1
@@ -559,10 +712,11 @@ class SwimmerNode(Node):
                 self._frame_msg = msg
                 self._frame_readers = self.pub_frame.get_subscription_count()
 
-    def _markers(self, starts, angles, stamp) -> MarkerArray:
+    def _markers(self, starts, angles, stamp, params=None) -> MarkerArray:
         """The body at true scale in ``world``, where the poses and odometry
         are (zoom in: it is ~110 um long)."""
-        ends = starts + self.model.params.lengths[:, None] * np.stack([np.cos(angles),
+        params = self.model.params if params is None else params
+        ends = starts + params.lengths[:, None] * np.stack([np.cos(angles),
                                                                         np.sin(angles)], 1)
         body = Marker(ns="mml_body", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
         body.header.frame_id = names.WORLD_FRAME
@@ -576,7 +730,7 @@ class SwimmerNode(Node):
         head.header = body.header
         c = (starts[0] + ends[0]) / 2
         head.pose = make_pose(c[0], c[1], float(angles[0]))
-        d = float(self.model.params.lengths[0])
+        d = float(params.lengths[0])
         head.scale.x = head.scale.y = head.scale.z = d
         head.color = ColorRGBA(r=1.0, g=0.6, b=0.1, a=1.0)
         return MarkerArray(markers=[body, head])

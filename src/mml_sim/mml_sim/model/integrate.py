@@ -270,6 +270,7 @@ class DenseCore:
         self.h = first_step
         self.nsteps = self.nrejected = 0
         self.t_reached = None
+        self._live = None      # (field, t_end, solver) of a stretch a deadline cut
 
     def step_to(self, t: float, y: np.ndarray, t_end: float, field, g=None, on_step=None, *,
                 jump: bool | None = None, deadline: float | None = None,
@@ -281,8 +282,17 @@ class DenseCore:
             # the field may jump at t_end: it is seen from the left there
             return self.m.fun_internal(min(tt, left), yy, field)
 
-        solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12, atol=self.sc,
-                       max_step=self.max_step, first_step=self.h)
+        live = self._live
+        if not jump and live is not None and live[0] is field and live[1] == t_end and \
+                live[2].t == t and np.array_equal(live[2].y, y):
+            # the same stretch, cut by a deadline: go on with the same solver,
+            # so that the steps do not depend on where the wall clock cut it
+            solver = live[2]
+        else:
+            h0 = None if self.h is None else min(self.h, t_end - t)
+            solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12,
+                           atol=self.sc, max_step=self.max_step,
+                           first_step=h0 if h0 and h0 > 0 else None)
         attempts = 0
         self.t_reached = t
         while solver.status == "running":
@@ -300,6 +310,9 @@ class DenseCore:
             self.h = solver.step_size if solver.step_size else self.h
         if solver.status == "finished":
             self.t_reached = t_end
+            self._live = None
+        else:
+            self._live = (field, t_end, solver)
         return solver.y, fun(solver.t, solver.y)
 
 
@@ -488,79 +501,6 @@ class _Hold:
 
 
 STEPPER_METHODS = ("radau", "ros34pw2")
-
-
-def _dense_scale(model, rtol: float, atol) -> np.ndarray:
-    """error_scale for a dense model, swimmer by swimmer for a group."""
-    parts = getattr(model, "swimmers", None)
-    if parts is None:
-        return error_scale(model, rtol, atol)
-    if np.ndim(atol) != 0:
-        raise ValueError("atol: one number for a group of swimmers")
-    return np.concatenate([error_scale(sw, rtol, atol) for sw in parts])
-
-
-class DenseCore:
-    """The core for a model with a dense resistance (``model.dense``: the
-    hydrodynamic interactions of :mod:`.hydro`): scipy's Radau IIA (order 5)
-    with its finite-difference Jacobian on ``model.fun_internal``, the same
-    absolute error scale as the banded cores and the same ``step_to``
-    contract (dense output, ``jump``, ``deadline``, ``max_steps``).  Each
-    call starts the scipy solver afresh (a one-step method carries nothing
-    across a call but its step size)."""
-
-    def __init__(self, model, rtol: float, atol, max_step: float, first_step):
-        check_tolerances(rtol, atol, max_step)
-        self.m = model
-        self.rtol, self.max_step = rtol, max_step
-        self.sc = _dense_scale(model, rtol, atol)
-        self.h = first_step
-        self.nsteps = self.nrejected = 0
-        self.t_reached = None
-
-    def step_to(self, t: float, y: np.ndarray, t_end: float, field, g=None, on_step=None, *,
-                jump: bool | None = None, deadline: float | None = None,
-                max_steps: int | None = None):
-        from scipy.integrate import Radau
-        left = np.nextafter(t_end, -np.inf)
-
-        def fun(tt, yy):
-            # the field may jump at t_end: it is seen from the left there
-            return self.m.fun_internal(min(tt, left), yy, field)
-
-        solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12, atol=self.sc,
-                       max_step=self.max_step, first_step=self.h)
-        attempts = 0
-        self.t_reached = t
-        while solver.status == "running":
-            attempts += 1
-            if out_of_budget(attempts, max_steps, deadline, solver.t, t_end):
-                break
-            msg = solver.step()
-            if solver.status == "failed":
-                raise SolverError(f"dense Radau: {msg} at t={solver.t:.6g} s")
-            self.nsteps += 1
-            if on_step is not None:
-                on_step(solver.t_old, solver.t, _ScipyStep(solver.dense_output(),
-                                                           solver.t_old, solver.t))
-            self.t_reached = solver.t
-            self.h = solver.step_size if solver.step_size else self.h
-        if solver.status == "finished":
-            self.t_reached = t_end
-        return solver.y, fun(solver.t, solver.y)
-
-
-class _ScipyStep:
-    """One scipy step's dense output as a function of the step fraction tau."""
-
-    __slots__ = ("d", "t0", "h")
-
-    def __init__(self, d, t0, t1):
-        self.d, self.t0, self.h = d, t0, t1 - t0
-
-    def __call__(self, tau):
-        tau = np.atleast_1d(np.asarray(tau, dtype=float))
-        return np.asarray(self.d(self.t0 + tau * self.h)).T
 
 
 class Stepper:

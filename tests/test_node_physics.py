@@ -104,12 +104,34 @@ def test_a_field_gradient_in_the_node(ros):
 
 def test_the_node_runs_the_hydrodynamic_interactions(ros):
     """hydro:=stokeslet (coarse: 2 points per segment): the dense model on the
-    node's stepper, as offline; more swimmers with it are refused (they would
-    interact: the coupled group is offline)."""
+    node's stepper, as offline, bit for bit."""
     sw, _, t = _stepped(ros, steps=2, step_s=0.01, hydro="stokeslet",
                         stokeslet_points_per_segment=2)
     y = _offline(build(table1(), "stokeslet", points_per_segment=2, head_points=24), t)
     assert np.array_equal(sw.stepper.y, y)
-    with pytest.raises(ValueError, match="interact"):
-        SwimmerNode(context=ros.context, parameter_overrides=params(
-            {"hydro": "stokeslet", "swimmers": ["b=table1"]}))
+
+
+def test_more_swimmers_under_stokeslets_swim_in_one_flow(ros):
+    """hydro:=stokeslet with swimmers:=[b=table1@0,30]: the two are one
+    coupled system (hydro.StokesletGroup), as offline bit for bit; b's
+    odometry is its part of the group's state; and the coupling shows: b
+    does not move as it would alone."""
+    from mml_sim.model.hydro import StokesletGroup
+    got = []
+    probe = ros.node("probe")
+    probe.create_subscription(Odometry, f"b/{names.HEAD_ODOM}", got.append, qos.STATE)
+    sw, _, t = _stepped(ros, steps=2, step_s=0.01, hydro="stokeslet",
+                        stokeslet_points_per_segment=2, swimmers=["b=table1@0,30"])
+    assert sw.coupled and isinstance(sw.model, StokesletGroup)
+    kw = dict(points_per_segment=2, head_points=24)
+    a = build(table1(), "stokeslet", **kw)
+    b = build(table1(), "stokeslet", mu=a.mu, **kw)
+    g = StokesletGroup([a, b])
+    pose = sw.passengers[0].pose
+    Y = _offline(g, t, np.r_[a.straight_state(), b.straight_state(*pose)])
+    assert np.array_equal(sw.stepper.y, Y)
+    assert ros.spin_until(lambda: got and time_to_ns(got[-1].header.stamp) == t, 10)
+    assert odometry_to_np(got[-1])["xy"] == pytest.approx(b.head_center(g.split(Y)[1]),
+                                                          abs=1e-15)
+    alone = _offline(b, t, b.straight_state(*pose))
+    assert np.abs(g.split(Y)[1][:2] - alone[:2]).max() > 1e-10

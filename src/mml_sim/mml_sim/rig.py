@@ -46,7 +46,9 @@ MAX_STEPS = 20000
 @dataclass(frozen=True)
 class State:
     """The body at t_ns: segment start points (N, 2), angles (N,), and the
-    head's centre, angle and velocity (the ground-truth odometry)."""
+    head's centre, angle and velocity (the ground-truth odometry); ``y`` and
+    ``dy`` the whole model's state and velocity (SI; for a group of coupled
+    swimmers, all of theirs: :func:`body_state` of each part)."""
     t_ns: int
     starts: np.ndarray
     angles: np.ndarray
@@ -55,6 +57,17 @@ class State:
     v: np.ndarray
     yaw_rate: float
     odometry: bool       # True: this state is also the odometry (no camera)
+    y: np.ndarray | None = None
+    dy: np.ndarray | None = None
+
+
+def body_state(model, y: np.ndarray, dy: np.ndarray):
+    """One swimmer's (starts (N, 2), angles (N,), head centre, yaw, head
+    centre velocity, yaw rate) from its state y and velocity dy (SI)."""
+    th, w = float(y[2]), float(dy[2])
+    l2 = model.params.lengths[0] / 2
+    vc = dy[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
+    return (model.segment_starts(y), model.segment_angles(y), model.head_center(y), th, vc, w)
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,7 @@ class Markers:
     t_ns: int
     starts: np.ndarray
     angles: np.ndarray
+    y: np.ndarray | None = None
 
 
 class SwimmerSim:
@@ -104,6 +118,9 @@ class SwimmerSim:
             self.gradient = np.array(gradient_t_per_m, dtype=float)
         self._gfield = (None, None)
         self.model = model
+        # the swimmer this sim reports (the first of a coupled group)
+        self.body = getattr(model, "swimmers", [model])[0]
+        self._own = (lambda y: model.split(y)[0]) if hasattr(model, "split") else (lambda y: y)
         self.y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
         self.stepper = Stepper(model, self.y0, 0.0, rtol=rtol, method=method)
         self.t_ns = 0
@@ -301,13 +318,14 @@ class SwimmerSim:
     def outputs(self, force: bool = False) -> list:
         """What is due at the current instant (all of it with ``force``)."""
         ns = self.t_ns
-        y = self.stepper.y
+        y_all = self.stepper.y
+        y = self._own(y_all)
         out: list = []
         cam = self.camera
         if cam is not None:
             t = ns * 1e-9
             if cam.expose_due(t):
-                cam.expose(t, self.model.head_center(y), float(y[2]))
+                cam.expose(t, self.body.head_center(y), float(y[2]))
             for m in cam.deliver(t):
                 stamp = int(round(m.t * 1e9))
                 self.odom_stamp_ns = max(self.odom_stamp_ns, stamp)
@@ -315,21 +333,17 @@ class SwimmerSim:
         pub_due = force or ns >= self._next_pub_ns
         mark_due = bool(self.marker_period_ns) and pub_due and (force or ns >= self._next_marker_ns)
         if pub_due or mark_due:
-            starts = self.model.segment_starts(y)
-            angles = self.model.segment_angles(y)
+            dy_all = self.stepper.velocity
+            starts, angles, head, th, vc, w = body_state(self.body, y, self._own(dy_all))
             if pub_due:
                 self._next_pub_ns = ns + self.publish_period_ns
-                v = self.stepper.velocity
-                th, w = float(y[2]), float(v[2])
-                l2 = self.model.params.lengths[0] / 2
-                vc = v[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
                 if cam is None:
                     self.odom_stamp_ns = max(self.odom_stamp_ns, ns)
-                out.append(State(ns, starts, angles, self.model.head_center(y), th, vc, w,
-                                 cam is None))
+                out.append(State(ns, starts, angles, head, th, vc, w, cam is None,
+                                 y_all, dy_all))
             if mark_due:
                 self._next_marker_ns = ns + self.marker_period_ns
-                out.append(Markers(ns, starts, angles))
+                out.append(Markers(ns, starts, angles, y_all))
         while self._frames and self._frames[0] <= ns:
             self._frames.pop(0)
             out.append(Frame(ns, self.odom_stamp_ns))

@@ -139,7 +139,8 @@ SPECS = {
     "swimmers": Spec([""], "more swimmers under the same field, each NAME=DESIGN[@x,y[,theta]] "
                      "(DESIGN a preset or JSON file, x and y in um): topics NAME/mml/segments, "
                      "NAME/mml/head/odom, NAME/mml/markers, NAME/mml/swimmer/design "
-                     "(uncoupled: RFT or walls)", read_only=True, check=_check_swimmers),
+                     "(independent under rft and wall; with hydro stokeslet all swim in one "
+                     "flow, coupled)", read_only=True, check=_check_swimmers),
     "start_paused": Spec(False, "start with the physics paused (resume: /mml/pause false), "
                          "e.g. until the other nodes and a recorder have subscribed",
                          read_only=True),
@@ -180,15 +181,16 @@ SPECS = {
 
 
 class Passenger:
-    """One more swimmer of the node (its own rig.SwimmerSim, the same
-    input) and its namespaced publishers."""
+    """One more swimmer of the node and its namespaced publishers: its own
+    rig.SwimmerSim on the same input (uncoupled), or (``sim`` None) member
+    ``index`` of the coupled group the node integrates."""
 
-    def __init__(self, name: str, sim, pose):
-        self.name, self.sim, self.pose = name, sim, pose
+    def __init__(self, name: str, sim, pose, model, index: int):
+        self.name, self.sim, self.pose, self.model, self.index = name, sim, pose, model, index
         self.failures = 0
 
     def initial_state(self):
-        return self.sim.model.straight_state(*self.pose)
+        return self.model.straight_state(*self.pose)
 
 
 class SwimmerNode(Node):
@@ -203,7 +205,17 @@ class SwimmerNode(Node):
         v = self.params.values()
         p = load_params(v["params_file"]) if v["params_file"] else \
             preset(v["preset"], **({"n_tail": v["n_tail"]} if v["preset"] != "two_link" else {}))
-        self.model = self._build_model(v, p)
+        # the node's own swimmer and, for hydro stokeslet with more swimmers,
+        # the group they make in one flow (the integrated model)
+        self.body_model = self._build_model(v, p)
+        self._entries = [parse_swimmer(e) + (e,) for e in v["swimmers"] if e]
+        self.coupled = bool(self._entries) and getattr(self.body_model, "dense", False)
+        self.model = self.body_model
+        if self.coupled:
+            from .model.hydro import StokesletGroup
+            self._members = [self._build_model(v, ep, mu=self.body_model.mu)
+                             for _, ep, _, _ in self._entries]
+            self.model = StokesletGroup([self.body_model] + self._members)
         self.gradient = np.array([[v["gradient_axial_t_per_m"], v["gradient_shear_t_per_m"]],
                                   [v["gradient_shear_t_per_m"], -v["gradient_axial_t_per_m"]]])
         method = v["integrator"]
@@ -256,8 +268,8 @@ class SwimmerNode(Node):
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_design = self.create_publisher(String, names.DESIGN, qos.LATCHED)
-        self.pub_design.publish(String(data=json.dumps(self._design(v, p, self.model))))
-        self.passengers = [self._passenger(v, e) for e in v["swimmers"] if e]
+        self.pub_design.publish(String(data=json.dumps(self._design(v, p, self.body_model))))
+        self.passengers = [self._passenger(v, k, entry) for k, entry in enumerate(self._entries)]
         self.owns_clock = True
         self.clock_owner = self.get_fully_qualified_name()
         self._check_clock_owner()
@@ -330,13 +342,13 @@ class SwimmerNode(Node):
             self._sync_clock()
 
     @staticmethod
-    def _build_model(v: dict, p):
+    def _build_model(v: dict, p, mu=None):
         """The model for the hydrodynamic setting of the parameters."""
         return build(p, v["hydro"],
                      wall_height_m=v["wall_height_m"] if v["wall_height_m"] > 0 else None,
                      side_wall_y_m=v["side_wall_y_m"] if v["side_wall"] else None,
                      points_per_segment=v["stokeslet_points_per_segment"],
-                     head_points=12 * v["stokeslet_points_per_segment"])
+                     head_points=12 * v["stokeslet_points_per_segment"], mu=mu)
 
     @staticmethod
     def _design(v: dict, p, model, source: str | None = None) -> dict:
@@ -350,27 +362,30 @@ class SwimmerNode(Node):
                 "pivot_offset_m": float(pivot_offset(p)), "hydro": describe(model),
                 "params": p.to_dict()}
 
-    def _passenger(self, v: dict, entry: str) -> "Passenger":
-        """One more swimmer under this node's field (the ``swimmers`` parameter)."""
-        name, p, pose = parse_swimmer(entry)
-        model = self._build_model(v, p)
-        if getattr(model, "dense", False):
-            raise ValueError("swimmers: more swimmers with hydro stokeslet would interact; "
-                             "the node hosts uncoupled ones (rft, wall) -- mml-sweep "
-                             "--swimmers --hydro stokeslet couples them offline")
-        sim = rig.SwimmerSim(model, model.straight_state(*pose), rtol=v["rtol"],
-                             method=self._method, publish_period_ns=self.pub_period_ns,
-                             marker_period_ns=self.marker_period_ns,
-                             gradient_t_per_m=self.gradient)
-        ps = Passenger(name, sim, pose)
+    def _passenger(self, v: dict, k: int, parsed) -> "Passenger":
+        """One more swimmer under this node's field (the ``swimmers`` parameter):
+        its own sim (uncoupled), or member k + 1 of the coupled group."""
+        name, p, pose, entry = parsed
+        if self.coupled:
+            model, sim = self._members[k], None
+        else:
+            model = self._build_model(v, p)
+            sim = rig.SwimmerSim(model, model.straight_state(*pose), rtol=v["rtol"],
+                                 method=self._method, publish_period_ns=self.pub_period_ns,
+                                 marker_period_ns=self.marker_period_ns,
+                                 gradient_t_per_m=self.gradient)
+        ps = Passenger(name, sim, pose, model, k + 1)
         ps.pub_seg = self.create_publisher(PoseArray, f"{name}/{names.SEGMENTS}", qos.STATE)
         ps.pub_odom = self.create_publisher(Odometry, f"{name}/{names.HEAD_ODOM}", qos.STATE)
         ps.pub_mark = self.create_publisher(MarkerArray, f"{name}/{names.MARKERS}", qos.VIEW)
         ps.pub_design = self.create_publisher(String, f"{name}/{names.DESIGN}", qos.LATCHED)
-        ps.pub_design.publish(String(data=json.dumps(
-            self._design(v, p, model, f"swimmers entry {entry}"))))
+        d = self._design(v, p, model, f"swimmers entry {entry}")
+        if self.coupled:
+            d["hydro"] = describe(self.model)
+        ps.pub_design.publish(String(data=json.dumps(d)))
         self.get_logger().info(f"swimmer {name}: {p.name} at ({pose[0] * 1e6:g}, "
-                               f"{pose[1] * 1e6:g}) um under the same field")
+                               f"{pose[1] * 1e6:g}) um under the same field"
+                               + (", coupled through the fluid" if self.coupled else ""))
         return ps
 
     def _check_clock_owner(self) -> None:
@@ -400,7 +415,12 @@ class SwimmerNode(Node):
 
     def _initial_state(self) -> np.ndarray:
         v = self.params.values()
-        return self.model.straight_state(v["initial_x_m"], v["initial_y_m"], v["initial_theta_rad"])
+        y = self.body_model.straight_state(v["initial_x_m"], v["initial_y_m"],
+                                           v["initial_theta_rad"])
+        if self.coupled:
+            y = np.concatenate([y] + [m.straight_state(*pose) for m, (_, _, pose, _)
+                                      in zip(self._members, self._entries)])
+        return y
 
     @property
     def sim_ns(self) -> int:
@@ -426,7 +446,7 @@ class SwimmerNode(Node):
         """The state at t = 0 (and, in lockstep, the frame that asks for input)."""
         self._started = True
         self._sync_clock()
-        for ps in self.passengers:
+        for ps in self._own_sims():
             self._publish_passenger(ps, ps.sim.outputs(force=True))
         self._publish(self.sim.outputs(force=True))
         if self.lockstep:
@@ -459,7 +479,7 @@ class SwimmerNode(Node):
         at = self._sim_at(int(info["source_timestamp" if self.command_sent else
                                    "received_timestamp"])) if timed else self.sim.now_ns
         used, merged = self.sim.command(at, B, self.min_hold_ns)
-        for ps in self.passengers:
+        for ps in self._own_sims():
             ps.sim.command(used, B, self.min_hold_ns)    # the same input, same instant
         if timed and used > at and not merged:
             self.stats["late"] += 1            # its instant was integrated already: at once
@@ -482,7 +502,7 @@ class SwimmerNode(Node):
         try:
             t, B, dB = self._batch(msg)
             self.sim.samples(t, B, dB)
-            for ps in self.passengers:
+            for ps in self._own_sims():
                 ps.sim.samples(t, B, dB)
         except ValueError as exc:
             self.stats["rejected_batches"] += 1
@@ -531,7 +551,7 @@ class SwimmerNode(Node):
 
     def _on_reset(self, request, response):
         self._publish(self.sim.reset(self._initial_state()))
-        for ps in self.passengers:
+        for ps in self._own_sims():
             self._publish_passenger(ps, ps.sim.reset(ps.initial_state()))
         self.stats["resets"] += 1
         response.success = True
@@ -607,7 +627,7 @@ class SwimmerNode(Node):
             self.watchdog = True
             self.stats["watchdog_trips"] += 1
             at, _ = self.sim.command(self.sim.now_ns, np.zeros(2))
-            for ps in self.passengers:
+            for ps in self._own_sims():
                 ps.sim.command(at, np.zeros(2))
             self.get_logger().warn(
                 f"no field command for {self.timeout} s: coils to zero (safe state)")
@@ -657,8 +677,12 @@ class SwimmerNode(Node):
             self.pub_frame.publish(self._frame_msg)
         self._frame_readers = n
 
+    def _own_sims(self):
+        """The extra swimmers with sims of their own (not a coupled group's)."""
+        return [ps for ps in self.passengers if ps.sim is not None]
+
     def _advance_passengers(self) -> None:
-        for ps in self.passengers:
+        for ps in self._own_sims():
             if ps.sim.t_ns >= self.sim.t_ns:
                 continue
             try:
@@ -679,7 +703,21 @@ class SwimmerNode(Node):
                                                   stamp=ns_to_time(o.t_ns)))
             elif isinstance(o, rig.Markers):
                 ps.pub_mark.publish(self._markers(o.starts, o.angles, ns_to_time(o.t_ns),
-                                                  ps.sim.model.params))
+                                                  ps.model.params))
+
+    def _publish_members(self, o) -> None:
+        """A coupled group's other swimmers at the instant of the node's own
+        state (their parts of the group's state)."""
+        ys = self.model.split(o.y)
+        if isinstance(o, rig.State):
+            dys = self.model.split(o.dy)
+        for ps in self.passengers:
+            if isinstance(o, rig.State):
+                st, an, head, yaw, vc, w = rig.body_state(ps.model, ys[ps.index], dys[ps.index])
+                self._publish_passenger(ps, [rig.State(o.t_ns, st, an, head, yaw, vc, w, True)])
+            else:
+                self._publish_passenger(ps, [rig.Markers(o.t_ns, ps.model.segment_starts(
+                    ys[ps.index]), ps.model.segment_angles(ys[ps.index]))])
 
     def _solver_failure(self, exc) -> None:
         self.stats["solver_failures"] += 1
@@ -692,6 +730,8 @@ class SwimmerNode(Node):
     # -------------------------------------------------------------- outputs
     def _publish(self, outs) -> None:
         for o in outs:
+            if self.coupled and isinstance(o, (rig.State, rig.Markers)):
+                self._publish_members(o)
             if isinstance(o, rig.State):
                 stamp = ns_to_time(o.t_ns)
                 self.pub_seg.publish(posearray_cdr(o.starts, o.angles, o.t_ns))

@@ -29,11 +29,13 @@ HYDRO = ("rft", "wall", "stokeslet")
 def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | None = None,
           side_wall_y_m: float | None = None, side_wall_side: int = 1,
           tail_radius_m: float = 0.5e-6, points_per_segment: int = 8, head_points: int = 96,
-          local: bool = False):
+          local: bool = False, mu: float | None = None):
     """The swimmer model for a hydrodynamic setting (see the module
     docstring): a ChainModel for ``rft`` and ``wall``, a
     :class:`.hydro.StokesletSwimmer` for ``stokeslet``.  Bad combinations
-    are refused with a clear error."""
+    are refused with a clear error.  ``mu``: the fluid's viscosity for
+    ``stokeslet`` (default: calibrated to the params' tail, see .hydro;
+    swimmers that share a fluid must share it)."""
     if hydro not in HYDRO:
         raise ValueError(f"hydro: expected one of {HYDRO}, got {hydro!r}")
     walls = wall_height_m is not None or side_wall_y_m is not None
@@ -58,11 +60,14 @@ def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | N
         raise ValueError("hydro='stokeslet' is free space: walls with Stokeslets need the "
                          "wall's image system (Blake), not modelled")
     from .hydro import StokesletSwimmer
-    return StokesletSwimmer(params, tail_radius_m, points_per_segment, head_points, local)
+    return StokesletSwimmer(params, tail_radius_m, points_per_segment, head_points, local, mu)
 
 
 def describe(model) -> str:
     """One line: which hydrodynamics a built model has."""
+    if hasattr(model, "swimmers"):
+        return (f"stokeslet, {len(model.swimmers)} swimmers coupled in one flow "
+                f"({sum(len(s.seg) for s in model.swimmers)} points, mu {model.mu:.3g} Pa s)")
     if getattr(model, "dense", False):
         return (f"stokeslet ({'local' if model.local else 'full'} interactions, "
                 f"{len(model.seg)} points, mu {model.mu:.3g} Pa s)")

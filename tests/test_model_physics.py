@@ -29,7 +29,8 @@ def random_chain(rng, n):
 @pytest.mark.parametrize("which", ["table1", "multilayer", "central", "headless", "random"])
 def test_reduced_model_matches_literal_eq10(which):
     """The banded reduced model and the dense literal eq. 10 give the same
-    velocities to 1e-8 relative at random shapes, positions and fields."""
+    velocities to 1e-12 relative at random shapes, positions and fields (measured:
+    1e-14; both from the one drag law of model.forces)."""
     rng = np.random.default_rng(42)
     p = {"table1": table1(), "multilayer": multilayer(), "central": central_joint(),
          "headless": headless(table1()), "random": random_chain(rng, 7)}[which]
@@ -44,7 +45,7 @@ def test_reduced_model_matches_literal_eq10(which):
         V = lit.fun(0.0, lit.from_reduced(y), field)
         v_lit = np.r_[V[0], V[n], V[2 * n:]]
         scale = np.abs(v_lit).max()
-        assert np.max(np.abs(v - v_lit)) <= 1e-8 * scale
+        assert np.max(np.abs(v - v_lit)) <= 1e-12 * scale
         # and the literal model's other segment velocities obey eq. 9
         th = y[2:]
         assert np.allclose(V[1:n], V[:n - 1] - p.lengths[:-1] * np.sin(th[:-1]) * V[2 * n:3 * n - 1],

@@ -290,3 +290,38 @@ def test_the_complex_step_newton_matrix_is_exact_for_a_coupled_drag(z):
     x = m.solve_shifted(m.factor_shifted(A0, C0, [z]), r)[0]
     dense = np.linalg.solve(np.eye(n) - z * J, np.linalg.solve(R, r[0]))
     assert np.abs(x - dense).max() < 1e-9 * np.abs(dense).max()
+
+
+def test_a_forcing_term_a_force_at_the_head():
+    """forcing=[HeadForce(F)]: a rigid straight swimmer pulled along its axis
+    translates at F / sum(xi l) without turning (1e-12); on a bent chain the
+    velocity is the dense virtual-work solve with the head's Jacobian
+    (1e-11); it runs on the numpy Radau iteration and agrees with ROS34PW2."""
+    from mml_sim.model.forces import HeadForce
+    p = table1()
+    F = np.array([2e-12, 0.0])
+    rigid = p.replace(kappa=np.full(p.n_segments - 1, np.inf))
+    m = ChainModel(rigid, forcing=[HeadForce(F)])
+    v = m.fun(0.0, m.straight_state(), lambda t: np.zeros(2))
+    assert v[0] == pytest.approx(F[0] / np.sum(p.xi * p.lengths), rel=1e-12)
+    assert abs(v[1]) < 1e-12 * v[0] and abs(v[2]) < 1e-9
+    G = np.array([1e-12, -3e-12])
+    m = ChainModel(p, forcing=[HeadForce(G)])
+    y = _bent_state(m, seed=5)
+    Bf = np.array([0.004, 0.01])
+    R = _dense_resistance(m, m.drag, y)
+    J = np.zeros((2, m.n_state))
+    J[:, :2] = np.eye(2)
+    J[:, 2] = p.lengths[0] / 2 * np.array([-math.sin(y[2]), math.cos(y[2])])
+    tq = m.torques(m.to_internal(y), Bf) * m.units.torque
+    dense = np.linalg.solve(R, J.T @ G + np.r_[0.0, 0.0, tq])
+    assert np.abs(m.fun(0.0, y, lambda t: Bf) - dense).max() < 1e-11 * np.abs(dense).max()
+    assert not m.kernel_ok
+    a = integrate(m, F8, (0, 0.25), rtol=1e-7, atol=1e-10)
+    b = integrate(m, F8, (0, 0.25), rtol=1e-8, atol=1e-12, method="ros34pw2")
+    free = integrate(ChainModel(p), F8, (0, 0.25), rtol=1e-7, atol=1e-10)
+    assert np.abs(a.y[-1, :2] - b.y[-1, :2]).max() < 1e-4 * np.abs(a.y[-1, :2] - free.y[-1, :2]).max()
+    with pytest.raises(ValueError, match="force_n"):
+        HeadForce([1.0, float("nan")])
+    with pytest.raises(ValueError, match="forcing"):
+        ChainModel(p, forcing=["pull"])

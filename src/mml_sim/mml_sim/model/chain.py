@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv, zgbtrf, zgbtrs
 
-from .forces import RFT, Drag, body_resistance, magnetic_torque, spring_torques
+from .forces import RFT, Drag, Forcing, body_resistance, magnetic_torque, spring_torques
 from .params import SwimmerParams
 
 __all__ = ["ChainModel", "LiteralEq10", "Units"]
@@ -75,6 +75,8 @@ class ChainModel:
         The drag law (default: resistive-force theory with the params'
         coefficients, the paper's eqs. 3-5).  Every form of the drag this
         model uses is derived from it (see :mod:`.forces`).
+    forcing : sequence of forces.Forcing, optional
+        Further applied loads (beyond the magnetic torque and the springs).
 
     Notes
     -----
@@ -85,13 +87,16 @@ class ChainModel:
     ``scipy.integrate`` conventions and returns ``dy/dt`` in m/s and rad/s.
     """
 
-    def __init__(self, params: SwimmerParams, drag: Drag | None = None):
+    def __init__(self, params: SwimmerParams, drag: Drag | None = None, forcing=()):
         if not isinstance(params, SwimmerParams):
             raise ValueError("params: expected a SwimmerParams")
         if drag is None:
             drag = RFT(params)
         if not isinstance(drag, Drag):
             raise ValueError("drag: expected a mml_sim.model.forces.Drag")
+        self.forcing = tuple(forcing)
+        if not all(isinstance(f, Forcing) for f in self.forcing):
+            raise ValueError("forcing: expected mml_sim.model.forces.Forcing terms")
         self.params = params
         self.drag = drag
         self.units = u = _units(params)
@@ -125,6 +130,9 @@ class ChainModel:
         self._set_drag(self._drag_internal(None if not self.position_dependent
                                            else self._reference_state()))
         self._pattern()
+        # what the compiled kernel takes: the paper's three terms, a constant
+        # body-frame drag, no further loads
+        self.kernel_ok = not self.position_dependent and not self.forcing
         self.nfev = 0      # velocity solves
         self.nlu = 0       # W factorisations
 
@@ -360,10 +368,27 @@ class ChainModel:
     def torques(self, yi: np.ndarray, B, cs=None) -> np.ndarray:
         """Generalised forces on the body angles (internal units, 1/s): the
         magnetic torque (:func:`.forces.magnetic_torque`) plus the springs
-        (:func:`.forces.spring_torques`, as the matrix derived from it)."""
+        (:func:`.forces.spring_torques`, as the matrix derived from it).
+        (The ``forcing`` terms come on top: :meth:`applied`.)"""
         th = yi[2:]
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
         return magnetic_torque(self.mag, c, s, float(B[0]), float(B[1])) + self._kmat @ th
+
+    def applied(self, Q) -> np.ndarray:
+        """The ``forcing`` terms' generalised forces at internal states Q
+        (..., n), internal units (zero without forcing)."""
+        Q = np.asarray(Q)
+        out = np.zeros(Q.shape, dtype=np.result_type(Q, float))
+        if not self.forcing:
+            return out
+        u = self.units
+        Y = np.array(Q, copy=True)
+        Y[..., :2] *= u.L
+        for f in self.forcing:
+            out += f.generalised(self, Y)
+        out[..., :2] /= u.Z * u.L ** 2
+        out[..., 2:] /= u.torque
+        return out
 
     def torques_rate(self, yi: np.ndarray, dB, cs=None) -> np.ndarray:
         """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s):
@@ -439,7 +464,11 @@ class ChainModel:
         c, s = np.cos(th), np.sin(th)
         drag = self.drag_at(yi) if self.position_dependent else None
         A0 = self._assemble(th, cs=(c, s), drag=drag)
-        u = self._gbsv(A0.copy(order="F"), 0.0, self.torques(yi, B, (c, s)))
+        if self.forcing:
+            g = self.applied(yi)
+            u = self._gbsv(A0.copy(order="F"), g[:2], self.torques(yi, B, (c, s)) + g[2:])
+        else:
+            u = self._gbsv(A0.copy(order="F"), 0.0, self.torques(yi, B, (c, s)))
         return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0, drag)
 
     def _shape_jacobian(self, yi, B, u, c, s, A0, drag=None):
@@ -489,6 +518,9 @@ class ChainModel:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
         th = yi[2:]
         cs = (np.cos(th), np.sin(th))
+        if self.forcing:
+            g = self.applied(yi)
+            return self._solve(th, g[:2], self.torques(yi, B, cs) + g[2:], cs, yi)
         return self._solve(th, 0.0, self.torques(yi, B, cs), cs, yi)
 
     # ------------------------------------------------ fields varying in space
@@ -543,7 +575,8 @@ class ChainModel:
         force, tq = self.spatial_forces(yi, field, t)
         th = yi[2:]
         cs = (np.cos(th), np.sin(th))
-        return self._solve(th, force, tq + self._kmat @ th, cs, yi)
+        g = self.applied(yi)
+        return self._solve(th, force + g[:2], tq + self._kmat @ th + g[2:], cs, yi)
 
     def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
         """R(q) v: minus the generalised drag force of generalised velocity v.
@@ -604,6 +637,8 @@ class ChainModel:
             tq -= magnetic_torque(self.mag, e.real, e.imag, Bc.real, Bc.imag)
             tq -= spring_torques(self.kap, th)
         out[:, 2:] = tq
+        if Bc is not None and self.forcing:
+            out -= self.applied(Q)              # any further loads
         return out
 
     def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
@@ -649,7 +684,8 @@ class ChainModel:
         for j in range(n):
             yc = yi.astype(complex)
             yc[j] += 1j * h
-            J[:, j] = self._solve(yc[2:], 0.0, self.torques(yc, B)).imag / h
+            g = self.applied(yc)
+            J[:, j] = self._solve(yc[2:], g[:2], self.torques(yc, B) + g[2:], yi=yc).imag / h
         J[:2, :] *= self.units.L
         J[:, :2] /= self.units.L
         return J

@@ -32,6 +32,9 @@ its forces from three terms, in the spirit of PyElastica's
   and, for a field varying in space, torque and gradient force at each
   segment (``ChainModel.spatial_forces``).
 * **springs**, eq. 2 / eq. 8 (:func:`spring_torques`).
+* any further applied load, a :class:`Forcing` (``ChainModel(params,
+  forcing=[HeadForce((0, 1e-12))])``): generalised forces that depend on
+  the state, added wherever the magnetic and spring torques are.
 
 The torque Jacobians are derived from the same two functions (complex step;
 the springs' matrix by applying the law to unit vectors), and the field's
@@ -50,8 +53,9 @@ import numpy as np
 
 from .params import SwimmerParams
 
-__all__ = ["Drag", "RFT", "SideWall", "body_resistance", "rigid_resistance",
-           "magnetic_torque", "spring_torques", "GAUSS_NODES", "GAUSS_WEIGHTS"]
+__all__ = ["Drag", "RFT", "SideWall", "Forcing", "HeadForce", "body_resistance",
+           "rigid_resistance", "magnetic_torque", "spring_torques", "GAUSS_NODES",
+           "GAUSS_WEIGHTS"]
 
 # 3-point Gauss-Legendre on [0, 1]: exact to degree 5 (RFT needs degree 2)
 GAUSS_NODES = 0.5 + 0.5 * np.array([-math.sqrt(3 / 5), 0.0, math.sqrt(3 / 5)])
@@ -259,3 +263,42 @@ def spring_torques(kap, th):
     out[..., :-1] += d
     out[..., 1:] -= d
     return out
+
+
+# ---------------------------------------------------------- other loads
+class Forcing:
+    """An applied load that depends on the state (not on time):
+    ``generalised(model, Y)`` is its generalised force (..., n_state) at SI
+    states Y (..., n_state): newtons on (x_1, y_1), newton metres on each
+    body angle (virtual work).  Its Jacobian is left out of the Newton
+    matrices (approximate matrices change the iteration's rate, not its
+    result); the compiled kernel does not take it (numpy path)."""
+
+    name = "forcing"
+
+    def generalised(self, model, Y):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class HeadForce(Forcing):
+    """A constant force F (N, world frame) at the head's centre: an optical
+    trap's pull, or the weight of a dense head on a tilted stage.  Virtual
+    work: F on (x_1, y_1) and its moment about x_1, (l_0/2) e_0 x F, on the
+    first body's angle."""
+
+    name = "head_force"
+
+    def __init__(self, force_n):
+        F = np.asarray(force_n, dtype=float).reshape(-1)
+        if F.shape != (2,) or not np.all(np.isfinite(F)):
+            raise ValueError(f"force_n: expected two finite components (N), got {force_n!r}")
+        self.F = F
+
+    def generalised(self, model, Y):
+        Y = np.asarray(Y)
+        out = np.zeros(Y.shape, dtype=np.result_type(Y, float))
+        out[..., 0], out[..., 1] = self.F
+        th = Y[..., 2]
+        lever = model.params.lengths[0] / 2 + model.segment_offset[0]
+        out[..., 2] = lever * (np.cos(th) * self.F[1] - np.sin(th) * self.F[0])
+        return out

@@ -173,10 +173,11 @@ class RadauCore:
         # the Newton iteration and the error filter: compiled (kernel None or
         # True, when built) or the numpy reference (kernel=False); the same
         # arithmetic either way
-        if kernel and model.position_dependent:
-            raise ValueError("kernel: this model's drag depends on position; the compiled "
-                             "kernel takes constant body-frame resistances (kernel=None or False)")
-        self.kernel = kernel is not False and _kernel is not None and not model.position_dependent
+        if kernel and not model.kernel_ok:
+            raise ValueError("kernel: the compiled kernel takes a constant body-frame drag and "
+                             "no further forcing; this model has a drag that depends on "
+                             "position or a forcing term (kernel=None or False)")
+        self.kernel = kernel is not False and _kernel is not None and model.kernel_ok
         if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
             self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
@@ -425,9 +426,9 @@ def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
     is documented at the top of _kernel.c)."""
     nb, s, k = m.n_bodies, M.s, len(M.shifts)
     ictx = np.r_[nb, s, k, m._n, 2 * KL + KU + 1, KL, KU, m._w_index].astype(np.int32)
-    if m.position_dependent:
-        raise ValueError("kernel: the compiled kernel takes a drag with constant body-frame "
-                         "resistances; this model's depends on position (use kernel=False)")
+    if not m.kernel_ok:
+        raise ValueError("kernel: the compiled kernel takes a constant body-frame drag and no "
+                         "further forcing (use kernel=False)")
     bec = np.broadcast_to(np.asarray(m._be, dtype=complex), (nb,))
     ctx = np.concatenate([m.Lb, m._al, bec.real, bec.imag, m._dw.real, m._dw.imag, m.m2n,
                           m.mag, m.kap,

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -265,6 +266,12 @@ class RecorderNode(Node):
                                     f"`mml-bag recover {self.bag.path}`")
         self._diagnostics()
         if self.stop_on_failure:
+            # the ERROR must reach /diagnostics before the process goes: wait
+            # (at most 2 s) until every matched reader has acknowledged it
+            try:
+                self.pub_diag.wait_for_all_acked(Duration(seconds=2))
+            except Exception:  # noqa: BLE001 - a context already going down
+                pass
             self.context.try_shutdown()
 
     def summary(self) -> str:

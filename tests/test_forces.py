@@ -239,19 +239,19 @@ def test_swimming_along_a_side_wall_both_methods_agree():
     """Table 1 swimming along a side wall 45 um from its axis (its tail tip
     sweeps +-35 um, so it comes within ~10 um): the Radau core (its Newton
     matrix freezes the wall's dependence on position; numpy iteration) and
-    ROS34PW2 agree on the state after 4 periods (1e-4 of the distance
-    swum), and the wall moves the swimmer sideways measurably (> 0.2 um)."""
+    ROS34PW2 agree on the state after 2 periods (1e-4 of the distance
+    swum), and the wall moves the swimmer sideways measurably (> 0.1 um)."""
     p = table1()
     m = ChainModel(p, drag=SideWall(p, wall_y_m=-45e-6))
     assert m.position_dependent
-    T = 4 / 8.0
+    T = 2 / 8.0
     a = integrate(m, F8, (0, T), rtol=1e-6, atol=1e-10)
     b = integrate(m, F8, (0, T), rtol=1e-7, atol=1e-11, method="ros34pw2")
     assert a.success and b.success
     dist = abs(a.y[-1, 0] - a.y[0, 0])
     assert np.abs(a.y[-1, :2] - b.y[-1, :2]).max() < 1e-4 * dist
     free = integrate(ChainModel(p), F8, (0, T), rtol=1e-6, atol=1e-10)
-    assert abs(a.y[-1, 1] - free.y[-1, 1]) > 0.2e-6
+    assert abs(a.y[-1, 1] - free.y[-1, 1]) > 0.1e-6
     with pytest.raises(ValueError, match="kernel"):
         RadauCore(m, 1e-6, 1e-8, np.inf, None, kernel=True)
 

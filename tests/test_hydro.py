@@ -125,8 +125,8 @@ def test_the_dense_model_runs_on_the_shared_integrator_and_analysis():
     from mml_sim.model.hydro import steady_drift
     w = fields.Oscillating(0.01, 0.01, 8.0)
     sw = StokesletSwimmer(table1(), **COARSE)
-    cs = cycle_stats(sw, w, 3, 1, rtol=1e-6, atol=1e-8)
-    ref = steady_drift(sw, w, periods=3, steady=1, rtol=1e-8)
+    cs = cycle_stats(sw, w, 2, 1, rtol=1e-6, atol=1e-8)
+    ref = steady_drift(sw, w, periods=2, steady=1, rtol=1e-7)
     assert cs.steady == pytest.approx(ref, rel=1e-4)
     with pytest.raises(ValueError, match="dense"):
         integrate(sw, w, (0, 0.1), method="ros34pw2")

@@ -303,13 +303,11 @@ class SwimmerSim:
         return out
 
     def _spatial(self, base):
-        """The input with the gradient: one LinearGradient per input (a new
-        hold is a new one; the track is one all along)."""
+        """The input with the gradient: one LinearGradient per input object
+        (each held command is its own array; the track is one all along)."""
         key, wave = self._gfield
-        same = key is base if not isinstance(base, np.ndarray) else \
-            isinstance(key, np.ndarray) and np.array_equal(key, base)
-        if not same:
-            b = base if not isinstance(base, np.ndarray) else Constant(base[0], base[1])
+        if key is not base:
+            b = Constant(base[0], base[1]) if isinstance(base, np.ndarray) else base
             wave = LinearGradient(b, self.gradient)
             self._gfield = (base, wave)
         return wave

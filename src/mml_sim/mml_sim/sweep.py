@@ -32,6 +32,7 @@ from .fields import Oscillating
 from .model import SwimmerParams, load_params, preset
 from .model.analysis import cycle_stats
 from .model.many import cycle_stats_many
+from .model.params import design_spec
 from .model.medium import HYDRO, build
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
@@ -110,17 +111,13 @@ def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs
 
 
 def parse_swimmer(spec: str):
-    """'table1', 'my.json' or either with '@x,y' (um): (SwimmerParams, (x, y) m)."""
-    name, _, at = spec.partition("@")
-    p = load_params(name) if name.endswith(".json") else preset(name)
-    if not at:
-        return p, None
+    """'table1', 'my.json' or either with '@x,y[,theta]' (um, rad):
+    (SwimmerParams, start in SI or None), as :func:`params.design_spec`."""
     try:
-        x, y = (float(v) * 1e-6 for v in at.split(","))
-    except ValueError:
-        raise ValueError(f"--swimmers: expected NAME[@x,y] with x, y in um, got {spec!r}") \
-            from None
-    return p, (x, y)
+        return design_spec(spec)
+    except ValueError as exc:
+        raise ValueError(f"--swimmers: expected NAME[@x,y] with x, y in um, got {spec!r} "
+                         f"({exc})") from None
 
 
 def table(rows: list[dict]) -> str:

@@ -47,7 +47,7 @@ from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Sp
 from . import rig
 from .model import SolverError, load_params, preset
 from .model.medium import HYDRO, build, describe
-from .model.params import PRESETS, pivot_offset
+from .model.params import PRESETS, design_spec, pivot_offset
 from .model.tracking import Camera
 
 # wall time one tick may spend integrating before it yields to the executor
@@ -69,23 +69,18 @@ def _check_params_file(v: str):
 
 def parse_swimmer(entry: str):
     """'NAME=DESIGN[@x,y[,theta]]' -> (name, SwimmerParams, (x, y, theta)):
-    DESIGN a preset or a JSON file, x and y in um, theta in rad."""
+    DESIGN a preset or a JSON file, x and y in um, theta in rad
+    (:func:`mml_sim.model.params.design_spec`)."""
     name, eq, rest = entry.partition("=")
     if not eq or not names.is_token(name):
         raise ValueError(f"{entry!r}: expected NAME=DESIGN[@x,y[,theta]], NAME a ROS name "
                          "token (letters, digits, _)")
-    design, _, at = rest.partition("@")
-    p = load_params(design) if design.endswith(".json") else preset(design)
-    pose = [0.0, 0.0, 0.0]
-    if at:
-        try:
-            v = [float(c) for c in at.split(",")]
-        except ValueError:
-            raise ValueError(f"{entry!r}: the start must be x,y[,theta] (um, um, rad)") from None
-        if len(v) not in (2, 3) or not all(math.isfinite(c) for c in v):
-            raise ValueError(f"{entry!r}: the start must be x,y[,theta] (um, um, rad)")
-        pose = [v[0] * 1e-6, v[1] * 1e-6, v[2] if len(v) == 3 else 0.0]
-    return name, p, tuple(pose)
+    try:
+        p, pose = design_spec(rest)
+    except ValueError as exc:
+        raise ValueError(f"{entry!r}: {exc}") from None
+    pose = pose or (0.0, 0.0)
+    return name, p, pose + (0.0,) * (3 - len(pose))
 
 
 def _check_swimmers(v) -> str | None:
@@ -187,7 +182,6 @@ class Passenger:
 
     def __init__(self, name: str, sim, pose, model, index: int):
         self.name, self.sim, self.pose, self.model, self.index = name, sim, pose, model, index
-        self.failures = 0
 
     def initial_state(self):
         return self.model.straight_state(*self.pose)
@@ -688,7 +682,6 @@ class SwimmerNode(Node):
             try:
                 outs = ps.sim.advance(self.sim.t_ns)
             except (SolverError, ValueError, np.linalg.LinAlgError) as exc:
-                ps.failures += 1
                 self.stats["solver_failures"] += 1
                 self.get_logger().error(f"swimmer {ps.name}: solver failure ({exc}); it is "
                                         "reset to its start")

@@ -104,15 +104,22 @@ class CycleStats:
 def cycle_stats(model: ChainModel, wave, n_periods: int | None = None,
                 steady: int | None = None, rtol: float = 1e-8, atol: float = 1e-10) -> CycleStats:
     """Run the swimmer from the straight start and measure its cycles."""
-    f = 1.0 / wave.period
+    n_periods, steady = resolve_periods([model], wave, n_periods, steady)
+    sol = run_periods(model, wave, n_periods, 0, rtol=rtol, atol=atol)
+    return stats_from_periods(1.0 / wave.period, sol.y[:, 0], sol.y[:, 1], steady)
+
+
+def resolve_periods(models, wave, n_periods: int | None, steady: int | None):
+    """(total, steady) periods: as given, or :func:`default_periods` from the
+    slowest relaxation time among ``models`` for what is not given."""
     if n_periods is None or steady is None:
-        tot, st = default_periods(f, relaxation_time(model, mean_field_along_axis(wave)))
+        tau = max(relaxation_time(m, mean_field_along_axis(wave)) for m in models)
+        tot, st = default_periods(1.0 / wave.period, tau)
         n_periods = tot if n_periods is None else n_periods
         steady = st if steady is None else steady
     if not (1 <= steady < n_periods):
         raise ValueError("steady: need 1 <= steady < n_periods")
-    sol = run_periods(model, wave, n_periods, 0, rtol=rtol, atol=atol)
-    return stats_from_periods(f, sol.y[:, 0], sol.y[:, 1], steady)
+    return n_periods, steady
 
 
 def stats_from_periods(f: float, x: np.ndarray, y: np.ndarray, steady: int) -> CycleStats:

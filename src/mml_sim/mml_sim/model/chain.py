@@ -128,7 +128,7 @@ class ChainModel:
         # the drag: each body's body-frame resistance, from the law
         self.position_dependent = bool(drag.position_dependent)
         self._set_drag(self._drag_internal(None if not self.position_dependent
-                                           else self._reference_state()))
+                                           else self.to_internal(drag.reference_state(self))))
         self._pattern()
         # what the compiled kernel takes: the paper's three terms, a constant
         # body-frame drag, no further loads
@@ -137,16 +137,6 @@ class ChainModel:
         self.nlu = 0       # W factorisations
 
     # ------------------------------------------------------------ the drag
-    def _reference_state(self) -> np.ndarray:
-        """Internal state where a position-dependent drag's constants are
-        first taken (replaced at every evaluation): the straight swimmer at
-        the origin, or, for a wall, clear of it."""
-        y = np.zeros(self.n_state)
-        wall = getattr(self.drag, "wall_y", None)
-        if wall is not None:
-            y[1] = (wall + self.drag.side * 1e-3) / self.units.L
-        return y
-
     def _drag_internal(self, yi):
         """Body-frame resistances (..., nb, 3, 3) in internal units at the
         internal state(s) yi (None: position-independent drag)."""
@@ -195,8 +185,6 @@ class ChainModel:
         self.D = D
         coef5, self.m2n, self._al, self._be, self._dw = self._drag_constants(D)
         self._coef5 = coef5
-        # the classic names of the paper's moments (eqs. 4-5 integrated)
-        self.m0x, self.m0n, self.m1n = D[:, 0, 0], D[:, 1, 1], D[:, 1, 2]
 
     def drag_at(self, yi):
         """(coef5, Dww, al, bec, dw) at internal state(s) yi: the constants
@@ -374,6 +362,16 @@ class ChainModel:
         c, s = (np.cos(th), np.sin(th)) if cs is None else cs
         return magnetic_torque(self.mag, c, s, float(B[0]), float(B[1])) + self._kmat @ th
 
+    def _loads(self, yi, B, cs):
+        """(force on x_1, torques on the angles) of the magnetic torque, the
+        springs and any ``forcing`` terms at internal state yi: what the
+        Newton-Euler system is solved for."""
+        tq = self.torques(yi, B, cs)
+        if not self.forcing:
+            return 0.0, tq
+        g = self.applied(yi)
+        return g[:2], tq + g[2:]
+
     def applied(self, Q) -> np.ndarray:
         """The ``forcing`` terms' generalised forces at internal states Q
         (..., n), internal units (zero without forcing)."""
@@ -464,11 +462,7 @@ class ChainModel:
         c, s = np.cos(th), np.sin(th)
         drag = self.drag_at(yi) if self.position_dependent else None
         A0 = self._assemble(th, cs=(c, s), drag=drag)
-        if self.forcing:
-            g = self.applied(yi)
-            u = self._gbsv(A0.copy(order="F"), g[:2], self.torques(yi, B, (c, s)) + g[2:])
-        else:
-            u = self._gbsv(A0.copy(order="F"), 0.0, self.torques(yi, B, (c, s)))
+        u = self._gbsv(A0.copy(order="F"), *self._loads(yi, B, (c, s)))
         return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0, drag)
 
     def _shape_jacobian(self, yi, B, u, c, s, A0, drag=None):
@@ -518,10 +512,7 @@ class ChainModel:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
         th = yi[2:]
         cs = (np.cos(th), np.sin(th))
-        if self.forcing:
-            g = self.applied(yi)
-            return self._solve(th, g[:2], self.torques(yi, B, cs) + g[2:], cs, yi)
-        return self._solve(th, 0.0, self.torques(yi, B, cs), cs, yi)
+        return self._solve(th, *self._loads(yi, B, cs), cs, yi)
 
     # ------------------------------------------------ fields varying in space
     def _spatial_setup(self) -> None:
@@ -684,8 +675,7 @@ class ChainModel:
         for j in range(n):
             yc = yi.astype(complex)
             yc[j] += 1j * h
-            g = self.applied(yc)
-            J[:, j] = self._solve(yc[2:], g[:2], self.torques(yc, B) + g[2:], yi=yc).imag / h
+            J[:, j] = self._solve(yc[2:], *self._loads(yc, B, None), yi=yc).imag / h
         J[:2, :] *= self.units.L
         J[:, :2] /= self.units.L
         return J

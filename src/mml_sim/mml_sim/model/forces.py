@@ -79,6 +79,12 @@ class Drag:
     def tensor(self, seg, X, e):  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def reference_state(self, model) -> np.ndarray:
+        """An SI state where the law can be evaluated, for the constants a
+        position-dependent drag's model starts from (replaced at every
+        evaluation): the straight swimmer at the origin."""
+        return model.straight_state()
+
     def describe(self) -> str:
         return self.name
 
@@ -184,6 +190,10 @@ class SideWall(Drag):
             H[..., 1, 1] = z * f_nor
             K = np.where(self.head[seg][..., None, None], H, K)
         return K
+
+    def reference_state(self, model) -> np.ndarray:
+        """The straight swimmer 1 mm clear of the wall."""
+        return model.straight_state(0.0, self.wall_y + self.side * 1e-3)
 
     def describe(self) -> str:
         return f"side wall at y = {self.wall_y * 1e6:g} um"
@@ -299,6 +309,6 @@ class HeadForce(Forcing):
         out = np.zeros(Y.shape, dtype=np.result_type(Y, float))
         out[..., 0], out[..., 1] = self.F
         th = Y[..., 2]
-        lever = model.params.lengths[0] / 2 + model.segment_offset[0]
+        lever = model.params.lengths[0] / 2       # segment 0 starts at x_1
         out[..., 2] = lever * (np.cos(th) * self.F[1] - np.sin(th) * self.F[0])
         return out

@@ -89,6 +89,17 @@ def rod_drag(length: float, eps: float, mu: float, spacing: float | None = None)
     return tuple(out)
 
 
+def _resistance(X, J, eps, mu, pieces=None) -> np.ndarray:
+    """J^T S^-1 J for points X moving as J q' (the Stokeslet mobility S is
+    symmetric positive definite: a Cholesky solve); ``pieces`` (one label per
+    point): only points of the same piece interact (the "local" model)."""
+    S = stokeslet_matrix(X, eps, mu)
+    if pieces is not None:
+        piece = np.repeat(pieces, 3)
+        S = np.where(piece[:, None] == piece[None, :], S, 0.0)
+    return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+
+
 class StokesletSwimmer:
     """The chain swimmer with hydrodynamic interactions (see the module
     docstring).  ``local=True`` drops the interactions between segments and
@@ -182,11 +193,7 @@ class StokesletSwimmer:
     def resistance(self, y: np.ndarray) -> np.ndarray:
         """R_HI(q) (SI): generalised drag per generalised velocity."""
         X, J = self._geometry(y)
-        S = stokeslet_matrix(X, self.eps, self.mu)
-        if self.local:
-            piece = np.repeat(self.seg, 3)
-            S = np.where(piece[:, None] == piece[None, :], S, 0.0)
-        return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+        return _resistance(X, J, self.eps, self.mu, self.seg if self.local else None)
 
     def generalised_forces(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """The chain's magnetic and spring torques on the angles (SI), no force."""
@@ -272,9 +279,7 @@ class StokesletGroup:
         parts = [s._geometry(y) for s, y in zip(self.swimmers, self.split(Y))]
         X = np.vstack([p[0] for p in parts])
         J = scipy.linalg.block_diag(*[p[1] for p in parts])
-        eps = np.concatenate([s.eps for s in self.swimmers])
-        S = stokeslet_matrix(X, eps, self.mu)
-        return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+        return _resistance(X, J, np.concatenate([s.eps for s in self.swimmers]), self.mu)
 
     def fun(self, t: float, Y: np.ndarray, field) -> np.ndarray:
         self.nfev += 1

@@ -258,14 +258,14 @@ class DenseCore:
     hydrodynamic interactions of :mod:`.hydro`): scipy's Radau IIA (order 5)
     with its finite-difference Jacobian on ``model.fun_internal``, the same
     absolute error scale as the banded cores and the same ``step_to``
-    contract (dense output, ``jump``, ``deadline``, ``max_steps``).  Each
-    call starts the scipy solver afresh (a one-step method carries nothing
-    across a call but its step size)."""
+    contract (dense output, ``jump``, ``deadline``, ``max_steps``).  A call
+    starts the scipy solver afresh with the last step size, except where it
+    goes on with a stretch a deadline cut (the same solver, the same steps)."""
 
     def __init__(self, model, rtol: float, atol, max_step: float, first_step):
         check_tolerances(rtol, atol, max_step)
         self.m = model
-        self.rtol, self.max_step = rtol, max_step
+        self.max_step = max_step
         self.sc = _dense_scale(model, rtol, atol)
         self.h = first_step
         self.nsteps = self.nrejected = 0

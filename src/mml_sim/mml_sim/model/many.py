@@ -20,8 +20,7 @@ import math
 import numpy as np
 
 from .. import fields
-from .analysis import (cycle_stats, default_periods, mean_field_along_axis, relaxation_time,
-                       stats_from_periods)
+from .analysis import cycle_stats, resolve_periods, stats_from_periods
 from .chain import ChainModel
 from .integrate import Solution, integrate
 
@@ -58,21 +57,14 @@ def cycle_stats_many(models, wave, n_periods: int | None = None, steady: int | N
     once (coupled or not, as :func:`simulate`); the default periods are the
     slowest swimmer's."""
     models = list(models)
-    f = 1.0 / wave.period
-    if n_periods is None or steady is None:
-        tau = max(relaxation_time(m, mean_field_along_axis(wave)) for m in models)
-        tot, st = default_periods(f, tau)
-        n_periods = tot if n_periods is None else n_periods
-        steady = st if steady is None else steady
-    if not (1 <= steady < n_periods):
-        raise ValueError("steady: need 1 <= steady < n_periods")
+    n_periods, steady = resolve_periods(models, wave, n_periods, steady)
     if not coupled and y0s is None:
         # independent swimmers: each exactly as cycle_stats measures it alone
         return [cycle_stats(m, wave, n_periods, steady, rtol=rtol, atol=atol) for m in models]
     te = np.arange(n_periods + 1) * wave.period
     sols = simulate(models, wave, (0.0, te[-1]), y0s, t_eval=te, rtol=rtol, atol=atol,
                     coupled=coupled)
-    return [stats_from_periods(f, s.y[:, 0], s.y[:, 1], steady) for s in sols]
+    return [stats_from_periods(1.0 / wave.period, s.y[:, 0], s.y[:, 1], steady) for s in sols]
 
 
 class TwoFrequencyField(fields.Waveform):

@@ -360,3 +360,23 @@ def pivot_offset(params: SwimmerParams, drag=None) -> float:
     from .forces import rigid_resistance
     D = rigid_resistance(params, drag)
     return float(D[1, 2] / D[1, 1]) - float(params.lengths[0]) / 2
+
+
+def design_spec(spec: str):
+    """'DESIGN[@x,y[,theta]]' -> (SwimmerParams, start or None): DESIGN a preset
+    name or a JSON file (:func:`load_params`), the start of the head's free
+    end in um and its direction in rad; the start in SI, (x, y) or
+    (x, y, theta) as given (``straight_state(*start)`` takes either).  How the
+    command line (``mml-sweep --swimmers``) and the swimmer node
+    (``swimmers``) name a swimmer."""
+    design, _, at = spec.partition("@")
+    p = load_params(design) if design.endswith(".json") else preset(design)
+    if not at:
+        return p, None
+    try:
+        v = [float(c) for c in at.split(",")]
+    except ValueError:
+        v = []
+    if len(v) not in (2, 3) or not all(math.isfinite(c) for c in v):
+        raise ValueError("the start must be x,y[,theta] (um, um, rad)")
+    return p, (v[0] * 1e-6, v[1] * 1e-6) + tuple(v[2:])

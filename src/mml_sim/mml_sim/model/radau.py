@@ -426,9 +426,6 @@ def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
     is documented at the top of _kernel.c)."""
     nb, s, k = m.n_bodies, M.s, len(M.shifts)
     ictx = np.r_[nb, s, k, m._n, 2 * KL + KU + 1, KL, KU, m._w_index].astype(np.int32)
-    if not m.kernel_ok:
-        raise ValueError("kernel: the compiled kernel takes a constant body-frame drag and no "
-                         "further forcing (use kernel=False)")
     bec = np.broadcast_to(np.asarray(m._be, dtype=complex), (nb,))
     ctx = np.concatenate([m.Lb, m._al, bec.real, bec.imag, m._dw.real, m._dw.imag, m.m2n,
                           m.mag, m.kap,

@@ -203,6 +203,64 @@ def test_1khz_for_10s_nothing_lost(ros, tmp_path):
     assert xs == [float(k) for k in range(n)]
 
 
+def test_1khz_from_another_process_counted_to_the_last_message(ros, tmp_path):
+    """A talker process at 1 kHz (reliable, depth 10), the recorder another
+    one, stopped cleanly after the talker ends: what the file holds plus
+    what the recorder reports lost (holes in the publication sequence
+    numbers) is every message the talker sent -- nothing goes missing
+    without being counted -- and the file holds them in order."""
+    out = tmp_path / "counted.mcap"
+    p = start_recorder(ros, out)
+    try:
+        talker = subprocess.run([sys.executable, "-c", TALKER, "8.0", "1000"], env=ros.env,
+                                capture_output=True, text=True, timeout=120)
+        sent = int(talker.stdout.split()[-1])
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        stdout, _ = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert sent >= 7000
+    xs = [m.ros_msg.x for m in read_ros2_messages(str(out))]
+    assert xs == sorted(xs) and len(set(xs)) == len(xs)
+    line = next(ln for ln in stdout.splitlines() if "/mml/field " in ln)
+    lost = int(line.split("LOST")[1]) if "LOST" in line else 0
+    # (the talker's first messages may go out before the recorder subscribed:
+    # counted from the first one the recorder got)
+    first = int(xs[0])
+    assert len(xs) + lost == sent - first, (len(xs), lost, sent, first, line)
+    print(f"\n1 kHz from another process: sent {sent}, recorded {len(xs)}, reported lost {lost}")
+
+
+def test_a_loss_is_counted_and_reported(ros, tmp_path):
+    """The recorder stopped (SIGSTOP) for 1.5 s while a talker goes on at
+    1 kHz with a writer queue of 10: messages are lost on the way, and the
+    recorder says how many (summary, /diagnostics): recorded + lost = sent."""
+    out = tmp_path / "lossy.mcap"
+    p = start_recorder(ros, out)
+    talker = subprocess.Popen([sys.executable, "-c", TALKER, "5.0", "1000"], env=ros.env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while (not out.exists() or out.stat().st_size < 4000) and time.monotonic() - t0 < 30:
+            time.sleep(0.05)
+        p.send_signal(signal.SIGSTOP)
+        time.sleep(1.5)
+        p.send_signal(signal.SIGCONT)
+        sent = int(talker.communicate(timeout=60)[0].split()[-1])
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        stdout, _ = p.communicate(timeout=30)
+    finally:
+        p.kill()
+        talker.kill()
+    xs = [m.ros_msg.x for m in read_ros2_messages(str(out))]
+    line = next(ln for ln in stdout.splitlines() if "/mml/field " in ln)
+    assert "LOST" in line, line
+    lost = int(line.split("LOST")[1])
+    assert lost > 0 and len(xs) + lost == sent - int(xs[0]), (len(xs), lost, sent, xs[0])
+
+
 def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
     """SIGKILL mid-stream: after ``recover``, everything the recorder took up
     to one flush period before the kill is in the file, in order, with the

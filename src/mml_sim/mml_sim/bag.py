@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.exceptions import McapError
 
 from . import mcap_io
 
@@ -291,7 +292,11 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
                 dt = due - time.monotonic()
                 if dt <= 0:
                     break
+                if not node.context.ok():
+                    return n            # stopped (SIGINT / SIGTERM) while waiting
                 (executor_spin or time.sleep)(min(dt, 0.01))
+            if not node.context.ok():
+                return n
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=ns_to_time(m.log_time)))
             publisher(sch.name, ch).publish(m.data)     # serialized CDR, as recorded
@@ -317,6 +322,9 @@ def print_info(path) -> None:
     print("Storage id:        mcap")
     print(f"ROS Distro:        {md.get('ros_distro', 'unknown') if md else 'unknown'}")
     print(f"Indexed:           {'yes' if bi.indexed else 'no (torn: run recover)'}")
+    if bi.scan.corrupt_chunks:
+        print(f"Corrupt chunks:    {bi.scan.corrupt_chunks} ({bi.scan.corrupt_bytes} bytes: "
+              "failed their CRC, left out)")
     print(f"Duration:          {bi.duration_s:.3f} s")
     if bi.messages:
         print(f"Start:             {bi.start_ns * 1e-9:.9f} s")
@@ -365,6 +373,14 @@ def main(argv=None):
         print(f"mml-bag: no such file: {path}", file=sys.stderr)
         return 2
     try:
+        mcap_io.check_mcap(path)
+    except mcap_io.NotMcapError as exc:
+        print(f"mml-bag: {exc}", file=sys.stderr)
+        return 2
+    if a.cmd == "play" and not (math.isfinite(a.rate) and a.rate > 0):
+        print(f"mml-bag: --rate must be > 0, got {a.rate}", file=sys.stderr)
+        return 2
+    try:
         if a.cmd == "info":
             print_info(path)
         elif a.cmd == "export":
@@ -384,11 +400,15 @@ def main(argv=None):
         elif a.cmd == "recover":
             r = mcap_io.recover(path, a.output, force=a.force)
             print(f"recovered {r.messages} messages -> {r.path}")
+            if r.corrupt_chunks:
+                print(f"  {r.corrupt_chunks} chunks ({r.corrupt_bytes} bytes) failed their CRC "
+                      "or would not decompress: left out, not rewritten")
             for t, k in r.lost_channels.items():
                 print(f"  {t}: {k} messages skipped (its channel or schema record was lost)")
             for t in r.rebuilt_schemas:
                 print(f"  {t}: schema record lost, rebuilt from the installed .msg files")
-    except (BagError, FileExistsError) as exc:
+    except (BagError, FileExistsError, mcap_io.DecodeError, mcap_io.NotMcapError,
+            McapError) as exc:
         print(f"mml-bag: {exc}", file=sys.stderr)
         return 2
     except (ValueError, OSError) as exc:

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.reader import make_reader as _make_reader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from mml_msgs_py.schema import schema_text
 
@@ -253,6 +253,29 @@ class BagWriter:
 
 
 # ------------------------------------------------------------------ reading
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class NotMcapError(ValueError):
+    """A file that is not an MCAP recording (no MCAP magic at its start)."""
+
+
+def check_mcap(path) -> None:
+    """NotMcapError unless ``path`` starts with the MCAP magic."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as exc:
+        raise NotMcapError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if head != MAGIC:
+        raise NotMcapError(f"{path} is not an MCAP file (no MCAP magic at its start)")
+
+
+def make_reader(f):
+    """The mcap package's indexed reader, checking every CRC it reads."""
+    return _make_reader(f, validate_crcs=True)
+
+
 def get_message_class(type_name: str):
     """The Python class of 'pkg/msg/Type' from the installed packages."""
     pkg, _, name = type_name.partition("/msg/")
@@ -269,6 +292,7 @@ class BagInfo:
     end_ns: int = 0
     messages: int = 0
     indexed: bool = True
+    scan: "ScanReport" = field(default_factory=lambda: ScanReport())
 
     @property
     def duration_s(self) -> float:
@@ -276,8 +300,10 @@ class BagInfo:
 
 
 def info(path: str | Path) -> BagInfo:
-    """Topics, types, counts and duration (from the summary, or by scanning)."""
+    """Topics, types, counts and duration (from the summary, or by scanning).
+    NotMcapError for a file that is not MCAP."""
     path = Path(path)
+    check_mcap(path)
     bi = BagInfo(path)
     with open(path, "rb") as f:
         try:
@@ -294,7 +320,7 @@ def info(path: str | Path) -> BagInfo:
             bi.messages = st.message_count
             return bi
     bi.indexed = False
-    for sch, ch, msg in iter_messages(path, tolerate_torn=True):
+    for sch, ch, msg in iter_messages(path, tolerate_torn=True, report=bi.scan):
         t = bi.topics.setdefault(ch.topic, {"type": sch.name, "count": 0})
         t["count"] += 1
         bi.messages += 1
@@ -320,23 +346,48 @@ def bag_metadata(path) -> dict | None:
     return yaml.safe_load(found) if found else None
 
 
-def _records(path, tolerate_torn: bool = True):
-    """Every record in file order (the non-seeking reader); a torn file ends
-    at the tear when ``tolerate_torn``, else the reader's error is raised."""
+@dataclass
+class ScanReport:
+    """What a scan of a file found besides its messages: chunks whose CRC
+    or compression failed (left out, never passed on as good data) and
+    whether the file ended in a tear."""
+    corrupt_chunks: int = 0
+    corrupt_bytes: int = 0
+    torn: bool = False
+
+
+def _records(path, tolerate_torn: bool = True, report: ScanReport | None = None):
+    """Every record in file order (the non-seeking reader, chunks opened
+    here with their CRC checked: a corrupt chunk is counted in ``report``
+    and skipped); a torn file ends at the tear when ``tolerate_torn``, else
+    the reader's error is raised."""
+    report = report if report is not None else ScanReport()
     with open(path, "rb") as f:
         try:
-            yield from StreamReader(f, skip_magic=False, emit_chunks=False).records
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=True,
+                                    validate_crcs=True).records:
+                if isinstance(rec, Chunk):
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except Exception:  # noqa: BLE001 - a CRC or decompression failure
+                        report.corrupt_chunks += 1
+                        report.corrupt_bytes += len(rec.data)
+                        continue
+                    yield from inner
+                else:
+                    yield rec
         except Exception:  # noqa: BLE001 - the tear
+            report.torn = True
             if not tolerate_torn:
                 raise
 
 
-def _messages(path, tolerate_torn: bool = True):
+def _messages(path, tolerate_torn: bool = True, report: ScanReport | None = None):
     """(schema or None, channel or None, message) for every Message record,
     with the Schema and Channel records seen before it."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    for rec in _records(path, tolerate_torn):
+    for rec in _records(path, tolerate_torn, report):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
@@ -346,18 +397,34 @@ def _messages(path, tolerate_torn: bool = True):
             yield (schemas.get(ch.schema_id) if ch is not None else None), ch, rec
 
 
-def iter_messages(path: str | Path, topics=None, tolerate_torn: bool = False
+def iter_messages(path: str | Path, topics=None, tolerate_torn: bool = False,
+                  report: ScanReport | None = None
                   ) -> Iterator[tuple[Schema, Channel, Message]]:
     """(schema, channel, message) in file order; a torn file yields every
-    complete message when ``tolerate_torn`` (the non-seeking reader)."""
-    for sch, ch, rec in _messages(path, tolerate_torn):
+    complete message when ``tolerate_torn`` (the non-seeking reader).  A
+    chunk that fails its CRC is never yielded (``report`` counts it)."""
+    check_mcap(path)
+    for sch, ch, rec in _messages(path, tolerate_torn, report):
         if ch is not None and not (topics and ch.topic not in topics):
             yield sch, ch, rec
 
 
+class DecodeError(ValueError):
+    """A message this installation cannot decode (its type is not
+    installed, or its bytes are not that type's CDR)."""
+
+
 def decode(schema: Schema, data: bytes):
     from rclpy.serialization import deserialize_message
-    return deserialize_message(data, get_message_class(schema.name))
+    try:
+        cls = get_message_class(schema.name)
+    except (ImportError, AttributeError, ValueError):
+        raise DecodeError(f"type {schema.name}: not installed here (its messages cannot be "
+                          "decoded)") from None
+    try:
+        return deserialize_message(data, cls)
+    except Exception as exc:  # noqa: BLE001 - the deserializer's own errors
+        raise DecodeError(f"a {schema.name} message is not valid CDR ({exc})") from None
 
 
 class RefusedError(FileExistsError):
@@ -370,6 +437,9 @@ class Recovered:
     messages: int
     lost_channels: dict = field(default_factory=dict)    # topic or channel id -> messages skipped
     rebuilt_schemas: list = field(default_factory=list)  # types whose schema came from .msg files
+    corrupt_chunks: int = 0          # chunks that failed their CRC: left out, never rewritten
+    corrupt_bytes: int = 0
+    torn: bool = False
 
 
 def recover(src: str | Path, dst: str | Path | None = None, compression: str = "zstd",
@@ -390,14 +460,13 @@ def recover(src: str | Path, dst: str | Path | None = None, compression: str = "
         raise RefusedError(f"recover: the output {dst} is the input: refused")
     if dst.exists() and not force:
         raise RefusedError(f"recover: {dst} exists: refused (use --force to replace it)")
-    with open(src, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
-            raise ValueError(f"recover: {src} is not an MCAP file (no MCAP magic at its start)")
+    check_mcap(src)
     tmp = dst.with_name(f".{dst.name}.part-{os.getpid()}")
     out = Recovered(dst, 0)
+    scan = ScanReport()
     w = BagWriter(tmp, compression=compression, flush_period_s=1e9)
     try:
-        for sch, ch, rec in _messages(src):        # everything before the tear
+        for sch, ch, rec in _messages(src, report=scan):   # everything before the tear
             if ch is None:
                 key = f"channel {rec.channel_id}"
                 out.lost_channels[key] = out.lost_channels.get(key, 0) + 1
@@ -417,6 +486,8 @@ def recover(src: str | Path, dst: str | Path | None = None, compression: str = "
             w.write(ch.topic, rec.data, rec.log_time, rec.publish_time)
             out.messages += 1
         w.close()
+        out.corrupt_chunks, out.corrupt_bytes, out.torn = (scan.corrupt_chunks,
+                                                           scan.corrupt_bytes, scan.torn)
         os.replace(tmp, dst)
     except BaseException:
         w.closed or w.close()

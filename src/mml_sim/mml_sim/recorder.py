@@ -28,12 +28,14 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import (ERROR, OK, Parameters, Spec, diagnostic, run_node,
-                                    steady_clock)
+from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, Spec, diagnostic, drain,
+                                    run_node, steady_clock)
+from mml_msgs_py.watch import SequenceGaps
 
 from .mcap_io import BagWriter, default_path, get_message_class
 
@@ -102,6 +104,10 @@ class RecorderNode(Node):
         self.failed = ""
         self.too_large = 0
         self.totals: dict[str, list[int]] = {}      # topic -> [received, written], all files
+        # what never reached us: holes in each topic's publication sequence
+        # numbers, and the middleware's own lost-sample events
+        self.gaps: dict[str, SequenceGaps] = {}
+        self.lost_events: dict[str, int] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self._discover()
         self._t_start = time.monotonic()
@@ -195,15 +201,52 @@ class RecorderNode(Node):
                 return
             self.types[topic] = (type_name, offered, type_hash)
             self.totals.setdefault(topic, [0, 0])
+            self.gaps.setdefault(topic, SequenceGaps())
+            self.lost_events.setdefault(topic, 0)
+            events = SubscriptionEventCallbacks(
+                message_lost=lambda st, t=topic: self._on_lost(t, st))
             self.subs[topic] = self.create_subscription(
-                cls, topic, lambda data, info, t=topic: self._on_msg(t, data, info), profile, raw=True)
+                cls, topic, lambda data, info, t=topic: self._on_burst(t, data, info), profile,
+                raw=True, event_callbacks=events)
             self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def _log_time(self) -> int:
         return self.get_clock().now().nanoseconds if self.sim_time else time.time_ns()
 
+    def _on_lost(self, topic, status) -> None:
+        n = int(getattr(status, "total_count_change", 0) or 0)
+        self.lost_events[topic] = self.lost_events.get(topic, 0) + n
+        self.get_logger().warn(f"{topic}: the middleware lost {n} messages before they reached "
+                               "the recorder", throttle_duration_sec=2.0)
+
+    def _on_burst(self, topic, data, info):
+        """One message from the executor, then every other one waiting on
+        that topic: the executor's work per wake-up, not per message, bounds
+        the rate the recorder keeps up with."""
+        self._on_msg(topic, data, info)
+        sub = self.subs.get(topic)
+        if sub is not None:
+            drain(sub, lambda d, i: self._on_msg(topic, d, i))
+
+    def take_pending(self) -> int:
+        """Every message still waiting in a reader's queue, written (before
+        the file closes)."""
+        n = 0
+        for topic, sub in list(self.subs.items()):
+            if sub is not None:
+                try:
+                    n += drain(sub, lambda d, i, t=topic: self._on_msg(t, d, i))
+                except Exception:  # noqa: BLE001 - a handle already gone at shutdown
+                    pass
+        return n
+
+    def before_shutdown(self) -> None:
+        """SIGINT / SIGTERM: what is queued goes into the file first."""
+        self.take_pending()
+
     def _on_msg(self, topic, data, info):
         now = self._log_time()
+        self.gaps[topic].note(info.get("publication_sequence_number"))
         c = self.bag.counts[topic]
         c.received += 1
         self.totals[topic][0] += 1
@@ -274,12 +317,19 @@ class RecorderNode(Node):
                 pass
             self.context.try_shutdown()
 
+    def lost(self, topic: str) -> int:
+        """Messages of ``topic`` its publishers sent that never reached the
+        recorder (the larger of the sequence gaps and the middleware's
+        lost-sample count)."""
+        return max(self.gaps[topic].lost, self.lost_events.get(topic, 0))
+
     def summary(self) -> str:
         """Per-topic counts over every file of the recording."""
         lines = [", ".join(str(f) for f in self.files) + ":"]
         for t, (received, written) in sorted(self.totals.items()):
+            lost = self.lost(t)
             lines.append(f"  {t:28s} {self.types[t][0]:40s} received {received:8d}  "
-                         f"written {written:8d}")
+                         f"written {written:8d}" + (f"  LOST {lost:8d}" if lost else ""))
         if self.too_large:
             lines.append(f"  {self.too_large} messages over max_message_bytes not written")
         if self.failed:
@@ -289,16 +339,26 @@ class RecorderNode(Node):
     def _diagnostics(self):
         vals = {"file": str(self.bag.path), "files": len(self.files),
                 "bytes": self.bag.bytes_written, "too_large": self.too_large}
+        lost_total = 0
         for t, (received, written) in self.totals.items():
             vals[f"{t} received"] = received
             vals[f"{t} written"] = written
+            vals[f"{t} lost"] = self.lost(t)
+            lost_total += self.lost(t)
+        vals["lost"] = lost_total
         lvl, msg = (ERROR, self.failed) if self.failed else (OK, f"recording to {self.bag.path}")
+        if not self.failed and lost_total:
+            lvl, msg = WARN, (f"{lost_total} messages never reached the recorder (per topic: "
+                              "'<topic> lost')")
         self.pub_diag.publish(diagnostic("mml: recorder", self.get_fully_qualified_name(),
                                          lvl, msg, vals))
 
     def close(self):
-        """Finish the file (summary, index) first; later messages are counted, not
-        written.  Tolerates a context already shut down (SIGINT during a callback)."""
+        """Finish the file (summary, index) first -- with what is still queued
+        -- later messages are counted, not written.  Tolerates a context
+        already shut down (SIGINT during a callback)."""
+        if not self.bag.closed and not self.failed:
+            self.take_pending()
         try:
             self.bag.close()
         except OSError as exc:

@@ -58,16 +58,15 @@ def start_rig(ros, *, t_end: float, mode: str = "steer", waypoints=SQUARE_UM * 1
     # odometry readers: the probe, the controller, a coil model's generator
     want_odom = (2 if ctl is not None else 1) + \
         (1 if (generator or {}).get("coil_model", "ideal") != "ideal" else 0)
-    assert ros.spin_until(lambda: sw.pub_odom.get_subscription_count() >= want_odom
-                          and sw.pub_frame.get_subscription_count() >= 1
-                          and gen.pub_samples.get_subscription_count() >= 1
-                          and (ctl is None or ctl.pub_stamped.get_subscription_count() >= 1), 20)
+    # connected as mml-wait sees it (the nodes' statuses), then resumed
+    from mml_field_controller.client import RigNavigator
+    nav = RigNavigator(node=probe, spin=lambda dt: ros.spin_for(dt))
+    nav.wait_for_rig(20.0, controller=ctl is not None, odometry_readers=want_odom)
     if wait_for is not None:
         assert ros.spin_until(lambda: wait_for(sw, gen, ctl), 20)
     if before_resume is not None:
         before_resume(sw)                  # e.g. instrument the swimmer before t = 0
-    pause = probe.create_client(SetBool, names.PAUSE)
-    assert call(ros, pause, SetBool.Request(data=False)).success
+    nav.resume()
     return sw, gen, ctl, odom
 
 

@@ -131,7 +131,7 @@ def test_generator_steer_mode_and_heading_timeout(ros):
     # flight when the list was cleared may still be the old ones)
     assert ros.spin_until(lambda: len(got) > 10 and np.allclose([m.y for m in got[-10:]], 0.01))
     assert np.ptp([m.x for m in got[-10:]]) > 0
-    assert ros.spin_until(lambda: gen.heading_stale, 3)      # controller went quiet
+    assert ros.spin_until(lambda: "controller" in gen.faults, 3)   # controller went quiet
     got.clear()
     assert ros.spin_until(lambda: len(got) > 10 and
                           all(m.x == 0.0 and m.y == 0.0 for m in got[-10:]))

@@ -161,7 +161,7 @@ def test_the_node_reads_the_optimum(ros, tmp_path):
 
 @pytest.mark.parametrize("args,words", [(["--free", "bogus"], "unknown"),
                                         (["--budget", "10"], "at least 50"),
-                                        (["--free", "ratio", "--frequency", "-1"], "> 0")])
+                                        (["--free", "ratio", "--frequency", "-1"], "(0, 1000]")])
 def test_bad_options_exit_2(args, words):
     r = subprocess.run([sys.executable, "-m", "mml_sim.optimize", *args], capture_output=True,
                        text=True, timeout=60)

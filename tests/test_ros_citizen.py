@@ -36,7 +36,8 @@ from mml_sim.recorder import RecorderNode
 from mml_sim.swimmer_node import SwimmerNode
 
 DEFAULT = 10                     # rclpy's default profile: reliable, volatile, depth 10
-LATCHED_TOPICS = {names.DESIGN, names.WAVEFORM, names.STATUS}
+LATCHED_TOPICS = {names.DESIGN, names.WAVEFORM, names.STATUS, names.SWIMMER_STATUS,
+                  names.GENERATOR_STATUS}
 
 
 def _four_nodes(ros, tmp_path, namespace=None):
@@ -100,8 +101,8 @@ def test_every_reader_takes_default_profile_publishers(ros, tmp_path):
     pp.publish(path)
     # (each on its own: the generator's heading goes stale 2 s after it came)
     headings = []
-    orig = gen._set_heading
-    gen._set_heading = lambda th: (headings.append(th), orig(th))
+    orig = gen.source.set_heading
+    gen.source.set_heading = lambda th, *a: (headings.append(th), orig(th, *a))
     ph.publish(Float64(data=0.5))
     assert ros.spin_until(lambda: sw.stats["commands"] >= 1, 10)
     assert ros.spin_until(lambda: sw.stats["sample_batches"] >= 1, 10)

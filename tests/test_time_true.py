@@ -265,14 +265,15 @@ def test_generator_turns_the_field_off_when_ros_time_stops(ros):
         cp.publish(Clock(clock=ns_to_time(k * 10_000_000)))
         ros.spin_for(0.005)
     assert got and got[-1].x == pytest.approx(0.01)
-    assert ros.spin_until(lambda: gen.clock_stale, 3)          # the clock stopped
+    assert ros.spin_until(lambda: "clock" in gen.faults, 3)    # the clock stopped
     got.clear()
-    ros.spin_for(0.2)
-    assert got and all(m.x == 0.0 and m.y == 0.0 for m in got)
+    # (a sample sent just before may still be on its way)
+    assert ros.spin_until(lambda: len(got) > 10 and
+                          all(m.x == 0.0 and m.y == 0.0 for m in got[-10:]), 3)
     for k in range(60, 80):
         cp.publish(Clock(clock=ns_to_time(k * 10_000_000)))
         ros.spin_for(0.005)
-    assert ros.spin_until(lambda: not gen.clock_stale, 3)
+    assert ros.spin_until(lambda: not gen.faults, 3)
 
 
 def test_controller_goes_off_on_wall_time_when_the_clock_freezes(ros):
@@ -321,16 +322,18 @@ def test_no_parameter_blocks_the_swimmer(ros):
 
 
 def test_a_solver_that_cannot_advance_fails_cleanly(ros, tmp_path):
-    """A head drag of 1e300 (a legal number, no physical swimmer): the
-    solver fails instead of stalling; ERROR diagnostic, reset, pause, and
-    the node keeps answering."""
-    d = table1().to_dict()
-    d["xi"][0] = d["eta"][0] = 1e300
-    import json
-    f = tmp_path / "heavy.json"
-    f.write_text(json.dumps(d))
-    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
-        {"params_file": str(f)})))
+    """A stretch the solver cannot finish (here: its step-size control made
+    to give up at once): ERROR diagnostic, reset, pause, and the node keeps
+    answering.  (A head drag of 1e300, which once stalled it, is refused
+    when the file is read: tests/test_bad_input.py.)"""
+    sw = ros.add(SwimmerNode(context=ros.context))
+    from mml_sim import rig
+    real = rig.SwimmerSim.advance
+
+    def failing(self, *a, **kw):
+        kw["max_steps"] = 0
+        return real(self, *a, **kw)
+    sw.sim.advance = failing.__get__(sw.sim)
     diags = []
     n = ros.node("probe")
     n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, qos.DIAGNOSTICS)

@@ -13,6 +13,7 @@ LAUNCHERS = {
     "controller": "mml_field_controller.controller_node",
     "demo": "mml_field_controller.demo",
     "coils": "mml_field_controller.coilsys",
+    "wait": "mml_field_controller.client",
 }
 
 
@@ -38,6 +39,7 @@ setup(
             "mml-controller = mml_field_controller.controller_node:main",
             "mml-demo = mml_field_controller.demo:main",
             "mml-coils = mml_field_controller.coilsys:main",
+            "mml-wait = mml_field_controller.client:wait_main",
         ],
     },
 )

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mml_msgs_py.geometry import clamp_norm
 from mml_sim import fields
 
 MODES = ("off", "constant", "oscillating", "rotating", "turn", "steer")
@@ -175,10 +176,8 @@ class CoilLimits:
         self.b_max, self.slew = float(b_max_t), float(slew_t_per_s)
 
     def apply(self, B_cmd, dt: float) -> np.ndarray:
-        B = np.asarray(B_cmd, dtype=float).copy()
-        mag = float(np.hypot(*B))
-        if mag > self.b_max:
-            B *= self.b_max / mag
+        B, over = clamp_norm(B_cmd, self.b_max)
+        if over:
             self.clamped += 1
         if math.isfinite(self.slew) and dt > 0:
             d = B - self.B
@@ -245,14 +244,34 @@ class SampleEmitter:
     def heading(self, stamp_ns: int, theta: float) -> None:
         """The controller's heading (rad; NaN = off) answering the odometry
         stamped ``stamp_ns``."""
+        if int(stamp_ns) <= self.answered_ns:
+            raise ValueError(f"heading stamped {int(stamp_ns)} ns: not after the newest answer "
+                             f"({self.answered_ns} ns)")
         self._headings.append((int(stamp_ns), float(theta)))
-        self.answered_ns = max(self.answered_ns, int(stamp_ns))
+        self.answered_ns = int(stamp_ns)
+
+    def forget_headings(self) -> None:
+        """Drop the answers not used yet (the field went off: they are stale)."""
+        self._headings.clear()
+
+    def zero_batch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One batch of zero field after the newest sample sent (the field
+        off, e.g. on a fault): (times ns, B (K, 2), dB (K, 2))."""
+        k0 = self.sent_ns // self.period + 1 if self.sent_ns >= 0 else 0
+        n = max(1, self.batch // self.period)
+        times = np.arange(k0, k0 + n, dtype=np.int64) * self.period
+        self.sent_ns = int(times[-1])
+        self.samples_sent += times.size
+        return times, np.zeros((times.size, 2)), np.zeros((times.size, 2))
 
     def position(self, stamp_ns: int, head_xy) -> None:
         """The head position (m) of the odometry stamped ``stamp_ns`` (for a
         coil model: the field is made and felt there)."""
         if self.wants_position:
             self._positions[int(stamp_ns)] = (float(head_xy[0]), float(head_xy[1]))
+            if len(self._positions) > 10000:        # (bounded: mis-stamped ones never go)
+                for k in sorted(self._positions)[:5000]:
+                    del self._positions[k]
 
     def ready(self, odom_stamp_ns: int) -> bool:
         """Whether a frame whose newest odometry is stamped ``odom_stamp_ns``

@@ -138,13 +138,51 @@ def resistance_from_wire(radius_m: float, turns: int, wire_diameter_m: float) ->
     return RHO_CU * turns * 2 * math.pi * radius_m / (math.pi * wire_diameter_m ** 2 / 4)
 
 
+# the physical ranges a coil's numbers must lie in (a file with a zero wire,
+# a 1e300 m radius or 1e400 turns is refused by name, not computed with)
+COIL_RANGES = {"radius_m": (1e-4, 10.0), "wire_diameter_m": (1e-6, 0.1),
+               "winding_radius_m": (1e-6, 10.0), "resistance_ohm": (1e-6, 1e6),
+               "inductance_h": (1e-9, 1e3), "heat_capacity_j_per_k": (1e-3, 1e9),
+               "thermal_resistance_k_per_w": (1e-6, 1e6)}
+MAX_TURNS = 10**6
+
+
+def _check_coil_numbers(d: dict) -> None:
+    name = d.get("name", "?")
+    for k, (lo, hi) in COIL_RANGES.items():
+        if k in d:
+            v = d[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                    not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"coil {name!r}: {k} must be a number in [{lo:g}, {hi:g}], "
+                                 f"got {v!r}")
+    n = d.get("turns")
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TURNS:
+        raise ValueError(f"coil {name!r}: turns must be an integer in [1, {MAX_TURNS}], "
+                         f"got {n!r}")
+    if "winding_radius_m" in d and "radius_m" in d and d["winding_radius_m"] >= d["radius_m"]:
+        raise ValueError(f"coil {name!r}: winding_radius_m must be smaller than radius_m")
+    for k in ("centre_m", "axis"):
+        v = d.get(k)
+        if not (isinstance(v, list) and len(v) == 3 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+                and abs(c) <= 100.0 for c in v)):
+            raise ValueError(f"coil {name!r}: {k} must be 3 finite numbers (m, |x| <= 100)")
+
+
 def coil_from_dict(d: dict) -> Coil:
+    if not isinstance(d, dict):
+        raise ValueError(f"coil file: each coil must be a JSON object, got {type(d).__name__}")
     known = {"name", "centre_m", "axis", "radius_m", "turns", "resistance_ohm", "wire_diameter_m",
              "inductance_h", "winding_radius_m", "heat_capacity_j_per_k",
              "thermal_resistance_k_per_w"}
     unknown = set(d) - known
     if unknown:
         raise ValueError(f"coil {d.get('name', '?')!r}: unknown keys {sorted(unknown)}")
+    for k in ("name", "radius_m", "turns", "centre_m", "axis"):
+        if k not in d:
+            raise ValueError(f"coil {d.get('name', '?')!r}: missing {k!r}")
+    _check_coil_numbers(d)
     try:
         a = float(d["radius_m"])
         n = d["turns"]
@@ -308,7 +346,16 @@ def coilset_from_dict(d: dict) -> CoilSet:
         raise ValueError(f"coil file: unknown keys {sorted(unknown)}")
     if not isinstance(d.get("coils"), list):
         raise ValueError("coil file: 'coils' must be a list")
-    kw = {k: float(d[k]) for k in known - {"name", "coils"} if k in d}
+    kw = {}
+    for k in known - {"name", "coils"}:
+        if k in d:
+            v = d[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or abs(v) > 1e9:
+                raise ValueError(f"coil file: {k} must be a finite number, got {v!r}")
+            kw[k] = float(v)
+    if not 1 <= len(d["coils"]) <= 64:
+        raise ValueError(f"coil file: 1 to 64 coils, got {len(d['coils'])}")
     return CoilSet(str(d.get("name", "custom")), tuple(coil_from_dict(c) for c in d["coils"]),
                    **kw)
 
@@ -358,29 +405,30 @@ def load_coilset(spec: str) -> CoilSet:
     """A preset name or the path of a coil-set JSON file."""
     if spec in PRESETS:
         return PRESETS[spec]()
-    p = Path(spec)
-    try:
-        raw = p.read_bytes()[:MAX_COIL_FILE_BYTES + 1]
-    except OSError as exc:
-        raise ValueError(f"coil file {spec}: not a preset ({sorted(PRESETS)}) and cannot be "
-                         f"read ({exc.strerror})") from None
-    if len(raw) > MAX_COIL_FILE_BYTES:
-        raise ValueError(f"coil file {spec}: larger than 1 MiB, not a coil file")
-    try:
-        return coilset_from_dict(json.loads(raw.decode("utf-8")))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"coil file {spec}: not JSON ({exc})") from None
+    from mml_msgs_py.files import load_json
+    if not Path(spec).exists():
+        raise ValueError(f"coil_model {spec!r}: not a preset ({sorted(PRESETS)}) nor a file")
+    return coilset_from_dict(load_json(spec, "coil file", MAX_COIL_FILE_BYTES))
 
 
 # ----------------------------------------------------------- the amplifiers
+# the coils' time grid: every interval they run is a whole number of these
+# (a remainder is carried over), so that the exact transitions of the
+# intervals a timer gives can be cached (10 us: 1/5 of the 20 kHz loop tick)
+BASE_STEP_S = 1e-5
+SUB_STEPS = 5                   # grid steps per tick of the current loop when saturated
+
+
 class CoilDriver:
     """Amplifiers, coils and their heating in time; ``apply(B_cmd, dt)``
     returns the in-plane field the actual currents make at ``point`` (the
-    interface of :class:`.coil.CoilLimits`).  The current loop runs at
-    ``loop_hz``; between its ticks the voltage is held and the coil current
-    follows L di/dt = V - R(T) i exactly."""
+    interface of :class:`.coil.CoilLimits`).  Unsaturated, the PI loop and
+    the coil are one linear system, run exactly; an amplifier at its
+    voltage limit is run in ticks of the 20 kHz current loop (SUB_STEPS grid
+    steps), the voltage held between ticks and the current following
+    L di/dt = V - R(T) i exactly."""
 
-    def __init__(self, coils: CoilSet, point=(0.0, 0.0, 0.0), loop_hz: float = 20_000.0):
+    def __init__(self, coils: CoilSet, point=(0.0, 0.0, 0.0)):
         self.cs = coils
         self.point = np.asarray(point, dtype=float)
         self.A = coils.actuation(self.point)
@@ -391,7 +439,6 @@ class CoilDriver:
         self.Rth = np.array([c.thermal_resistance_k_per_w for c in coils.coils])
         w = 2 * math.pi * coils.bandwidth_hz
         self.kp, self.ki = w * self.L, w * self.R0
-        self.h = 1.0 / loop_hz
         self.i = np.zeros(n)
         self.i_set = np.zeros(n)
         self.integ = np.zeros(n)
@@ -406,6 +453,10 @@ class CoilDriver:
         self.voltage_limited = 0
         self.energy_j = 0.0
         self._pinv = None
+        self._carry = 0.0                       # grid steps owed to the next call (< 1)
+        self._R_cached = None
+        self._powers: list = []
+        self._multiples: dict = {}
 
     def set_point(self, x) -> None:
         """Where the field is made and felt (m, 3): the swimmer's head."""
@@ -454,15 +505,15 @@ class CoilDriver:
         if self.error_t > 1e-6:
             self.unreachable += 1
 
-    def _transition(self, t: float, R: np.ndarray):
-        """(Phi, Gamma) of each coil's closed current loop over t, unsaturated:
-        x = (i, z = integral of the error), x' = M x + g s with
-        M = [[-(Kp + R)/L, Ki/L], [-1, 0]], g = [Kp/L, 1]; x(t) = Phi x0 + Gamma s
-        (from the matrix exponential of [[M, g], [0, 0]]), cached while R
-        (which follows the temperature) stays within 1e-4."""
-        c = getattr(self, "_cache", None)
-        if c is not None and c[0] == t and np.all(np.abs(c[1] - R) <= 1e-4 * R):
-            return c[2], c[3]
+    def _base(self, R: np.ndarray):
+        """(Phi, Gamma) of each coil's closed current loop over one grid step
+        BASE_STEP_S, unsaturated: x = (i, z = integral of the error),
+        x' = M x + g s with M = [[-(Kp + R)/L, Ki/L], [-1, 0]], g = [Kp/L, 1];
+        x(h) = Phi x0 + Gamma s (from the matrix exponential of
+        [[M, g], [0, 0]]).  Recomputed (with the cache of multiples) when R,
+        which follows the temperature, has moved by more than 1e-4."""
+        if self._R_cached is not None and np.all(np.abs(self._R_cached - R) <= 1e-4 * R):
+            return
         from scipy.linalg import expm
         n = len(R)
         aug = np.zeros((n, 3, 3))
@@ -471,49 +522,108 @@ class CoilDriver:
         aug[:, 1, 0] = -1.0
         aug[:, 0, 2] = self.kp / self.L
         aug[:, 1, 2] = 1.0
-        E = expm(aug * t)
-        Phi, Gam = E[:, :2, :2], E[:, :2, 2]
-        self._cache = (t, R.copy(), Phi, Gam)
-        return Phi, Gam
+        E = expm(aug * BASE_STEP_S)
+        self._R_cached = R.copy()
+        self._powers = [(E[:, :2, :2].copy(), E[:, :2, 2].copy())]   # 2^k grid steps
+        self._multiples = {}
+
+    @staticmethod
+    def _compose(a, b):
+        """The transition of a then b: Phi_b Phi_a, Phi_b Gamma_a + Gamma_b."""
+        (Pa, Ga), (Pb, Gb) = a, b
+        return np.einsum("kij,kjl->kil", Pb, Pa), np.einsum("kij,kj->ki", Pb, Ga) + Gb
+
+    def _transition(self, n: int):
+        """(Phi, Gamma) over n grid steps: exact (the loop is linear), from
+        the binary powers of one step, the multiples that occur cached (a
+        steady timer's intervals take a few values)."""
+        got = self._multiples.get(n)
+        if got is not None:
+            return got
+        while (1 << (len(self._powers) - 1)) < n:
+            p = self._powers[-1]
+            self._powers.append(self._compose(p, p))
+        out = None
+        k, m = 0, n
+        while m:
+            if m & 1:
+                out = self._powers[k] if out is None else self._compose(out, self._powers[k])
+            m >>= 1
+            k += 1
+        if len(self._multiples) >= 256:
+            self._multiples.clear()
+        self._multiples[n] = out
+        return out
+
+    def _advance(self, x, n: int, target):
+        Phi, Gam = self._transition(n)
+        return np.einsum("kij,kj->ki", Phi, x) + Gam * target[:, None]
 
     def step(self, dt: float) -> None:
-        """Run the current loops and the coils for dt seconds: exactly (the
-        loop is linear) in two halves when no amplifier saturates, else in
-        ticks of the loop rate with the voltage clipped to +-V_max."""
+        """Run the current loops and the coils for dt seconds, on a grid of
+        BASE_STEP_S (the fraction of a step left over is carried to the next
+        call, so the coils' time never drifts from the caller's): exactly,
+        in two halves, while no amplifier saturates; where one does, in
+        ticks of the loop rate with the voltage clipped to +-V_max until
+        none does, and exactly from there on."""
+        self._carry += dt / BASE_STEP_S
+        n = int(math.floor(self._carry + 1e-6))
+        self._carry -= n
+        if n <= 0:
+            return
         vmax = self.cs.v_max_v
         lim = self.current_limit()
         target = np.clip(self.i_set, -lim, lim)
         R = self.resistance
-        Phi, Gam = self._transition(dt / 2, R)
+        self._base(R)
         x0 = np.stack([self.i, self.integ], 1)
-        xm = np.einsum("kij,kj->ki", Phi, x0) + Gam * target[:, None]
-        x1 = np.einsum("kij,kj->ki", Phi, xm) + Gam * target[:, None]
+        half = n // 2
+        xm = self._advance(x0, half, target) if half else x0
+        x1 = self._advance(xm, n - half, target)
         volts = [self.kp * (target - x[:, 0]) + self.ki * x[:, 1] for x in (x0, xm, x1)]
         if max(float(np.abs(v).max()) for v in volts) <= vmax:
             self.i, self.integ = x1[:, 0].copy(), x1[:, 1].copy()
             self.v = volts[-1]
             # Simpson's rule for the heat of the interval
             p = (x0[:, 0] ** 2 + 4 * xm[:, 0] ** 2 + x1[:, 0] ** 2) / 6 * R
-            self._heat(p, dt)
+            self._heat(p, n * BASE_STEP_S)
         else:
             self.voltage_limited += 1
-            n = max(1, int(round(dt / self.h)))
-            h = dt / n
-            for _ in range(n):
+            done = self._saturated(n, target, vmax)
+            if done < n:
+                self._base(self.resistance)
+                x1 = self._advance(np.stack([self.i, self.integ], 1), n - done, target)
                 R = self.resistance
-                e = target - self.i
-                v = self.kp * e + self.ki * self.integ
-                sat = np.abs(v) > vmax
-                v = np.clip(v, -vmax, vmax)
-                # anti-windup: integrate only where the amplifier is not saturated
-                self.integ += np.where(sat, 0.0, e * h)
-                a = np.exp(-h * R / self.L)
-                iss = v / R
-                self.i = iss + (self.i - iss) * a
-                self._heat(self.i ** 2 * R, h)
-            self.v = v
+                self._heat((self.i ** 2 + x1[:, 0] ** 2) / 2 * R, (n - done) * BASE_STEP_S)
+                self.i, self.integ = x1[:, 0].copy(), x1[:, 1].copy()
+                self.v = self.kp * (target - self.i) + self.ki * self.integ
         self.B3 = self.A @ self.i
         self.B = self.B3[:2].copy()
+
+    def _saturated(self, n: int, target, vmax) -> int:
+        """Ticks of the loop rate (each SUB_STEPS grid steps) with the voltage
+        clipped, while any amplifier saturates; returns the grid steps done."""
+        done = 0
+        v = self.v
+        while done < n:
+            k = min(SUB_STEPS, n - done)
+            h = k * BASE_STEP_S
+            R = self.resistance
+            e = target - self.i
+            v = self.kp * e + self.ki * self.integ
+            sat = np.abs(v) > vmax
+            if done and not np.any(sat):
+                break
+            v = np.clip(v, -vmax, vmax)
+            # anti-windup: integrate only where the amplifier is not saturated
+            self.integ += np.where(sat, 0.0, e * h)
+            a = np.exp(-h * R / self.L)
+            iss = v / R
+            self.i = iss + (self.i - iss) * a
+            self._heat(self.i ** 2 * R, h)
+            done += k
+        self.v = v
+        return done
 
     def _heat(self, p: np.ndarray, h: float) -> None:
         self.energy_j += float(p.sum()) * h
@@ -651,6 +761,10 @@ def main(argv=None) -> int:
             print(json.dumps(load_coilset(a.write_preset).to_dict(), indent=1))
             return 0
         sets = [load_coilset(c.strip()) for c in a.coils.split(",") if c.strip()]
+        if not sets:
+            raise ValueError("--coils: no coil set given")
+        from mml_msgs_py.files import writable_dir
+        writable_dir(a.out)
     except ValueError as exc:
         print(f"mml-coils: {exc}", file=sys.stderr)
         return 2

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -33,8 +34,9 @@ from std_msgs.msg import Float64, String
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
 from mml_msgs_py.geometry import axis_of_heading
-from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic, run_node,
-                                    steady_clock, time_to_ns)
+from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, PeerWatch, RateLimited, Spec,
+                                    StartupError, diagnostic, run_node, steady_clock, time_to_ns)
+from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
 from mml_sim.model import ChainModel
 from mml_sim.model.params import SwimmerParams, pivot_offset, table1
 
@@ -51,15 +53,27 @@ FALLBACK_LATENCY_S = 0.16
 MISMATCH_REL = 0.02
 # frames a Path may be given in ("" = world: there is no TF here)
 ACCEPTED_FRAMES = (names.WORLD_FRAME, "")
+# a law module that has not finished importing after this long is refused (s)
+LAW_IMPORT_TIMEOUT_S = 20.0
+# odometry stamped further ahead of the newest than this is refused (s)
+MAX_ODOM_JUMP_S = 60.0
 
 
 def _flat_waypoints(v) -> list:
-    return [] if list(v) == [0.0] else list(v)
+    """The waypoints parameter as a flat list of numbers ([0.0] and [] = none)."""
+    if v is None or isinstance(v, (str, bytes, bool, int, float)):
+        raise ValueError(f"expected a list of numbers, got {v!r}")
+    v = list(v)
+    if any(isinstance(x, (bool, str, bytes)) for x in v):
+        raise ValueError("expected a list of numbers")
+    return [] if v == [0.0] else [float(x) for x in v]
 
 
 SPECS = {
     "waypoints": Spec([0.0], "flat list x0, y0, x1, y1, ... (m, world frame); [0.0] or an "
-                      "empty list = none (stops: field off, state idle)"),
+                      "empty list = none (stops: field off, state idle)", dynamic=True),
+    "max_waypoints": Spec(1000, "the most waypoints a path may have (a longer one is refused)",
+                          1, 100000),
     "workspace_radius_m": Spec(5e-3, "coil workspace: waypoints farther than this from the "
                                "world origin are refused (m)", 1e-6, 1.0),
     "tolerance_m": Spec(5e-6, "arrival tolerance on the cycle-averaged head position (m)", 1e-9, 1e-2),
@@ -101,15 +115,35 @@ SPECS = {
 
 
 def _load_law(v: str):
-    """The callable of ``python:module.function``."""
+    """The callable of ``python:module.function``.  A module that fails at
+    import in any way (an exception, ``sys.exit()``) or has not finished
+    importing after LAW_IMPORT_TIMEOUT_S is a ValueError, not a crash or a
+    hang of the node."""
     import importlib
+    import threading
     mod, _, fn = v[len("python:"):].rpartition(".")
     if not mod or not fn:
         raise ValueError(f"{v!r}: expected python:module.function")
-    try:
-        f = getattr(importlib.import_module(mod), fn)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"{v!r}: cannot load ({exc})") from None
+    out: dict = {}
+
+    def load():
+        try:
+            out["module"] = importlib.import_module(mod)
+        except BaseException as exc:  # noqa: BLE001 - a user's module: anything can happen
+            out["error"] = exc
+
+    th = threading.Thread(target=load, daemon=True, name="law-import")
+    th.start()
+    th.join(LAW_IMPORT_TIMEOUT_S)
+    if th.is_alive():
+        raise ValueError(f"{v!r}: importing {mod} did not finish within "
+                         f"{LAW_IMPORT_TIMEOUT_S:g} s")
+    if "error" in out:
+        exc = out["error"]
+        raise ValueError(f"{v!r}: cannot load ({type(exc).__name__}: {exc})") from None
+    f = getattr(out["module"], fn, None)
+    if f is None:
+        raise ValueError(f"{v!r}: {mod} has no {fn!r}")
     if not callable(f):
         raise ValueError(f"{v!r}: not callable")
     return f
@@ -127,19 +161,44 @@ def _check_law(v) -> str | None:
     return f"{v!r} is not one of {list(LAWS)} or python:module.function"
 
 
+def _check_path(points, node, radius_m=None, tolerance_m=None, max_n=None) -> str | None:
+    """Why the controller would refuse this path (None: it takes it)."""
+    par = node.get_parameter
+    max_n = par("max_waypoints").value if max_n is None else max_n
+    if len(points) > max_n:
+        return f"{len(points)} waypoints, more than max_waypoints ({max_n})"
+    try:
+        check_waypoints(points, par("workspace_radius_m").value if radius_m is None else radius_m,
+                        par("tolerance_m").value if tolerance_m is None else tolerance_m)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def _check_wp_param(node):
     def check(v):
-        wp = _flat_waypoints(v)
+        try:
+            wp = _flat_waypoints(v)
+        except ValueError as exc:
+            return str(exc)
         if not wp:
             return None
         if len(wp) % 2:
             return "needs an even number of values (x0, y0, x1, y1, ...)"
-        try:
-            check_waypoints(wp, node.get_parameter("workspace_radius_m").value,
-                            node.get_parameter("tolerance_m").value)
-        except ValueError as exc:
-            return str(exc)
-        return None
+        return _check_path(np.reshape(wp, (-1, 2)), node)
+    return check
+
+
+def _check_against_path(node, name):
+    """A run-time change of the workspace, the tolerance or the cap must
+    still admit the path being followed (else it is refused)."""
+    def check(v):
+        ctl = node if isinstance(node, ControllerNode) else None
+        wp = getattr(getattr(ctl, "guidance", None), "waypoints", np.zeros((0, 2)))
+        if ctl is None or len(wp) == 0 or ctl.state != "following":
+            return None
+        why = _check_path(wp, node, **{name: v})
+        return None if why is None else f"the path being followed would be refused: {why}"
     return check
 
 
@@ -148,12 +207,19 @@ class ControllerNode(Node):
         super().__init__("controller", **kwargs)
         # (the waypoints' check reads the workspace radius: every parameter is
         # declared before the start-up values are checked)
+        from dataclasses import replace
         specs = dict(SPECS)
-        specs["waypoints"] = Spec(SPECS["waypoints"].default, SPECS["waypoints"].description,
-                                  check=_check_wp_param(self))
+        specs["waypoints"] = replace(SPECS["waypoints"], check=_check_wp_param(self))
+        for name, key in (("workspace_radius_m", "radius_m"), ("tolerance_m", "tolerance_m"),
+                          ("max_waypoints", "max_n")):
+            specs[name] = replace(SPECS[name], check=_check_against_path(self, key))
         self.params = Parameters(self, specs, self._on_change)
+        self.instance = new_instance()
         law = self.params.value("law")
-        self.python_law = _load_law(law) if law.startswith("python:") else None
+        try:
+            self.python_law = _load_law(law) if law.startswith("python:") else None
+        except ValueError as exc:
+            raise StartupError(f"parameter law: {exc}") from None
         self.law_error = ""
         self.law_errors = 0
         self.warn = RateLimited(self.get_logger())
@@ -174,6 +240,9 @@ class ControllerNode(Node):
         self.last_odom_t = None
         self.last_odom_wall = None
         self._last_stamp = None
+        self._last_stamp_ns = -1
+        self.refused_odometry = 0
+        self.swimmer_restarts = 0
         self._last_answer = None       # the newest stamped heading, repeated for late readers
         self._heading_readers = 0
         self.stale = False
@@ -186,10 +255,15 @@ class ControllerNode(Node):
         self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.READER)
         self.create_subscription(String, names.DESIGN, self._on_design, qos.LATCHED)
         self.create_subscription(String, names.WAVEFORM, self._on_waveform, qos.LATCHED)
+        # the swimmer's heartbeat: feedback is stale when it goes (in
+        # lockstep, odometry comes only as fast as the loop runs)
+        self.swimmer = PeerWatch(self, names.SWIMMER_STATUS,
+                                 self.params.value("feedback_timeout_s"))
         self._steady = steady_clock()
         self.timer = self.create_timer(1.0 / self.params.value("rate_hz"), self._check,
                                        clock=self._steady)
         self.diag_timer = self.create_timer(1.0, self._diagnostics, clock=self._steady)
+        self.status_timer = self.create_timer(1.0 / STATUS_HZ, self._status, clock=self._steady)
         self._status()
 
     # ------------------------------------------------------------ settings
@@ -351,6 +425,7 @@ class ControllerNode(Node):
 
     def _on_change(self, changed):
         self._retune()
+        self.swimmer.dog.timeout = self.params.value("feedback_timeout_s")
         if "waypoints" in changed:
             wp = _flat_waypoints(changed["waypoints"])
             if wp:
@@ -368,12 +443,14 @@ class ControllerNode(Node):
         if not msg.poses:
             self._stop("empty path")
             return
+        cap = self.params.value("max_waypoints")
+        if len(msg.poses) > cap:
+            self._refuse(f"{len(msg.poses)} waypoints, more than max_waypoints ({cap})")
+            return
         pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
-        try:
-            check_waypoints(pts, self.params.value("workspace_radius_m"),
-                            self.params.value("tolerance_m"))
-        except ValueError as exc:
-            self._refuse(str(exc))
+        why = _check_path(pts, self)
+        if why:
+            self._refuse(why)
             return
         self._follow(pts, self._now(), "topic")
 
@@ -384,6 +461,21 @@ class ControllerNode(Node):
             self.warn.warn("odom", "non-finite odometry ignored")
             return
         stamp = time_to_ns(msg.header.stamp)
+        if stamp <= self._last_stamp_ns:
+            if stamp == 0 and self._last_stamp_ns > 0:
+                self._swimmer_restarted()
+            else:
+                self.refused_odometry += 1
+                self.warn.warn("odom", f"odometry stamped {stamp * 1e-9:.6f} s, not after the "
+                               f"newest ({self._last_stamp_ns * 1e-9:.6f} s): refused "
+                               f"({self.refused_odometry} so far)")
+                return
+        if self._last_stamp_ns >= 0 and stamp - self._last_stamp_ns > MAX_ODOM_JUMP_S * 1e9:
+            self.refused_odometry += 1
+            self.warn.warn("odom", f"odometry stamped {stamp * 1e-9:.3f} s, more than "
+                           f"{MAX_ODOM_JUMP_S:g} s after the newest: refused")
+            return
+        self._last_stamp_ns = stamp
         self._last_stamp = msg.header.stamp
         self.last_odom_t = self._now()
         self.last_odom_wall = time.monotonic()
@@ -410,10 +502,14 @@ class ControllerNode(Node):
         g = self.guidance
         obs = observe(o["xy"], o["yaw"], g.waypoints, g.index)
         try:
-            h = float(self.python_law(obs))
+            got = self.python_law(obs)
+            if isinstance(got, (bool, str, bytes)) or not isinstance(got, numbers.Real):
+                raise TypeError(f"returned {got!r}, not a number (rad)")
+            h = float(got)
             if not math.isfinite(h):
                 raise ValueError(f"returned {h}")
-        except Exception as exc:  # noqa: BLE001 - a user's law must not take the node down
+        except BaseException as exc:  # noqa: BLE001 - a user's law (even sys.exit) must
+            #                            not take the node down
             self.law_errors += 1
             if not self.law_error:
                 self.get_logger().error(f"law {self.params.value('law')}: {exc}: field off")
@@ -445,17 +541,65 @@ class ControllerNode(Node):
         if n > self._heading_readers and self._last_answer is not None:
             self.pub_stamped.publish(self._last_answer)
         self._heading_readers = n
-        if self.last_odom_t is not None and not self.stale:
-            limit = self.params.value("feedback_timeout_s")
-            if self._now() - self.last_odom_t > limit or \
-                    time.monotonic() - self.last_odom_wall > limit:
-                self.stale = True
-                self.get_logger().warn("no odometry: field off until feedback returns")
-                self._status()
+        why = self._stale_why()
+        if why and not self.stale:
+            self.stale = True
+            self.get_logger().warn(f"{why}: field off until feedback returns")
+            self._status()
         if self.stale:
             # stamped with the last odometry: "off" answers nothing new, so a
             # lockstep generator never takes it for the answer to a later frame
             self._command(math.nan, self._last_stamp)
+
+    def _stale_why(self) -> str:
+        """Why feedback is stale now ("" = it is not).  The swimmer's
+        heartbeat gone, always; otherwise odometry overdue by
+        feedback_timeout_s of ROS or wall time -- except where odometry is
+        not expected: a paused swimmer, or one in lockstep (it publishes
+        only as fast as the loop runs, and waits for this controller)."""
+        sw = self.swimmer
+        limit = self.params.value("feedback_timeout_s")
+        if sw.check():
+            return f"no status from the swimmer for {limit:g} s"
+        if sw.get("state") == "exiting":
+            return "the swimmer has stopped"
+        if self.last_odom_t is None:
+            return ""
+        if sw.seen and (sw.get("state") in ("paused", "waiting")
+                        or sw.get("clock_mode") == "lockstep"):
+            # (the heartbeat says it lives; the clock of the odometry stands)
+            self.last_odom_wall = time.monotonic()
+            self.last_odom_t = self._now()
+            return ""
+        if self._now() - self.last_odom_t > limit or \
+                time.monotonic() - self.last_odom_wall > limit:
+            return "no odometry"
+        return ""
+
+    def _swimmer_restarted(self) -> None:
+        """Odometry from t = 0 again: a new swimmer.  Its path starts over."""
+        self.swimmer_restarts += 1
+        self._last_stamp_ns = -1
+        wp = self.guidance.waypoints.copy()
+        self.guidance = Guidance(self._settings())
+        self._planner_key = None
+        self._build_planner()
+        self.get_logger().info("the swimmer restarted (odometry from t = 0): "
+                               + ("the path starts over" if len(wp) else "idle"))
+        if len(wp) and self.state in ("following", "done"):
+            self._follow(wp, None, "restart")
+
+    def before_shutdown(self) -> None:
+        """SIGINT / SIGTERM: the field off (a NaN heading) before the node goes."""
+        from rclpy.duration import Duration
+        self.state = "idle"
+        self._command(math.nan, self._last_stamp)
+        self._status()
+        for pub in (self.pub, self.pub_status):
+            try:
+                pub.wait_for_all_acked(Duration(seconds=0.5))
+            except Exception:  # noqa: BLE001 - going down anyway
+                pass
 
     # ------------------------------------------------------------ reporting
     def _values(self) -> dict:
@@ -477,7 +621,13 @@ class ControllerNode(Node):
                 "y_avg_m": float(avg[1]) if avg is not None else math.nan,
                 "pivot_offset_m": g.s.pivot_offset_m, "average_s": g.s.average_s,
                 "design": (self.design or {}).get("name", ""),
-                "feedback": "stale" if self.stale else "ok", **self._mpc_values()}
+                "feedback": "stale" if self.stale else "ok", "instance": self.instance,
+                "clock_mode": self.swimmer.get("clock_mode", "unknown"),
+                "swimmer_state": self.swimmer.get("state", "unknown"),
+                "refused_odometry": self.refused_odometry,
+                "swimmer_restarts": self.swimmer_restarts,
+                "heading_subscribers": self.pub_stamped.get_subscription_count(),
+                **self._mpc_values()}
 
     def _mpc_values(self) -> dict:
         """law mpc: decisions so far and their solve time (wall clock)."""
@@ -494,7 +644,7 @@ class ControllerNode(Node):
         if self.law_error:
             return ERROR, self.law_error
         if self.stale:
-            return WARN, "stale feedback: field off"
+            return ERROR, "stale feedback: field off"
         if self.mismatch:
             return WARN, self.mismatch
         if self.mode_warning and self.state == "following":
@@ -503,19 +653,18 @@ class ControllerNode(Node):
                 self.state == "following":
             return WARN, ("law mpc: waiting for the swimmer's design and the field's waveform "
                           "(field off)")
+        if self.swimmer.get("state") == "paused" and self.state == "following":
+            return OK, "following (the swimmer is paused)"
         return OK, self.state
 
     def _status(self) -> None:
-        """The latched progress (mml/controller/status): on every change and
-        once a second."""
+        """The latched progress (mml/controller/status), and the heartbeat
+        the generator watches: on every change and STATUS_HZ of wall time."""
         if not hasattr(self, "pub_status"):
             return
         lvl, msg = self._level()
-        st = DiagnosticStatus(level=bytes([lvl]), name="mml: controller", message=msg,
-                              hardware_id=self.get_fully_qualified_name())
-        st.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v))
-                     for k, v in self._values().items()]
-        self.pub_status.publish(st)
+        self.pub_status.publish(make_status("mml: controller", self.get_fully_qualified_name(),
+                                            lvl, msg, self._values()))
 
     def _diagnostics(self):
         lvl, msg = self._level()

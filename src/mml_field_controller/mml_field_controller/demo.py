@@ -48,9 +48,15 @@ LOCKSTEP_CONTROLLER = {"feedback_timeout_s": 30.0}
 
 
 def executable(pkg: str, exe: str) -> str:
-    """Resolve an executable as ``ros2 run`` does."""
-    from ament_index_python.packages import get_package_prefix
-    path = Path(get_package_prefix(pkg)) / "lib" / pkg / exe
+    """Resolve an executable as ``ros2 run`` does (the ament index); without
+    an index in the environment (``scripts/env.sh`` not sourced), the
+    prefix this interpreter runs in, where setup installs the launchers."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = Path(get_package_prefix(pkg))
+    except (PackageNotFoundError, KeyError, EnvironmentError):
+        prefix = Path(sys.prefix)
+    path = prefix / "lib" / pkg / exe
     if not os.access(path, os.X_OK):
         raise FileNotFoundError(f"{path} is missing or not executable")
     return str(path)
@@ -77,18 +83,18 @@ def _check_alive(procs) -> None:
 
 
 def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
-                  swimmer_matched=None, waypoints=None,
+                  odometry_readers: int = 1, waypoints=None,
                   expect_odometry: int = 0) -> tuple[float, float]:
     """Resume the (paused) swimmer once every (topic, node) in ``subscribed``
     has that node subscribed (the recorder, so that the recording starts
-    with the swimmer; the loop's nodes, so that lockstep starts whole) and
-    the controller has taken ``waypoints`` (sent with the scripting client,
-    :class:`.client.RigNavigator`); then listen to /clock until it reaches
+    with the swimmer), the loop is connected (:meth:`.client.RigNavigator.
+    wait_for_rig`, what ``mml-wait`` does; ``odometry_readers`` readers of
+    the swimmer's odometry) and the controller has taken ``waypoints`` (sent
+    with the scripting client); then listen to /clock until it reaches
     target, printing the client's feedback.  Returns (the last sim time, the
     wall seconds from the resume)."""
     import rclpy
     from rosgraph_msgs.msg import Clock
-    from std_srvs.srv import SetBool
 
     from mml_msgs_py import names, qos
     from mml_msgs_py.node_utils import time_to_ns
@@ -97,15 +103,11 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
     last = {"t": 0.0}
     node.create_subscription(Clock, names.CLOCK, lambda m: last.__setitem__(
         "t", time_to_ns(m.clock) * 1e-9), qos.CLOCK)
-    seen: dict = {}
-
     recorded: dict = {}
 
     def on_diag(msg):
         for st in msg.status:
-            if st.name == "mml: swimmer":
-                seen.update({kv.key: kv.value for kv in st.values})
-            elif st.name == "mml: recorder":
+            if st.name == "mml: recorder":
                 recorded.update({kv.key: kv.value for kv in st.values})
     from diagnostic_msgs.msg import DiagnosticArray
     node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
@@ -118,26 +120,17 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
     try:
         def matched(topic, who):
             return any(i.node_name == who for i in node.get_subscriptions_info_by_topic(topic))
-        def swimmer_ready():
-            # the swimmer's own writers have matched them too (its odometry is
-            # volatile: a reader it has not matched yet would miss t = 0)
-            return not swimmer_matched or all(
-                int(seen.get(k, -1)) >= n for k, n in swimmer_matched.items())
-        while not (all(matched(t, who) for t, who in subscribed) and swimmer_ready()):
+        # the recorder has subscribed (the recording starts with the swimmer) ...
+        while not all(matched(t, who) for t, who in subscribed):
             rclpy.spin_once(node, timeout_sec=0.1)
             _check_alive(procs)
             if time.monotonic() - t0 > 60.0:
-                raise TimeoutError(f"not all of {list(subscribed)} subscribed "
-                                   f"(swimmer reports {seen})")
+                raise TimeoutError(f"not all of {list(subscribed)} subscribed")
+        # ... and the loop is connected, as mml-wait sees it
+        nav.wait_for_rig(60.0, odometry_readers=odometry_readers)
         if waypoints is not None:
             nav.follow_waypoints([tuple(w) for w in waypoints], timeout_s=60.0)
-        pause = node.create_client(SetBool, names.PAUSE)
-        if not pause.wait_for_service(timeout_sec=30.0):
-            raise TimeoutError("the swimmer's pause service did not appear")
-        fut = pause.call_async(SetBool.Request(data=False))
-        rclpy.spin_until_future_complete(node, fut, timeout_sec=30.0)
-        if fut.result() is None or not fut.result().success:
-            raise RuntimeError("the swimmer did not resume")
+        nav.resume(30.0)
         t_run = time.monotonic()
         while last["t"] < target_s - 1e-9:
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -242,6 +235,19 @@ def main(argv=None):
     wp_um = a.waypoints if a.waypoints else SQUARE_UM
     if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
         ap.error("--waypoints needs finite x y pairs")
+    from mml_msgs_py.files import check_range, writable_dir
+    try:
+        check_range("--sim-time", a.sim_time, 0.1, 1e5)
+        if a.rtf is not None:
+            check_range("--rtf", a.rtf, 0.01, 1000.0)
+        writable_dir(a.out)
+        for pkg, exe in (("mml_sim", "swimmer"), ("mml_sim", "recorder"),
+                         ("mml_field_controller", "field_generator"),
+                         ("mml_field_controller", "controller")):
+            executable(pkg, exe)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"mml-demo: {exc}", file=sys.stderr)
+        return 2
     waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, 2))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -287,18 +293,14 @@ def main(argv=None):
             "run_until_s": a.sim_time, **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
             out / "swimmer.log", env)
         need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
-                ("/clock", "recorder"), ("/mml/waypoints", "recorder"),
-                ("/mml/head/odom", "controller")]
+                ("/clock", "recorder"), ("/mml/waypoints", "recorder")]
         need += [("/mml/head/odom", who) for who in a.wait_for]
-        need += [("/mml/frame", "field_generator"), ("/mml/field/samples", "swimmer"),
-                 ("/mml/heading/stamped", "field_generator")] if a.lockstep else \
-            [("/mml/field", "swimmer"), ("/mml/heading", "field_generator")]
-        # odometry readers: the recorder, the controller, and any --wait-for
-        matched = {"odometry_subscribers": 2 + len(a.wait_for)}
-        if a.lockstep:
-            matched["frame_subscribers"] = 1          # the generator (not recorded)
+        if not a.lockstep:
+            need += [("/mml/heading", "field_generator")]
         sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
-                                        procs=procs, subscribed=need, swimmer_matched=matched,
+                                        procs=procs, subscribed=need,
+                                        # the recorder, the controller, any --wait-for
+                                        odometry_readers=2 + len(a.wait_for),
                                         waypoints=waypoints,
                                         expect_odometry=int(round(a.sim_time * (
                                             LOCKSTEP_SWIMMER["publish_rate_hz"] if a.lockstep

@@ -36,3 +36,25 @@ def heading_of_axis(x: float, y: float) -> float:
     if x == 0.0 and y == 0.0:
         return math.nan
     return math.atan2(y, x)
+
+
+def clamp_norm(v, limit: float):
+    """(v scaled to length ``limit`` where longer, which rows were) for one
+    vector (n,) or rows (K, n): the coil limit on |B|.  Overflow-safe: a
+    vector of 1.7e308 components keeps its direction (its length, inf in
+    floating point, is then taken after scaling by the largest component)."""
+    import numpy as np
+    a = np.array(v, dtype=float)
+    rows = np.atleast_2d(a)
+    with np.errstate(over="ignore"):
+        norm = np.hypot(rows[:, 0], rows[:, 1]) if rows.shape[1] == 2 else \
+            np.sqrt(np.sum(rows ** 2, axis=1))
+    over = norm > limit
+    if np.any(over):
+        fin = over & np.isfinite(norm)
+        rows[fin] *= (limit / norm[fin])[:, None]
+        huge = over & ~np.isfinite(norm)
+        if np.any(huge):
+            unit = rows[huge] / np.max(np.abs(rows[huge]), axis=1)[:, None]
+            rows[huge] = unit / np.sqrt(np.sum(unit ** 2, axis=1))[:, None] * limit
+    return (rows.reshape(a.shape), over if a.ndim > 1 else bool(over[0]))

@@ -26,6 +26,9 @@ PAUSE = "mml/pause"                 # std_srvs/srv/SetBool
 STEP = "mml/step"                   # std_srvs/srv/Trigger: advance step_s while paused
 
 STATUS = "mml/controller/status"      # diagnostic_msgs/msg/DiagnosticStatus, latched
+# every node's heartbeat and state (latched, STATUS_HZ of wall time: status.py)
+SWIMMER_STATUS = "mml/swimmer/status"     # diagnostic_msgs/msg/DiagnosticStatus
+GENERATOR_STATUS = "mml/field/status"     # diagnostic_msgs/msg/DiagnosticStatus
 DESIGN = "mml/swimmer/design"       # std_msgs/msg/String (JSON), latched: what the swimmer is
 WAVEFORM = "mml/field/waveform"     # std_msgs/msg/String (JSON), latched: the generator's settings
 # with a coil model (the generator's coil_model): what the coils do
@@ -50,6 +53,8 @@ TOPIC_TYPES = {
     HEADING: "std_msgs/msg/Float64",
     WAYPOINTS: "nav_msgs/msg/Path",
     STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
+    SWIMMER_STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
+    GENERATOR_STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
     DESIGN: "std_msgs/msg/String",
     WAVEFORM: "std_msgs/msg/String",
     COIL_SETPOINTS: "sensor_msgs/msg/JointState",

@@ -12,9 +12,12 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+
+from .status import ERROR, OK, STALE, WARN, make_status, read_status  # noqa: F401
+from .watch import Watchdog
 
 
 @dataclass
@@ -28,6 +31,11 @@ class Spec:
     read_only: bool = False
     choices: tuple | None = None
     check: Callable[[Any], str | None] | None = None   # returns a reason or None
+    dynamic: bool = False          # any type is taken (the check decides), e.g. [] for a list
+
+
+# parameters every node has or rclpy adds, besides a node's own
+STANDARD_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
 class Parameters:
@@ -43,7 +51,8 @@ class Parameters:
         self.on_change = on_change
         self._empty_lists(node, specs)
         for name, s in specs.items():
-            desc = ParameterDescriptor(description=s.description, read_only=s.read_only)
+            desc = ParameterDescriptor(description=s.description, read_only=s.read_only,
+                                       dynamic_typing=s.dynamic)
             if s.lo is not None and isinstance(s.default, float):
                 desc.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
                                                                 to_value=float(s.hi), step=0.0)]
@@ -52,6 +61,7 @@ class Parameters:
             if s.choices:
                 desc.additional_constraints = "one of: " + ", ".join(map(str, s.choices))
             node.declare_parameter(name, s.default, desc)
+        self._refuse_unknown(node, specs)
         # check the values given at start-up (overrides, YAML) too
         for name in specs:
             reason = self.reason(name, node.get_parameter(name).value)
@@ -75,6 +85,22 @@ class Parameters:
             if isinstance(s.default, list) and ov is not None and \
                     ov.type_ == Parameter.Type.NOT_SET:
                 del overrides[name]
+
+    @staticmethod
+    def _refuse_unknown(node, specs) -> None:
+        """A start-up value for a parameter the node does not have is a typo
+        (``real_time_facter:=5.0``): refused, naming the closest one, instead
+        of being ignored silently.  (rclpy keeps every start-up override of
+        the node in ``_parameter_overrides``, declared or not.)"""
+        import difflib
+        known = set(specs) | set(STANDARD_PARAMETERS)
+        for name in getattr(node, "_parameter_overrides", {}):
+            if name in known or name.startswith("qos_overrides."):
+                continue
+            close = difflib.get_close_matches(name, sorted(known), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else \
+                " (--help lists the parameters)"
+            raise StartupError(f"unknown parameter {name!r}{hint}")
 
     def value(self, name: str):
         return self.node.get_parameter(name).value
@@ -138,20 +164,8 @@ def diagnostic(name: str, hardware_id: str, level: int, message: str, values: di
     arr = DiagnosticArray()
     if stamp is not None:
         arr.header.stamp = stamp
-    st = DiagnosticStatus(level=bytes([level]) if isinstance(level, int) else level,
-                          name=name, message=message, hardware_id=hardware_id)
-    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
-    arr.status = [st]
+    arr.status = [make_status(name, hardware_id, level, message, values)]
     return arr
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
-
-
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 
 def ns_to_time(ns: int) -> Time:
@@ -204,7 +218,13 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
     init, spin until Ctrl-C / SIGTERM / external shutdown, destroy, shut down.
     An invalid start-up value (range, choice, type, file) is one line on
     stderr naming the parameter, and exit code 2, never a traceback.
-    A callback caught by the shutdown half-way (its publisher's context just
+
+    SIGINT and SIGTERM stop the node in order: the node's
+    ``before_shutdown()`` (if it has one) runs in the executor, like any
+    callback -- the recorder takes what is still queued and closes its
+    file, the generator sends the field to zero -- and then the context
+    shuts down.  A second signal interrupts whatever is running.  A
+    callback caught by the shutdown half-way (its publisher's context just
     became invalid) is part of a normal stop, not a crash.
     """
     import os
@@ -214,17 +234,30 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
     argv = sys.argv if args is None else list(args)
     prog = prog or os.path.basename(argv[0] if argv else "node")
     if specs is not None and _wants_help(argv):
         print(usage(prog, specs, about))
         return 0
     try:
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args
         print(f"{prog}: bad arguments: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    state = {"asked": 0, "gc": None}
+
+    def on_signal(signum, frame):
+        state["asked"] += 1
+        if state["asked"] > 1:
+            raise KeyboardInterrupt        # a second signal: stop whatever runs
+        if state["gc"] is not None:
+            state["gc"].trigger()          # the orderly stop, in the executor
+        else:
+            rclpy.try_shutdown()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     node = None
     code = 0
     try:
@@ -234,6 +267,18 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
             print(f"{prog}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
                   file=sys.stderr)
             return 2
+
+        def stop():
+            try:
+                hook = getattr(node, "before_shutdown", None)
+                if hook is not None:
+                    hook()
+            finally:
+                rclpy.try_shutdown()
+
+        state["gc"] = node.create_guard_condition(stop)
+        if state["asked"]:
+            state["gc"].trigger()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -278,3 +323,51 @@ def steady_clock():
     says (watchdogs, the swimmer's own tick)."""
     from rclpy.clock import Clock, ClockType
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class PeerWatch:
+    """Another rig node's status (``mml/<role>/status``), watched on wall
+    time: its heartbeat.
+
+    ``check(now)`` first takes every status waiting in the reader's queue
+    (so a node busy for a while judges its peer by what arrived, not by
+    when its executor got round to it), then says whether the peer is
+    overdue (:class:`.watch.Watchdog`: armed by the first status, so a peer
+    that never came is not a fault).  ``values`` is its newest status
+    (:func:`.status.read_status`); ``on_new_instance(old, new)`` is called
+    when a restarted peer (a new ``instance``) speaks."""
+
+    def __init__(self, node, topic: str, timeout_s: float, on_new_instance=None):
+        from . import qos
+        self.topic = topic
+        self.dog = Watchdog(timeout_s)
+        self.values: dict | None = None
+        self.instance = None
+        self.on_new_instance = on_new_instance
+        self.sub = node.create_subscription(DiagnosticStatus, topic, self._on, qos.LATCHED)
+
+    def _on(self, msg: DiagnosticStatus, info=None) -> None:
+        v = read_status(msg)
+        inst = v.get("instance")
+        if inst != self.instance:
+            old, self.instance = self.instance, inst
+            if old is not None and self.on_new_instance is not None:
+                self.on_new_instance(old, inst)
+        self.values = v
+        self.dog.feed(time.monotonic())
+
+    def check(self, now: float | None = None) -> bool:
+        """True while the peer is overdue."""
+        drain(self.sub, self._on)
+        return self.dog.check(time.monotonic() if now is None else now)
+
+    @property
+    def seen(self) -> bool:
+        return self.values is not None
+
+    @property
+    def gone(self) -> bool:
+        return self.dog.tripped
+
+    def get(self, key: str, default=None):
+        return default if self.values is None else self.values.get(key, default)

@@ -10,10 +10,10 @@ Writers (what each node offers):
   ahead of its readers (16 messages at 100 Hz and 0.16 s): a reliable writer
   keeps only ``depth`` unacknowledged, so the depth bounds what a reader may
   lag without losing odometry.
-* Announcements (the swimmer's design, the generator's waveform, the
-  controller's status): reliable + transient-local, depth 1 -- latched, as
+* Announcements (the swimmer's design, the generator's waveform, every
+  node's status): reliable + transient-local, depth 1 -- latched, as
   robot_state_publisher's /robot_description: whoever joins later gets the
-  newest.
+  newest.  The statuses are the nodes' heartbeats too (status.py).
 * Visualisation (markers): reliable, depth 1 (only the newest body matters).
 * /clock: best effort keep-last 1, as ROS 2's own clock publisher.
 * /diagnostics: reliable, depth 10 (diagnostic_updater's default).
@@ -77,6 +77,8 @@ BY_TOPIC = {
     _n.MARKERS: VIEW,
     _n.WAYPOINTS: COMMAND,
     _n.STATUS: LATCHED,
+    _n.SWIMMER_STATUS: LATCHED,
+    _n.GENERATOR_STATUS: LATCHED,
     _n.DESIGN: LATCHED,
     _n.WAVEFORM: LATCHED,
     _n.COIL_SETPOINTS: STATE,

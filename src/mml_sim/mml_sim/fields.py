@@ -250,6 +250,7 @@ class SampleTrack(Waveform):
         # per interval i: B(t) = c0 + u (c1 + u (c2 + u c3)), u = (t - t_i) / h_i
         self._coef = np.zeros((0, 4, 2))
         self._inv_h = np.zeros(0)
+        self.spacing_ns = 0          # between the two newest samples (0: fewer than two)
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -293,6 +294,8 @@ class SampleTrack(Waveform):
         self.dB = np.concatenate([self.dB, np.zeros_like(b) if d is None else d])
         self.has_rate = np.concatenate([self.has_rate, np.full(t.size, d is not None)])
         self._add_coefficients(max(n0 - 1, 0))
+        if self.t_ns.size > 1:
+            self.spacing_ns = int(self.t_ns[-1] - self.t_ns[-2])
 
     def _add_coefficients(self, i0: int) -> None:
         """The cubic of every interval from i0 on (the older ones are kept)."""

@@ -72,6 +72,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mml_msgs_py.files import check_range, writable_dir, writable_file
+
 from .fields import Oscillating, Waveform
 from .model import ChainModel, SwimmerParams
 from .model.analysis import default_periods, relaxation_time, run_periods
@@ -817,6 +819,22 @@ def main(argv=None) -> int:
                     help="evaluations for the waveform study (0: skip)")
     ap.add_argument("--report", default=None, help="a Markdown report to put the section in")
     a = ap.parse_args(argv)
+    try:
+        writable_dir(a.out)
+        if a.report:
+            writable_file(a.report)
+        check_range("--rtol", a.rtol, 1e-12, 1e-2)
+        if not 1 <= a.profile_points <= 50:
+            raise ValueError(f"--profile-points: {a.profile_points} is outside [1, 50]")
+        if a.jobs is not None and not 1 <= a.jobs <= 1024:
+            raise ValueError(f"--jobs: {a.jobs} is outside [1, 1024]")
+        if not 0 <= a.waveform_budget <= 10**6:
+            raise ValueError(f"--waveform-budget: {a.waveform_budget} is outside [0, 1e6]")
+        if not a.budget <= 10**7:
+            raise ValueError(f"--budget: {a.budget} is more than 1e7 evaluations")
+    except ValueError as exc:
+        print(f"mml-optimize: {exc}", file=sys.stderr)
+        return 2
     free = {s.strip() for s in a.free.split(",") if s.strip()}
     unknown = free - {"frequency", "ratio", "segments", "length"}
     if unknown:
@@ -827,8 +845,8 @@ def main(argv=None) -> int:
         return 2
     kw = {"objective": a.objective, "profile_points": a.profile_points}
     if "frequency" not in free:
-        if not (a.frequency > 0):
-            print("mml-optimize: --frequency: must be > 0", file=sys.stderr)
+        if not (0 < a.frequency <= 1000.0):
+            print("mml-optimize: --frequency: must be in (0, 1000] Hz", file=sys.stderr)
             return 2
         kw["frequency_hz"] = (a.frequency, a.frequency)
     if "ratio" in free:

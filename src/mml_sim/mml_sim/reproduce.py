@@ -448,6 +448,14 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--jobs", type=int, default=None)
     a = ap.parse_args(argv)
+    from mml_msgs_py.files import writable_dir
+    try:
+        writable_dir(a.out)
+        if a.jobs is not None and not 1 <= a.jobs <= 1024:
+            raise ValueError(f"--jobs: {a.jobs} is outside [1, 1024]")
+    except ValueError as exc:
+        print(f"mml-reproduce: {exc}", file=sys.stderr)
+        return 2
     p = run(Path(a.out), a.quick, a.jobs, log=lambda s: print(s, file=sys.stderr, flush=True))
     print(p)
     return 0

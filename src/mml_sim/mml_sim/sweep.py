@@ -28,6 +28,8 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
+from mml_msgs_py.files import check_range
+
 from .fields import Oscillating
 from .model import SwimmerParams, load_params, preset
 from .model.analysis import cycle_stats
@@ -135,6 +137,31 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# what a study of this model can ask for (the rig's field generator's ranges)
+MAX_FREQUENCY_HZ = 1000.0
+MAX_FIELD_T = 1.0
+
+
+def check_study_args(a) -> None:
+    """The command line's numbers within what the model can answer
+    (ValueError naming the first one that is not)."""
+    for f in a.freqs:
+        check_range("--freqs", f, 1e-3, MAX_FREQUENCY_HZ)
+    check_range("--bx", a.bx, -MAX_FIELD_T, MAX_FIELD_T)
+    check_range("--by", a.by, -MAX_FIELD_T, MAX_FIELD_T)
+    check_range("--rtol", a.rtol, 1e-13, 1e-2)
+    if a.periods is not None and not 1 <= a.periods <= 100000:
+        raise ValueError(f"--periods: {a.periods} is outside [1, 100000]")
+    if a.steady is not None and a.periods is not None and not 1 <= a.steady <= a.periods:
+        raise ValueError(f"--steady: {a.steady} must be in [1, --periods]")
+    if a.jobs is not None and not 1 <= a.jobs <= 1024:
+        raise ValueError(f"--jobs: {a.jobs} is outside [1, 1024]")
+    for name in ("wall_height", "side_wall"):
+        v = getattr(a, name)
+        if v is not None:
+            check_range("--" + name.replace("_", "-"), v, -1.0, 1.0)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="mml-sweep", description="frequency sweep (eq. 11)")
     g = ap.add_mutually_exclusive_group()
@@ -167,6 +194,7 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
     a = ap.parse_args(argv)
     try:
+        check_study_args(a)
         p = load_params(a.params) if a.params else preset(a.preset)
         walls = a.wall_height is not None or a.side_wall is not None
         hydro = {"hydro": a.hydro or ("wall" if walls else "rft"),

@@ -39,10 +39,16 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
+from diagnostic_msgs.msg import DiagnosticStatus
+
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, make_pose, posearray_cdr
-from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, RateLimited, Spec, diagnostic,
-                                    drain, ns_to_time, run_node, steady_clock, time_to_ns)
+from mml_msgs_py.geometry import clamp_norm
+from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, PeerWatch, RateLimited, Spec,
+                                    diagnostic, drain, ns_to_time, run_node, steady_clock,
+                                    time_to_ns)
+from mml_msgs_py.status import STATUS_HZ, make_status, new_instance, read_status
+from mml_msgs_py.watch import SequenceGaps, Watchdog
 
 from . import rig
 from .model import SolverError, load_params, preset
@@ -54,6 +60,11 @@ from .model.tracking import Camera
 TICK_BUDGET_S = 0.02
 # lockstep: /clock at most once per this much simulated time (20 Hz)
 CLOCK_MIN_NS = 50_000_000
+# wall mode: a sample batch stamped further ahead of the clock than this is refused
+MAX_AHEAD_NS = 10_000_000_000
+# lockstep: a gap after the track's end of up to this many sample spacings is
+# lost batches (the loop stops); a wider one is a mis-stamped batch (refused)
+MAX_LOST_SPACINGS = 200
 CLOCK_MODES = ("wall", "lockstep")
 
 
@@ -152,8 +163,9 @@ SPECS = {
     "marker_rate_hz": Spec(20.0, "marker output rate in simulated time (Hz)", 0.0, 200.0),
     "b_max_t": Spec(0.05, "coil workspace field limit |B| (T); larger commands are clamped",
                     0.0, 10.0),
-    "field_timeout_s": Spec(1.0, "watchdog: field set to zero after this long without a "
-                            "command (wall s)", 0.01, 3600.0),
+    "field_timeout_s": Spec(1.0, "watchdog: wall mode, the field is set to zero after this "
+                            "long without a command or sample batch; lockstep, a generator "
+                            "silent this long is reported gone (wall s)", 0.01, 3600.0),
     "command_time": Spec("received", "wall mode: a field command acts from when the middleware "
                          "received it (received) or when its publisher sent it (sent: the "
                          "sender's spacing, unbunched by delivery; a late one acts at once)",
@@ -220,15 +232,21 @@ class SwimmerNode(Node):
         self.lockstep = v["clock_mode"] == "lockstep"
         self.warn = RateLimited(self.get_logger())
         self.stats = dict(commands=0, rejected_nonfinite=0, clamped=0, z_ignored=0,
-                          merged=0, late=0, sample_batches=0, samples=0, rejected_batches=0,
-                          frames=0, watchdog_trips=0, solver_failures=0, resets=0)
+                          merged=0, late=0, held_while_paused=0, sample_batches=0, samples=0,
+                          rejected_batches=0, frames=0, watchdog_trips=0, solver_failures=0,
+                          resets=0, lost_commands=0, lost_batches=0, mode_mismatch=0)
+        self.instance = new_instance()
+        # the input's sequence numbers (what the middleware never handed us)
+        self._gaps = {"field": SequenceGaps(), "samples": SequenceGaps()}
+        self.broken = ""               # lockstep: the sample stream has a hole (stopped)
         self._cfg(v)
         self.sim = rig.SwimmerSim(self.model, self._initial_state(), rtol=v["rtol"],
                                   method=method, publish_period_ns=self.pub_period_ns,
                                   marker_period_ns=self.marker_period_ns,
                                   camera=self._make_camera(v), gradient_t_per_m=self.gradient)
         self._method = method
-        self.last_cmd_wall = None
+        # every input that can hold the field, watched on wall time
+        self.input_dog = Watchdog(v["field_timeout_s"])
         self.watchdog = False
         self.paused = bool(v["start_paused"])
         self._started = False          # the first state and frame are out
@@ -261,6 +279,16 @@ class SwimmerNode(Node):
             if v["publish_clock"] else None
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.SWIMMER_STATUS,
+                                                qos.LATCHED)
+        self._clock_wall = 0.0          # when /clock last went out (monotonic s)
+        # the generator's heartbeat (lockstep: a silent one is reported), and
+        # this swimmer's own status topic: a second swimmer of the same name
+        # speaks there too (the older instance keeps the clock)
+        self.gen_peer = PeerWatch(self, names.GENERATOR_STATUS, v["field_timeout_s"])
+        self._twins: dict[str, float] = {}
+        self.create_subscription(DiagnosticStatus, names.SWIMMER_STATUS, self._on_twin,
+                                 qos.LATCHED)
         self.pub_design = self.create_publisher(String, names.DESIGN, qos.LATCHED)
         self.pub_design.publish(String(data=json.dumps(self._design(v, p, self.body_model))))
         self.passengers = [self._passenger(v, k, entry) for k, entry in enumerate(self._entries)]
@@ -276,6 +304,8 @@ class SwimmerNode(Node):
         self._steady = steady_clock()
         self.timer = self.create_timer(1.0 / v["tick_hz"], self._tick, clock=self._steady)
         self.diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self.status_timer = self.create_timer(1.0 / STATUS_HZ, self._heartbeat,
+                                              clock=self._steady)
         if not self.paused:
             self._start()
         self.get_logger().info(
@@ -306,6 +336,8 @@ class SwimmerNode(Node):
         self.marker_period_ns = int(1e9 / v["marker_rate_hz"]) if v["marker_rate_hz"] > 0 else 0
         self.b_max = v["b_max_t"]
         self.timeout = v["field_timeout_s"]
+        if hasattr(self, "input_dog"):
+            self.input_dog.timeout = self.gen_peer.dog.timeout = self.timeout
         self.min_hold_ns = int(v["min_hold_s"] * 1e9)
         self.command_sent = v["command_time"] == "sent"
         self.publish_clock = v["publish_clock"]
@@ -393,6 +425,13 @@ class SwimmerNode(Node):
         want = bool(self.params.value("publish_clock"))
         owner = min([me] + others) if want else (others[0] if others else "")
         owns = want and owner == me
+        # a second swimmer of this very name (heard on our own status topic):
+        # the older instance keeps the clock, deterministically
+        now = time.monotonic()
+        self._twins = {k: t for k, t in self._twins.items() if now - t < 2.0}
+        if owns and any(inst < self.instance for inst in self._twins):
+            owns = False
+            owner = f"{me} (an older swimmer of the same name)"
         if owns != self.owns_clock and want:
             if owns:
                 self.get_logger().info("/clock: no other owner any more, publishing it")
@@ -400,6 +439,14 @@ class SwimmerNode(Node):
                 self.get_logger().warn(f"/clock is owned by {owner}: not publishing it (one "
                                        "clock per domain; this swimmer's stamps are its own)")
         self.owns_clock, self.clock_owner = owns, owner
+
+    def _on_twin(self, msg: DiagnosticStatus) -> None:
+        """Our own status topic: another node with our full name and a
+        publish_clock of its own is a twin (the same name started twice)."""
+        v = read_status(msg)
+        inst = v.get("instance", "")
+        if inst and inst != self.instance and v.get("publish_clock") == "true":
+            self._twins[inst] = time.monotonic()
 
     @staticmethod
     def _make_camera(v) -> Camera | None:
@@ -456,45 +503,83 @@ class SwimmerNode(Node):
         if z != 0.0:
             self.stats["z_ignored"] += 1
             self.warn.warn("z", f"field z = {z} T ignored: the model is planar")
-        B = np.array([x, y])
-        mag = float(np.hypot(x, y))
-        if mag > self.b_max:
+        B, over = clamp_norm([x, y], self.b_max)
+        if over:
             self.stats["clamped"] += 1
-            self.warn.warn("clamp", f"|B| = {mag:.4g} T over the coil limit {self.b_max} T: clamped")
-            B = B * (self.b_max / mag) if mag > 0 else B
+            self.warn.warn("clamp", f"|B| of ({x:.4g}, {y:.4g}) T over the coil limit "
+                           f"{self.b_max} T: clamped")
         return B
+
+    def _count_lost(self, kind: str, info) -> int:
+        """Messages of this input the middleware never handed us (gaps in
+        the publication sequence numbers)."""
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        gap = self._gaps[kind].note(seq)
+        if gap > 0:
+            key = "lost_commands" if kind == "field" else "lost_batches"
+            self.stats[key] += gap
+            self.warn.warn(key, f"{gap} {'field commands' if kind == 'field' else 'sample batches'}"
+                           f" never arrived ({self.stats[key]} so far: the reader's queue was "
+                           "full, or the writer dropped them)")
+        return gap
+
+    def _input_seen(self) -> None:
+        if self.input_dog.feed(time.monotonic()) or self.watchdog:
+            self.watchdog = False
+            self.get_logger().info("field input resumed")
 
     def _on_field(self, msg: Vector3, info=None) -> None:
         self.stats["commands"] += 1
+        self._count_lost("field", info)
         B = self._check_field(msg.x, msg.y, msg.z)
         if B is None:
             return
+        if self.lockstep:
+            # a held field acts now and never moves lockstep time: a steady
+            # stream of them means a wall-mode generator on a lockstep rig
+            self.stats["mode_mismatch"] += 1
+            self.warn.warn("mismatch", "a field command on mml/field in lockstep: held from "
+                           "now, it does not advance the clock (is the generator in "
+                           "clock_mode wall?)")
         timed = not (self.lockstep or self.paused or info is None)
         at = self._sim_at(int(info["source_timestamp" if self.command_sent else
                                    "received_timestamp"])) if timed else self.sim.now_ns
-        used, merged = self.sim.command(at, B, self.min_hold_ns)
+        # (paused: every command replaces the held value; nothing merges)
+        gap = 1 << 62 if self.paused else self.min_hold_ns
+        used, merged = self.sim.command(at, B, gap)
         for ps in self._own_sims():
-            ps.sim.command(used, B, self.min_hold_ns)    # the same input, same instant
+            ps.sim.command(used, B, gap)       # the same input, same instant
         if timed and used > at and not merged:
             self.stats["late"] += 1            # its instant was integrated already: at once
-        if merged:
+        if merged and self.paused:
+            self.stats["held_while_paused"] += 1
+        elif merged:
             self.stats["merged"] += 1
             self.warn.warn("merged", "field commands closer than min_hold_s merged "
                            f"({self.stats['merged']} so far)")
-        self.last_cmd_wall = time.monotonic()
-        if self.watchdog:
-            self.watchdog = False
-            self.get_logger().info("field commands resumed")
+        self._input_seen()
 
-    def _on_samples_now(self, msg: JointTrajectory) -> None:
-        self._on_samples(msg)
+    def _on_samples_now(self, msg: JointTrajectory, info=None) -> None:
+        self._on_samples(msg, info)
         if self.lockstep:
             self._tick()
 
     def _on_samples(self, msg: JointTrajectory, info=None) -> None:
-        """A batch of stamped samples; a bad batch is refused whole."""
+        """A batch of stamped samples; a bad batch is refused whole.  In
+        lockstep a batch lost on the way stops the loop (the swimmer never
+        interpolates across the hole): ERROR, until the swimmer restarts."""
+        lost = self._count_lost("samples", info)
+        if self.broken:
+            self.stats["rejected_batches"] += 1
+            return
         try:
             t, B, dB = self._batch(msg)
+            if self.lockstep:
+                self._check_continuous(t, lost)
+            elif int(t[0]) > self.sim.now_ns + MAX_AHEAD_NS:
+                raise ValueError(f"first sample at {int(t[0]) * 1e-9:.3f} s, more than "
+                                 f"{MAX_AHEAD_NS * 1e-9:g} s ahead of the clock "
+                                 f"({self.sim.now_ns * 1e-9:.3f} s)")
             self.sim.samples(t, B, dB)
             for ps in self._own_sims():
                 ps.sim.samples(t, B, dB)
@@ -502,8 +587,36 @@ class SwimmerNode(Node):
             self.stats["rejected_batches"] += 1
             self.warn.warn("batch", f"field samples refused: {exc}")
             return
+        if not self.lockstep:
+            self.stats["mode_mismatch"] += 1
+            self.warn.warn("mismatch", "field samples in clock_mode wall: taken as a track "
+                           "from their first stamp (is the generator in lockstep?)")
         self.stats["sample_batches"] += 1
         self.stats["samples"] += len(t)
+        self._input_seen()
+
+    def _check_continuous(self, t, lost: int) -> None:
+        """Lockstep: a batch must continue the track where it ends, one
+        sample spacing on; a wider gap means a batch was lost."""
+        h = self.sim.horizon_ns
+        why = ""
+        # (a hole in the sequence numbers alone is counted, not trusted to
+        # stop the loop: the samples' times say whether one is missing)
+        if h is not None and len(t) > 1 and self.sim.track.spacing_ns:
+            gap = int(t[0]) - h
+            spacing = max(int(t[1] - t[0]), self.sim.track.spacing_ns)
+            if gap > MAX_LOST_SPACINGS * spacing:
+                # not a lost batch: a batch stamped far ahead (refused, counted)
+                raise ValueError(f"first sample at {int(t[0]) * 1e-9:.6f} s, "
+                                 f"{gap * 1e-9:.3f} s after the track's end: mis-stamped")
+            if gap > 1.5 * spacing:
+                why = (f"samples missing between {h * 1e-9:.6f} s and {int(t[0]) * 1e-9:.6f} s "
+                       "(a batch was lost)")
+        if why:
+            self.broken = why + ": the lockstep loop stops here (restart the swimmer)"
+            self.get_logger().error(self.broken)
+            self._status()
+            raise ValueError(why)
 
     def _batch(self, msg: JointTrajectory):
         jn = list(msg.joint_names)
@@ -532,15 +645,15 @@ class SwimmerNode(Node):
             self.stats["z_ignored"] += 1
             self.warn.warn("z", "field samples with bz != 0: z ignored (the model is planar)")
         B, dB = P[:, :2].copy(), None if V is None else V[:, :2].copy()
-        mag = np.hypot(B[:, 0], B[:, 1])
-        over = mag > self.b_max
+        clamped, over = clamp_norm(B, self.b_max)
         if np.any(over):
             self.stats["clamped"] += int(over.sum())
             self.warn.warn("clamp", f"field samples over the coil limit {self.b_max} T: clamped")
-            scale = np.where(over, self.b_max / np.where(over, mag, 1.0), 1.0)
-            B *= scale[:, None]
-            if dB is not None:
-                dB *= scale[:, None]
+            if dB is not None:          # the rate scaled with the value it belongs to
+                big = np.max(np.abs(B[over]), axis=1)
+                scale = self.b_max / (big * np.sqrt(np.sum((B[over] / big[:, None]) ** 2, 1)))
+                dB[over] *= scale[:, None]
+            B = clamped
         return t, B, dB
 
     def _on_reset(self, request, response):
@@ -616,15 +729,7 @@ class SwimmerNode(Node):
         drain(self.sub_samples, self._on_samples)
         drain(self.sub, self._on_field)     # every command, at the instant it was received
         now = time.monotonic()
-        if not self.lockstep and self.last_cmd_wall is not None and not self.watchdog and \
-                now - self.last_cmd_wall > self.timeout:
-            self.watchdog = True
-            self.stats["watchdog_trips"] += 1
-            at, _ = self.sim.command(self.sim.now_ns, np.zeros(2))
-            for ps in self._own_sims():
-                ps.sim.command(at, np.zeros(2))
-            self.get_logger().warn(
-                f"no field command for {self.timeout} s: coils to zero (safe state)")
+        self._watch_input(now)
         lim = self._limit(wall_ns) if self._started else None
         self.waiting = self.lockstep and not self.paused and (lim is None or lim[0] <= self.sim.t_ns)
         if self.waiting:
@@ -655,11 +760,97 @@ class SwimmerNode(Node):
         if self.pub_clock is not None and self.owns_clock and self.sim_ns != self._clock_ns and (
                 not self.lockstep or self.sim_ns - self._clock_ns >= CLOCK_MIN_NS
                 or self.sim_ns >= (lim or (0,))[0]):
-            self._clock_ns = self.sim_ns
-            self.pub_clock.publish(Clock(clock=ns_to_time(self.sim_ns)))
+            self._publish_clock()
         self._rtf_window.append((now, self.sim_ns))
         while len(self._rtf_window) > 2 and now - self._rtf_window[0][0] > 2.0:
             self._rtf_window.pop(0)
+
+    def _publish_clock(self) -> None:
+        self._clock_ns = self.sim_ns
+        self._clock_wall = time.monotonic()
+        self.pub_clock.publish(Clock(clock=ns_to_time(self.sim_ns)))
+
+    def _watch_input(self, now: float) -> None:
+        """Wall mode: no field command or sample batch for field_timeout_s
+        of wall time -> the field is zero from now (the coils' safe state)."""
+        if self.lockstep or not self.input_dog.check(now) or self.watchdog:
+            return
+        self.watchdog = True
+        self.stats["watchdog_trips"] += 1
+        at, _ = self.sim.command(self.sim.now_ns, np.zeros(2))
+        for ps in self._own_sims():
+            ps.sim.command(at, np.zeros(2))
+        self.get_logger().error(f"no field input for {self.timeout} s: field at zero "
+                                "(the coils' safe state)")
+        self._status()
+
+    def _heartbeat(self) -> None:
+        """STATUS_HZ of wall time, whatever the physics does: the status
+        (the heartbeat the generator and the controller watch), /clock held
+        at its value while time stands (paused, waiting: as Gazebo does),
+        the input watchdogs."""
+        now = time.monotonic()
+        self._watch_input(now)
+        self.gen_peer.check(now)
+        if self.pub_clock is not None and self.owns_clock and \
+                now - self._clock_wall >= 1.0 / STATUS_HZ:
+            self._publish_clock()
+        self._status()
+
+    def before_shutdown(self) -> None:
+        """SIGINT / SIGTERM: say so on the status (the generator turns the
+        field off at once instead of after its timeout)."""
+        from rclpy.duration import Duration
+        self._exiting = True
+        self._status()
+        try:
+            self.pub_status.wait_for_all_acked(Duration(seconds=0.5))
+        except Exception:  # noqa: BLE001 - going down anyway
+            pass
+
+    def _state(self) -> tuple[int, str, str]:
+        """(level, state word, message) of the swimmer now."""
+        if getattr(self, "_exiting", False):
+            return OK, "exiting", "the swimmer is stopping"
+        if self.last_error and self.paused:
+            return ERROR, "stopped", f"paused after solver failure: {self.last_error}"
+        if self.broken:
+            return ERROR, "stopped", self.broken
+        mode = self.gen_peer.get("clock_mode")
+        mine = "lockstep" if self.lockstep else "wall"
+        if mode is not None and mode != mine and not self.gen_peer.gone:
+            return ERROR, "mismatch", (f"clock_mode mismatch: the swimmer is in {mine}, the "
+                                       f"field generator in {mode}: nothing moves")
+        if self.paused:
+            return OK, "paused", "paused"
+        if self.watchdog:
+            return ERROR, "running", "no field input: field at zero (watchdog)"
+        if self.lockstep and self.waiting:
+            if self.gen_peer.gone:
+                return ERROR, "waiting", ("lockstep: no field samples and no field generator "
+                                          f"for {self.timeout:g} s (is it gone?)")
+            return OK, "waiting", "lockstep: waiting for field samples"
+        return OK, "running", "running"
+
+    def _status(self) -> None:
+        if not hasattr(self, "pub_status"):
+            return
+        lvl, state, msg = self._state()
+        self.pub_status.publish(make_status("mml: swimmer", self.get_fully_qualified_name(),
+                                            lvl, msg, self._status_values(state)))
+
+    def _status_values(self, state: str) -> dict:
+        return {"state": state, "instance": self.instance,
+                "clock_mode": "lockstep" if self.lockstep else "wall",
+                "sim_time_s": self.sim_ns * 1e-9, "paused": self.paused,
+                "publish_clock": bool(self.params.value("publish_clock")),
+                "owns_clock": self.owns_clock, "clock_owner": self.clock_owner,
+                "field_x_t": float(self.B[0]), "field_y_t": float(self.B[1]),
+                "watchdog_active": self.watchdog,
+                "input_horizon_s": (self.sim.horizon_ns or 0) * 1e-9,
+                "odometry_subscribers": self.pub_odom.get_subscription_count(),
+                "frame_subscribers": self.pub_frame.get_subscription_count(),
+                "frames": self.stats["frames"]}
 
     def _repeat_frame(self) -> None:
         """Frame readers are volatile (they get nothing sent before they
@@ -715,6 +906,7 @@ class SwimmerNode(Node):
     def _solver_failure(self, exc) -> None:
         self.stats["solver_failures"] += 1
         self.last_error = str(exc)
+        self._status()
         self.get_logger().error(f"solver failure ({exc}); swimmer reset, physics paused")
         self._publish(self.sim.reset(self._initial_state()))
         self.paused = True
@@ -772,22 +964,21 @@ class SwimmerNode(Node):
         self._check_clock_owner()
         (w0, s0), (w1, s1) = self._rtf_window[0], self._rtf_window[-1]
         self.rtf_achieved = (s1 - s0) * 1e-9 / (w1 - w0) if w1 > w0 else 0.0
-        level, msg = OK, "running"
-        if self.paused:
-            level, msg = (ERROR, f"paused after solver failure: {self.last_error}") \
-                if self.last_error else (OK, "paused")
-        elif self.watchdog:
-            level, msg = WARN, "no field commands: coils at zero (watchdog)"
-        elif self.waiting:
-            level, msg = OK, "lockstep: waiting for field samples"
-        elif not self.lockstep and self.rtf_achieved < 0.9 * self.rtf and w1 - w0 > 1.0:
+        level, _, msg = self._state()
+        if level != OK:
+            pass
+        elif not self.lockstep and not self.paused and self.rtf_achieved < 0.9 * self.rtf \
+                and w1 - w0 > 1.0:
             level, msg = WARN, f"falling behind: real-time factor {self.rtf_achieved:.3g} of {self.rtf}"
             self.warn.warn("behind", msg)
         if level == OK and self.publish_clock and not self.owns_clock:
             level, msg = WARN, f"/clock owned by {self.clock_owner}: not publishing it"
         if level == OK and self.stats["merged"]:
             level, msg = WARN, f"{self.stats['merged']} field commands merged (closer than min_hold_s)"
-        values = {"clock_mode": "lockstep" if self.lockstep else "wall",
+        if level == OK and self.stats["mode_mismatch"]:
+            level, msg = WARN, (f"{self.stats['mode_mismatch']} inputs of the other clock "
+                                "mode (a generator in the other clock_mode?)")
+        values = {"instance": self.instance, "clock_mode": "lockstep" if self.lockstep else "wall",
                   "sim_time_s": self.sim_ns * 1e-9, "real_time_factor_target": self.rtf,
                   "real_time_factor_achieved": self.rtf_achieved, "paused": self.paused,
                   "waiting_for_input": self.waiting,

@@ -36,12 +36,21 @@ __all__ = [
 ]
 
 
+# what a chain of this model can be: beyond these the numbers are not a
+# micro-swimmer (and overflow far from the file that gave them)
+MAX_SEGMENTS = 2000
+BOUNDS = {"lengths": (1e-9, 1.0), "xi": (1e-12, 1e6), "eta": (1e-12, 1e6),
+          "magnetization": (-1e3, 1e3), "kappa": (1e-30, 1e9)}
+
+
 def _as_array(name: str, value: Any, n: int | None, *, allow_inf: bool = False,
               positive: bool = False, nonneg: bool = False) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{name}: not a sequence of numbers ({exc})") from None
+    if arr.size > MAX_SEGMENTS:
+        raise ValueError(f"{name}: {arr.size} values, more than {MAX_SEGMENTS} segments")
     if n is not None and arr.shape != (n,):
         raise ValueError(f"{name}: expected {n} values, got {arr.size}")
     if np.any(np.isnan(arr)):
@@ -52,6 +61,11 @@ def _as_array(name: str, value: Any, n: int | None, *, allow_inf: bool = False,
         raise ValueError(f"{name}: every value must be > 0, got {arr.tolist()}")
     if nonneg and np.any(arr < 0):
         raise ValueError(f"{name}: every value must be >= 0, got {arr.tolist()}")
+    lo, hi = BOUNDS.get(name, (-math.inf, math.inf))
+    fin = arr[np.isfinite(arr)]
+    if np.any(fin > hi) or np.any((fin < lo) & (fin != 0.0 if name == "magnetization" else True)):
+        raise ValueError(f"{name}: values must lie in [{lo:g}, {hi:g}] (SI), got "
+                         f"{fin.min():g} .. {fin.max():g}")
     arr.setflags(write=False)
     return arr
 
@@ -138,7 +152,18 @@ class SwimmerParams:
             raise ValueError(f"parameter file: missing keys {sorted(missing)}")
 
         def dec(key: str) -> list:
-            return [float(v) if not isinstance(v, str) else float(v) for v in data[key]]
+            v = data[key]
+            if not isinstance(v, list) or len(v) > MAX_SEGMENTS:
+                raise ValueError(f"{key}: expected a list of at most {MAX_SEGMENTS} numbers")
+            out = []
+            for x in v:
+                if isinstance(x, bool) or not isinstance(x, (int, float, str)):
+                    raise ValueError(f"{key}: not a list of numbers (or \"inf\")")
+                try:
+                    out.append(float(x))
+                except (ValueError, OverflowError):
+                    raise ValueError(f"{key}: {x!r} is not a number") from None
+            return out
         return cls(lengths=dec("lengths"), xi=dec("xi"), eta=dec("eta"),
                    magnetization=dec("magnetization"), kappa=dec("kappa"),
                    name=str(data.get("name", "custom")), notes=str(data.get("notes", "")))
@@ -332,21 +357,12 @@ MAX_PARAMS_FILE_BYTES = 1 << 20
 def load_params(path: str | Path) -> SwimmerParams:
     """Read a swimmer from a JSON parameter file (the format of ``to_dict``),
     at most MAX_PARAMS_FILE_BYTES."""
-    p = Path(path)
+    from mml_msgs_py.files import load_json
+    data = load_json(path, "parameter file", MAX_PARAMS_FILE_BYTES)
     try:
-        with open(p, "rb") as f:
-            raw = f.read(MAX_PARAMS_FILE_BYTES + 1)
-        if len(raw) > MAX_PARAMS_FILE_BYTES:
-            raise ValueError(f"parameter file {p}: larger than {MAX_PARAMS_FILE_BYTES} bytes, "
-                             "not a swimmer file")
-        data = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ValueError(f"parameter file {p}: not UTF-8 text") from None
-    except OSError as exc:
-        raise ValueError(f"parameter file {p}: cannot read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"parameter file {p}: not valid JSON ({exc})") from None
-    return SwimmerParams.from_dict(data)
+        return SwimmerParams.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"parameter file {path}: {exc}") from None
 
 
 def pivot_offset(params: SwimmerParams, drag=None) -> float:

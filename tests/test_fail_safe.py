@@ -55,6 +55,10 @@ def test_sequence_gaps_per_writer():
         g.note(s)
     g.note(9)                                  # the first writer: 7 and 8 lost
     assert g.lost == 3 and g.note(None) == 0
+    g.note(8)                                  # ... 8 only late (out of order)
+    assert g.lost == 2
+    g.note(4)
+    assert g.lost == 1
 
 
 def test_the_one_field_clamp_keeps_direction_without_overflow():

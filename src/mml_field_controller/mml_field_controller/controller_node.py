@@ -250,7 +250,7 @@ class ControllerNode(Node):
         self.pub_stamped = self.create_publisher(Vector3Stamped, names.HEADING_STAMPED,
                                                  qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.LATCHED)
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.STATUS)
         self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
         self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.READER)
         self.create_subscription(String, names.DESIGN, self._on_design, qos.LATCHED)

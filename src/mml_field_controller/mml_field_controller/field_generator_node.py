@@ -102,8 +102,7 @@ SPECS = {
     "slew_rate_t_per_s": Spec(100.0, "coil slew-rate limit on |dB/dt| (T/s)", 1e-6, 1e9),
     "heading_timeout_s": Spec(1.0, "steer mode: field off when neither a heading nor the "
                               "controller's status (its heartbeat) has come for this long "
-                              "(wall s; in wall mode also s of ROS time without a heading)",
-                              0.01, 3600.0),
+                              "(wall s)", 0.01, 3600.0),
     "stop_ramp_s": Spec(2.0, "steer mode: when the controller turns the field off (done, or "
                         "no feedback) it fades to zero over this long, so the swimmer rests at "
                         "its mean position; 0 = at once.  The generator's own timeouts always cut "
@@ -149,7 +148,6 @@ class FieldGeneratorNode(Node):
         self.controller = PeerWatch(self, names.STATUS, v["heading_timeout_s"],
                                     on_new_instance=self._controller_restarted)
         self.heading_dog = Watchdog(v["heading_timeout_s"])
-        self.last_heading_ros = None
         self._clock_seen = (None, time.monotonic())  # (ROS time ns, wall when it last moved)
         self.last_t = None
         self._coil_wall = 0.0                       # wall time of the last coil state out
@@ -160,7 +158,7 @@ class FieldGeneratorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.LATCHED)
         self.pub_status = self.create_publisher(DiagnosticStatus, names.GENERATOR_STATUS,
-                                                qos.LATCHED)
+                                                qos.STATUS)
         if self.driver:
             # the field is made and felt at the swimmer's head
             self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
@@ -246,7 +244,6 @@ class FieldGeneratorNode(Node):
     # ------------------------------------------------------------- headings
     def _heading_seen(self) -> None:
         self.heading_dog.feed(time.monotonic())
-        self.last_heading_ros = self._now()
 
     def _refuse(self, reason: str, text: str) -> None:
         self.rejected_headings += 1
@@ -456,7 +453,7 @@ class FieldGeneratorNode(Node):
         if mode is not None and mode != mine and "swimmer" not in f:
             f["mismatch"] = (f"clock_mode mismatch: the swimmer is in {mode}, this generator "
                              f"in {mine}: field off")
-        if not self.lockstep and self.sim_time:
+        if not self.lockstep and self.sim_time and self._clock_heard:
             now_ns = self.get_clock().now().nanoseconds
             seen, since = self._clock_seen
             if now_ns != seen or sw.get("state") == "paused":
@@ -470,11 +467,6 @@ class FieldGeneratorNode(Node):
             if known and all(known):
                 f["controller"] = (f"no heading and no status from the controller for "
                                    f"{self.heading_dog.timeout:g} s: field off")
-            elif not self.lockstep and self.last_heading_ros is not None and \
-                    self._now() - self.last_heading_ros > self.heading_dog.timeout and \
-                    sw.get("state") != "paused":
-                f["controller"] = (f"no heading for {self.heading_dog.timeout:g} s of ROS "
-                                   "time: field off")
         return f
 
     def _watch(self) -> None:

@@ -13,7 +13,8 @@ Writers (what each node offers):
 * Announcements (the swimmer's design, the generator's waveform, every
   node's status): reliable + transient-local, depth 1 -- latched, as
   robot_state_publisher's /robot_description: whoever joins later gets the
-  newest.  The statuses are the nodes' heartbeats too (status.py).
+  newest.  The statuses (10 Hz, the nodes' heartbeats too: status.py) keep
+  the newest 10, so that a reader a few behind never sees a gap.
 * Visualisation (markers): reliable, depth 1 (only the newest body matters).
 * /clock: best effort keep-last 1, as ROS 2's own clock publisher.
 * /diagnostics: reliable, depth 10 (diagnostic_updater's default).
@@ -49,6 +50,9 @@ def _profile(depth: int, reliable: bool = True, transient: bool = False) -> QoSP
 COMMAND = _profile(10)
 STATE = _profile(100)
 LATCHED = _profile(1, transient=True)
+# every node's status, 10 Hz: latched, and deep enough that a reader a few
+# messages behind (a CLI just joining) is never handed a gap ("lost")
+STATUS = _profile(10, transient=True)
 VIEW = _profile(1)
 CLOCK = _profile(1, reliable=False)
 DIAGNOSTICS = _profile(10)
@@ -76,9 +80,9 @@ BY_TOPIC = {
     _n.HEAD_ODOM: STATE,
     _n.MARKERS: VIEW,
     _n.WAYPOINTS: COMMAND,
-    _n.STATUS: LATCHED,
-    _n.SWIMMER_STATUS: LATCHED,
-    _n.GENERATOR_STATUS: LATCHED,
+    _n.STATUS: STATUS,
+    _n.SWIMMER_STATUS: STATUS,
+    _n.GENERATOR_STATUS: STATUS,
     _n.DESIGN: LATCHED,
     _n.WAVEFORM: LATCHED,
     _n.COIL_SETPOINTS: STATE,

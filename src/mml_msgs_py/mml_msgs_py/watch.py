@@ -71,24 +71,48 @@ class SequenceGaps:
     The message info does not say which writer a number comes from, so
     each writer is a *stream*: a number continues the stream with the
     largest last number below it, and a number below every stream starts
-    a new one (a new or restarted writer).  With one writer this is exact;
+    a new one (a new or restarted writer) -- unless it fills a hole counted
+    before: a message delivered out of order (a late joiner getting the
+    writer's history while live messages already arrive) is not lost, and
+    is taken off the count when it comes.  With one writer this is exact;
     with several, the total is right and its split between them a guess.
     """
 
     MAX_STREAMS = 64
+    MAX_HOLES = 256
 
     def __init__(self):
         self._streams: list[int] = []
+        self._holes: list[list[int]] = []      # [first, last] missing, newest last
         self.lost = 0
         self.seen = 0
 
+    def _fill(self, seq: int) -> bool:
+        for h in self._holes:
+            if h[0] <= seq <= h[1]:
+                self.lost -= 1
+                if h[0] == h[1]:
+                    self._holes.remove(h)
+                elif seq == h[0]:
+                    h[0] += 1
+                elif seq == h[1]:
+                    h[1] -= 1
+                else:
+                    self._holes.insert(self._holes.index(h) + 1, [seq + 1, h[1]])
+                    h[1] = seq - 1
+                return True
+        return False
+
     def note(self, seq) -> int:
         """Take one message's sequence number (None: the middleware gave
-        none, nothing counted); returns how many were missed before it."""
+        none, nothing counted); returns how many were missed before it
+        (negative: a late one filled a hole)."""
         if seq is None:
             return 0
         seq = int(seq)
         self.seen += 1
+        if self._fill(seq):
+            return -1
         best = -1
         for i, last in enumerate(self._streams):
             if last < seq and (best < 0 or last > self._streams[best]):
@@ -98,6 +122,9 @@ class SequenceGaps:
             del self._streams[:-self.MAX_STREAMS]
             return 0
         gap = seq - self._streams[best] - 1
+        if gap > 0:
+            self._holes.append([self._streams[best] + 1, seq - 1])
+            del self._holes[:-self.MAX_HOLES]
         self._streams[best] = seq
         self.lost += gap
         return gap

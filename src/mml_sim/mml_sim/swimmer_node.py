@@ -280,7 +280,7 @@ class SwimmerNode(Node):
         self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
         self.pub_status = self.create_publisher(DiagnosticStatus, names.SWIMMER_STATUS,
-                                                qos.LATCHED)
+                                                qos.STATUS)
         self._clock_wall = 0.0          # when /clock last went out (monotonic s)
         # the generator's heartbeat (lockstep: a silent one is reported), and
         # this swimmer's own status topic: a second swimmer of the same name
@@ -515,9 +515,9 @@ class SwimmerNode(Node):
         the publication sequence numbers)."""
         seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
         gap = self._gaps[kind].note(seq)
+        key = "lost_commands" if kind == "field" else "lost_batches"
+        self.stats[key] = self._gaps[kind].lost
         if gap > 0:
-            key = "lost_commands" if kind == "field" else "lost_batches"
-            self.stats[key] += gap
             self.warn.warn(key, f"{gap} {'field commands' if kind == 'field' else 'sample batches'}"
                            f" never arrived ({self.stats[key]} so far: the reader's queue was "
                            "full, or the writer dropped them)")

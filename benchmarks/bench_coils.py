@@ -59,24 +59,25 @@ def node_rate(seconds: float = 10.0) -> dict:
                            start_new_session=True)
     rclpy.init()
     node = rclpy.create_node("bench_coils")
+    # (counted by the sender's timestamp: a backlog drained late does not count twice)
     field, currents = [], []
-    node.create_subscription(Vector3, names.FIELD, lambda m: field.append(time.monotonic()),
+    node.create_subscription(Vector3, names.FIELD,
+                             lambda m, i: field.append(i["source_timestamp"] * 1e-9),
                              qos.FIELD_IN)
     node.create_subscription(JointState, names.COIL_CURRENTS,
-                             lambda m: currents.append(time.monotonic()), qos.STATE)
+                             lambda m, i: currents.append(i["source_timestamp"] * 1e-9),
+                             qos.STATE)
     try:
         t0 = time.monotonic()
         while not field and time.monotonic() - t0 < 30:
             rclpy.spin_once(node, timeout_sec=0.05)
-        time.sleep(1.0)
-        field.clear()
-        currents.clear()
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < seconds:
+        t0 = time.time() + 1.0
+        while time.time() < t0 + seconds + 1.0:
             rclpy.spin_once(node, timeout_sec=0.01)
-        dt = time.monotonic() - t0
-        gaps = np.diff(field) if len(field) > 1 else np.zeros(1)
-        return {"field_hz": len(field) / dt, "currents_hz": len(currents) / dt,
+        f = np.array([t for t in field if t0 <= t < t0 + seconds])
+        c = [t for t in currents if t0 <= t < t0 + seconds]
+        gaps = np.diff(f) if len(f) > 1 else np.zeros(1)
+        return {"field_hz": len(f) / seconds, "currents_hz": len(c) / seconds,
                 "max_gap_ms": float(gaps.max() * 1e3), "p99_gap_ms":
                 float(np.percentile(gaps, 99) * 1e3)}
     finally:

@@ -454,6 +454,7 @@ class CoilDriver:
         self.energy_j = 0.0
         self._pinv = None
         self._carry = 0.0                       # grid steps owed to the next call (< 1)
+        self._full_limit = np.full(n, coils.i_max_a)
         self._R_cached = None
         self._powers: list = []
         self._multiples: dict = {}
@@ -474,6 +475,8 @@ class CoilDriver:
     def current_limit(self) -> np.ndarray:
         """I_max, derated linearly from t_warn_c to zero at t_max_c."""
         cs = self.cs
+        if self.temp.max() <= cs.t_warn_c:
+            return self._full_limit
         f = np.clip((cs.t_max_c - self.temp) / (cs.t_max_c - cs.t_warn_c), 0.0, 1.0)
         return cs.i_max_a * f
 
@@ -485,13 +488,15 @@ class CoilDriver:
     def power_w(self) -> float:
         return float(np.sum(self.i ** 2 * self.resistance))
 
-    def setpoint(self, B_cmd) -> None:
+    def setpoint(self, B_cmd, lim=None) -> None:
         """Currents for a wanted in-plane field (Bx, By) at the point: the
         least-power currents (pseudo-inverse) when they are within the
-        limits, else the bounded least squares of the backward model."""
+        limits (``lim``, default the present current limit), else the
+        bounded least squares of the backward model."""
         b = np.asarray(B_cmd, dtype=float).reshape(-1)
         want = np.array([b[0], b[1], 0.0])
-        lim = self.current_limit()
+        if lim is None:
+            lim = self.current_limit()
         if self._pinv is None:
             self._pinv = np.linalg.pinv(self.A)
         i = self._pinv @ want
@@ -555,11 +560,13 @@ class CoilDriver:
         self._multiples[n] = out
         return out
 
-    def _advance(self, x, n: int, target):
-        Phi, Gam = self._transition(n)
-        return np.einsum("kij,kj->ki", Phi, x) + Gam * target[:, None]
+    def _advance(self, i, z, n: int, target):
+        """(current, integral) of every coil after n grid steps towards target."""
+        (P, G) = self._transition(n)
+        return (P[:, 0, 0] * i + P[:, 0, 1] * z + G[:, 0] * target,
+                P[:, 1, 0] * i + P[:, 1, 1] * z + G[:, 1] * target)
 
-    def step(self, dt: float) -> None:
+    def step(self, dt: float, lim=None) -> None:
         """Run the current loops and the coils for dt seconds, on a grid of
         BASE_STEP_S (the fraction of a step left over is carried to the next
         call, so the coils' time never drifts from the caller's): exactly,
@@ -572,30 +579,31 @@ class CoilDriver:
         if n <= 0:
             return
         vmax = self.cs.v_max_v
-        lim = self.current_limit()
+        lim = self.current_limit() if lim is None else lim
         target = np.clip(self.i_set, -lim, lim)
         R = self.resistance
         self._base(R)
-        x0 = np.stack([self.i, self.integ], 1)
+        i0, z0 = self.i, self.integ
         half = n // 2
-        xm = self._advance(x0, half, target) if half else x0
-        x1 = self._advance(xm, n - half, target)
-        volts = [self.kp * (target - x[:, 0]) + self.ki * x[:, 1] for x in (x0, xm, x1)]
-        if max(float(np.abs(v).max()) for v in volts) <= vmax:
-            self.i, self.integ = x1[:, 0].copy(), x1[:, 1].copy()
-            self.v = volts[-1]
+        im, zm = self._advance(i0, z0, half, target) if half else (i0, z0)
+        i1, z1 = self._advance(im, zm, n - half, target)
+        kp, ki = self.kp, self.ki
+        v1 = kp * (target - i1) + ki * z1
+        vpeak = max(np.abs(kp * (target - i0) + ki * z0).max(),
+                    np.abs(kp * (target - im) + ki * zm).max(), np.abs(v1).max())
+        if vpeak <= vmax:
+            self.i, self.integ, self.v = i1, z1, v1
             # Simpson's rule for the heat of the interval
-            p = (x0[:, 0] ** 2 + 4 * xm[:, 0] ** 2 + x1[:, 0] ** 2) / 6 * R
-            self._heat(p, n * BASE_STEP_S)
+            self._heat((i0 * i0 + 4 * im * im + i1 * i1) * (R / 6), n * BASE_STEP_S)
         else:
             self.voltage_limited += 1
             done = self._saturated(n, target, vmax)
             if done < n:
                 self._base(self.resistance)
-                x1 = self._advance(np.stack([self.i, self.integ], 1), n - done, target)
+                i1, z1 = self._advance(self.i, self.integ, n - done, target)
                 R = self.resistance
-                self._heat((self.i ** 2 + x1[:, 0] ** 2) / 2 * R, (n - done) * BASE_STEP_S)
-                self.i, self.integ = x1[:, 0].copy(), x1[:, 1].copy()
+                self._heat((self.i ** 2 + i1 ** 2) / 2 * R, (n - done) * BASE_STEP_S)
+                self.i, self.integ = i1, z1
                 self.v = self.kp * (target - self.i) + self.ki * self.integ
         self.B3 = self.A @ self.i
         self.B = self.B3[:2].copy()
@@ -634,12 +642,13 @@ class CoilDriver:
         last sample on the setpoint sent then (a DAQ holds each output
         sample), the field they make now is returned, and ``B_cmd`` becomes
         the setpoint of the next interval."""
+        lim = self.current_limit()
         if dt > 0:
-            self.step(dt)
+            self.step(dt, lim)
         else:
             self.B3 = self.A @ self.i
             self.B = self.B3[:2].copy()
-        self.setpoint(B_cmd)
+        self.setpoint(B_cmd, lim)
         return self.B.copy()
 
     def reset(self) -> None:

@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState, MagneticField, TimeReference
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 import law_examples
-from conftest import mapped_shm, remove_orphaned_shm
+from conftest import remove_orphaned_shm, shm_files
 from lockstep_helpers import params
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
@@ -283,6 +283,7 @@ def _start(exe, args, env):
 def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
     mode = "lockstep" if lockstep else "wall"
     env = ros.env
+    shm_before = shm_files()
     procs = {
         "swimmer": _start("mml-swimmer", {"clock_mode": mode, "field_timeout_s": TIMEOUT,
                                           "publish_rate_hz": 50.0, "marker_rate_hz": 0.0,
@@ -297,10 +298,9 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
     try:
         assert ros.spin_until(lambda: probe.on(0.0), 60), "the rig never came on"
         t0 = time.monotonic()
-        leftovers = mapped_shm(procs[victim].pid)
         os.kill(procs[victim].pid, sig)
         assert ros.spin_until(lambda: probe.zero(coils != "ideal"), TIMEOUT + MARGIN + 1.0), \
-            f"{sig.name} {victim}: the field not zero"
+            f"{sig.name} {victim}: the field not zero: {probe.describe()}"
         took = time.monotonic() - t0
         assert ros.spin_until(lambda: probe.gen_error_since(t0), MARGIN)
         print(f"\n{mode} / {coils}: {sig.name} of the {victim}: field and currents zero after "
@@ -310,7 +310,6 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
             os.kill(procs[victim].pid, signal.SIGCONT)
         else:
             procs[victim].wait(10)
-            remove_orphaned_shm(leftovers)       # what a SIGKILLed participant leaves
             procs[victim] = _start("mml-swimmer", {
                 "clock_mode": mode, "field_timeout_s": TIMEOUT, "publish_rate_hz": 50.0,
                 "marker_rate_hz": 0.0}, env)
@@ -320,9 +319,14 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGCONT)
                 os.killpg(p.pid, signal.SIGINT)
-        for p in procs.values():
+        slow = []
+        for name, p in procs.items():
             try:
                 p.wait(15)
             except subprocess.TimeoutExpired:
+                slow.append(name)
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(5)
+        # what the SIGKILLed participant left (no live process maps it any more)
+        remove_orphaned_shm(shm_files() - shm_before)
+        assert not slow, f"{slow} did not stop on SIGINT within 15 s"

@@ -10,7 +10,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from mml_sim import mcap_io
+from mml_sim.recording import bagfile as mcap_io
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "tools" / "foxglove_check" / "decode.js"

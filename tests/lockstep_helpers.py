@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
-from std_srvs.srv import SetBool
 
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
@@ -84,9 +83,9 @@ def odom_arrays(odom):
 
 def assert_equals_offline(odom, waypoints, t_end: float, camera=None, ros=None,
                           law: str | None = None, **rig) -> None:
-    """The rig's recorded odometry is the offline loop's (guidance.simulate,
+    """The rig's recorded odometry is the offline loop's (loop.simulate,
     the same cores and law in one process) at every stamp, to 1e-9 m."""
-    from mml_field_controller.guidance import simulate
+    from mml_field_controller.loop import simulate
     from mml_sim.model import ChainModel
     from mml_sim.model.params import table1
     from mml_field_controller.guidance import GuidanceSettings

@@ -13,8 +13,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from mml_sim.model.params import table1
 from test_executables import ros2_run_path
 
@@ -106,7 +104,7 @@ def _tool(capsys, main, argv):
 
 def _mcap_with(tmp: Path, type_name: str, data: bytes) -> Path:
     """A foreign MCAP: one channel of ``type_name`` with one message ``data``."""
-    from mml_sim.mcap_write import McapWriter
+    from mml_sim.recording.writer import McapWriter
     p = tmp / f"foreign_{type_name.replace('/', '_')}.mcap"
     with open(p, "wb") as fh:
         w = McapWriter(fh, compression="none")
@@ -119,7 +117,8 @@ def _mcap_with(tmp: Path, type_name: str, data: bytes) -> Path:
 
 def test_bad_command_lines_table(tmp_path, capsys):
     from mml_field_controller import client, coilsys, demo
-    from mml_sim import bag, optimize, reproduce, sweep
+    from mml_sim.recording import bag
+    from mml_sim.studies import optimize, reproduce, sweep
     blocked = tmp_path / "a_file"
     blocked.write_text("x")
     unwritable = str(blocked / "out")           # a folder inside a file: never writable
@@ -177,8 +176,8 @@ def test_the_demo_finds_the_rig_without_the_ament_environment(tmp_path):
 def test_a_corrupt_chunk_is_never_laundered(tmp_path):
     """One flipped byte inside a chunk: ``recover`` leaves that chunk out and
     says so (it is not rewritten under a fresh CRC); the reader refuses it."""
-    from mml_sim import mcap_io
-    from mml_sim.mcap_write import McapWriter
+    from mml_sim.recording import bagfile as mcap_io
+    from mml_sim.recording.writer import McapWriter
     src = tmp_path / "ok.mcap"
     with open(src, "wb") as fh:
         w = McapWriter(fh, compression="none", chunk_size=1024)

@@ -13,7 +13,8 @@ from std_msgs.msg import Float64
 from mml_field_controller.coil import CoilLimits, FieldSource, SourceSettings
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
-from mml_field_controller.guidance import Guidance, check_waypoints, pivot_offset
+from mml_field_controller.guidance import Guidance, check_waypoints
+from mml_sim.model.rigid import pivot_offset
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, odometry_to_np
 from mml_msgs_py.node_utils import ns_to_time, time_to_ns
@@ -223,7 +224,8 @@ def test_closed_loop_square_camera_feedback(ros):
 def test_offline_guidance_study_without_ros(tmp_path):
     """The pure guidance law with the core: two legs reached within tolerance,
     each within twice distance / steady speed, and the plot is written."""
-    from mml_field_controller.guidance import GuidanceSettings, plot, simulate
+    from mml_field_controller.guidance import GuidanceSettings
+    from mml_field_controller.loop import plot, simulate
     wp = SQUARE_UM[:2] * 1e-6                      # two 100 um legs with a 90 degree turn
     r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=45.0)
     assert [i for i, _, _ in r["reached"]] == [0, 1] and not r["skipped"]

@@ -92,7 +92,7 @@ def test_colcon_built_swimmer_runs_whatever_python3_is_first(ros, tmp_path):
 @pytest.mark.parametrize("pkg,exe,node", EXECUTABLES)
 def test_help_lists_every_parameter(tmp_path, pkg, exe, node):
     import importlib
-    module = {"swimmer": "mml_sim.swimmer_node", "recorder": "mml_sim.recorder",
+    module = {"swimmer": "mml_sim.swimmer_node", "recorder": "mml_sim.recording.recorder",
               "field_generator": "mml_field_controller.field_generator_node",
               "controller": "mml_field_controller.controller_node"}[exe]
     r = subprocess.run([str(ros2_run_path(pkg, exe)), "--help"], capture_output=True, text=True,

@@ -11,16 +11,15 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3
 from nav_msgs.msg import Odometry, Path
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from lockstep_helpers import params, start_rig
+from lockstep_helpers import params
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_msgs_py import names, qos
@@ -179,7 +178,6 @@ def _odom(t_ns, x=5e-6):
 def test_a_law_that_misbehaves_turns_the_field_off(ros, monkeypatch):
     """A law answering a string, a bool, or raising SystemExit or
     KeyboardInterrupt: field off, ERROR, the node lives on."""
-    import law_examples  # noqa: F401 - on sys.path from the tests folder
     for law in ("string", "boolean", "exits", "interrupts"):
         ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=params(
             {"waypoints": [100e-6, 0.0], "law": f"python:law_examples.{law}"})))

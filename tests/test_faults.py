@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3, Vector3Stamped
@@ -198,8 +197,12 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
     probe = Probe(ros, lockstep)
     nodes = {k: NodeThread(ros, f()) for k, f in make.items()}
     with_coils = coils != "ideal"
+    gen = nodes["generator"].node
     try:
-        assert ros.spin_until(lambda: probe.on(0.0), 30), "the rig never came on"
+        # on, and every watchdog armed (each is armed by the first message
+        # of its input: the generator has heard the swimmer and the controller)
+        assert ros.spin_until(lambda: probe.on(0.0) and gen.swimmer.seen and
+                              gen.controller.seen, 30), "the rig never came on"
         took = {}
         for who in ("swimmer", "controller"):
             took[f"stop {who}"] = _fault(ros, probe, with_coils, nodes[who].stop,
@@ -207,7 +210,6 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
         took["hang the law"] = _fault(ros, probe, with_coils, law_examples.HANG.set,
                                       law_examples.HANG.clear, "hang the law")
         # mis-stamped messages are refused, counted, and change nothing
-        gen = nodes["generator"].node
         before = dict(gen.refused)
         h = Vector3Stamped()
         h.header.stamp = ns_to_time((2**31 - 1) * 10**9)
@@ -239,6 +241,9 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
 
             def restart(w=who):
                 nodes[w] = NodeThread(ros, make[w]())
+                # (armed again only by the new node's first status)
+                peer = {"swimmer": gen.swimmer, "controller": gen.controller}[w]
+                assert ros.spin_until(lambda: peer.dog.armed and not peer.gone, 20)
             took[f"kill {who}"] = _fault(ros, probe, with_coils, kill, restart, f"kill {who}")
         # the generator killed: the swimmer holds zero field (wall), or stands
         # (lockstep: no samples), and says so
@@ -296,7 +301,9 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
     }
     probe = Probe(ros, lockstep)
     try:
-        assert ros.spin_until(lambda: probe.on(0.0), 60), "the rig never came on"
+        heard = lambda: (probe._last(probe.gen) or {}).get("swimmer_heard") == "true" and \
+            probe._last(probe.gen).get("controller_heard") == "true"       # noqa: E731
+        assert ros.spin_until(lambda: probe.on(0.0) and heard(), 60), "the rig never came on"
         t0 = time.monotonic()
         os.kill(procs[victim].pid, sig)
         assert ros.spin_until(lambda: probe.zero(coils != "ideal"), TIMEOUT + MARGIN + 1.0), \

@@ -16,8 +16,8 @@ import pytest
 from mml_sim import fields
 from mml_sim.model import ChainModel, LiteralEq10, SwimmerParams, integrate
 from mml_sim.model.forces import (GAUSS_NODES, GAUSS_WEIGHTS, RFT, Drag, SideWall,
-                                  body_resistance, magnetic_torque, rigid_resistance,
-                                  spring_torques)
+                                  body_resistance, magnetic_torque, spring_torques)
+from mml_sim.model.rigid import rigid_resistance
 from mml_sim.model.params import central_joint, table1, two_link
 from mml_sim.model.radau import RadauCore
 
@@ -260,7 +260,7 @@ def test_pivot_offset_comes_from_the_drag_law():
     """The centre of resistance of the straight swimmer: for RFT the first
     moment of the normal drag over its total (the closed form), and a drag
     law moves it (a stiffer head pulls it forward)."""
-    from mml_sim.model.params import pivot_offset
+    from mml_sim.model.rigid import pivot_offset
     p = table1()
     ref = _closed_form(p.replace(kappa=np.full(p.n_segments - 1, np.inf)))[0]
     assert pivot_offset(p) == pytest.approx(ref[2] / ref[1] - p.lengths[0] / 2, rel=1e-13)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mml_sim import sweep
+from mml_sim.studies import sweep
 from mml_sim.model import ChainModel
 from mml_sim.model.forces import SideWall
 from mml_sim.model.hydro import StokesletSwimmer

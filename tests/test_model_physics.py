@@ -10,7 +10,7 @@ from mml_sim.fields import Constant, Oscillating
 from mml_sim.model import ChainModel, LiteralEq10, SwimmerParams, integrate
 from mml_sim.model.analysis import cycle_stats, run_periods
 from mml_sim.model.params import central_joint, multilayer, table1, two_link
-from mml_sim.model.forces import rigid_resistance
+from mml_sim.model.rigid import rigid_resistance
 
 F8 = Oscillating(0.01, 0.01, 8.0)
 

@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from mml_field_controller.mpc import MPC, MPCSettings, Polyline, Shadow, gauss_newton, straight_speed
+from mml_field_controller.mpc import MPC, MPCSettings, Shadow, gauss_newton, straight_speed
+from mml_field_controller.paths import Polyline
 from mml_sim import fields
 from mml_sim.model import ChainModel
 from mml_sim.model.integrate import integrate
-from mml_sim.model.params import pivot_offset, table1
+from mml_sim.model.params import table1
+from mml_sim.model.rigid import pivot_offset
 
 from lockstep_helpers import assert_equals_offline, odom_arrays, run_until, start_rig
 from test_tracking import _square, check_targets

@@ -44,7 +44,7 @@ def test_names_follow_interfaces_md():
     ("mml_sim.swimmer_node", "### swimmer"),
     ("mml_field_controller.field_generator_node", "### field_generator"),
     ("mml_field_controller.controller_node", "### controller"),
-    ("mml_sim.recorder", "### recorder"),
+    ("mml_sim.recording.recorder", "### recorder"),
 ])
 def test_every_parameter_is_documented(module, heading):
     import importlib

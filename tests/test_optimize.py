@@ -1,4 +1,4 @@
-"""mml-optimize (mml_sim.optimize): the design space against the paper's
+"""mml-optimize (mml_sim.studies.optimize): the design space against the paper's
 designs, the evaluation against the core's own measurement, a known answer
 against a dense scan, reproducibility from the seed, the waveform, and the
 command line with the mml-sweep re-evaluation in a separate process."""
@@ -15,7 +15,7 @@ from mml_sim.model import ChainModel, load_params
 from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import central_joint, multilayer, table1
 from mml_sim.fields import Oscillating
-from mml_sim import optimize as opt
+from mml_sim.studies import optimize as opt
 
 
 def _same(a, b):
@@ -120,7 +120,7 @@ def test_the_command_line_study(tmp_path):
     out = tmp_path / "o"
     report = tmp_path / "report.md"
     report.write_text("# report\n\ntext before\n")
-    cmd = [sys.executable, "-m", "mml_sim.optimize", "--budget", "60", "--seed", "2",
+    cmd = [sys.executable, "-m", "mml_sim.studies.optimize", "--budget", "60", "--seed", "2",
            "--waveform-budget", "24", "--out", str(out), "--report", str(report), "--jobs", "2"]
     for _ in range(2):
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -128,7 +128,7 @@ def test_the_command_line_study(tmp_path):
     res = json.loads((out / "result.json").read_text())
     p = load_params(out / "best.json")
     o = res["optimum"]
-    sw = subprocess.run([sys.executable, "-m", "mml_sim.sweep", "--params", str(out / "best.json"),
+    sw = subprocess.run([sys.executable, "-m", "mml_sim.studies.sweep", "--params", str(out / "best.json"),
                          "--freqs", repr(o["frequency_hz"]), "--bx", repr(o["design"]["bx_t"]),
                          "--by", repr(o["design"]["by_t"]), "--periods", str(o["periods"][0]),
                          "--steady", str(o["periods"][1]), "--json", "--jobs", "1"],
@@ -163,7 +163,7 @@ def test_the_node_reads_the_optimum(ros, tmp_path):
                                         (["--budget", "10"], "at least 50"),
                                         (["--free", "ratio", "--frequency", "-1"], "(0, 1000]")])
 def test_bad_options_exit_2(args, words):
-    r = subprocess.run([sys.executable, "-m", "mml_sim.optimize", *args], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "mml_sim.studies.optimize", *args], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and words in r.stderr
 
@@ -171,11 +171,11 @@ def test_bad_options_exit_2(args, words):
 def test_mml_reproduce_keeps_the_generated_studies(tmp_path):
     """The optimiser's and the hydrodynamics study's sections of the report
     survive a rerun of mml-reproduce (they are longer studies of their own)."""
-    from mml_sim.model import hydro
+    from mml_sim.studies import hydro_study as hydro
     rep = tmp_path / "report.md"
     rep.write_text("old\n\n" + opt.BEGIN + "\nA\n" + opt.END + "\n\n" + hydro.BEGIN + "\nB\n" +
                    hydro.END + "\n")
-    r = subprocess.run([sys.executable, "-m", "mml_sim.reproduce", "--quick", "--out",
+    r = subprocess.run([sys.executable, "-m", "mml_sim.studies.reproduce", "--quick", "--out",
                         str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     text = rep.read_text()

@@ -11,7 +11,7 @@ from mml_sim.model.analysis import (curl_closed_form, curl_numerical, cycle_aver
                                     fit_circle, fit_linear_mode, fourier_mode, loop_area,
                                     run_periods, theta_loop)
 from mml_sim.model.params import table1, two_link
-from mml_sim.model.forces import rigid_resistance
+from mml_sim.model.rigid import rigid_resistance
 
 M = None
 

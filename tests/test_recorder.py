@@ -23,8 +23,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, poses_to_posearray
 from mml_msgs_py.node_utils import ns_to_time
-from mml_sim import bag, mcap_io
-from mml_sim.recorder import RecorderNode
+from mml_sim.recording import bag, bagfile as mcap_io
+from mml_sim.recording.recorder import RecorderNode
 
 from conftest import mapped_shm, remove_orphaned_shm, shm_files
 from foxglove import foxglove_decode, leaves
@@ -144,7 +144,7 @@ def test_round_trip_read_by_an_independent_decoder(ros, tmp_path):
 
 
 def start_recorder(ros, out, *extra):
-    cmd = [sys.executable, "-m", "mml_sim.recorder", "--ros-args", "-p", f"output:={out}",
+    cmd = [sys.executable, "-m", "mml_sim.recording.recorder", "--ros-args", "-p", f"output:={out}",
            "-p", "discovery_period_s:=0.1", *extra]
     return subprocess.Popen(cmd, env=ros.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -401,7 +401,7 @@ def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros,
     env = {**ros.env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile),
            "RMW_FASTRTPS_USE_QOS_FROM_XML": "0"}
     shm_before = shm_files()
-    p = subprocess.Popen([sys.executable, "-m", "mml_sim.recorder", "--ros-args", "-p",
+    p = subprocess.Popen([sys.executable, "-m", "mml_sim.recording.recorder", "--ros-args", "-p",
                           f"output:={out}", "-p", "flush_period_s:=0.05", "-p",
                           "compression:=none", "-p", "min_free_mb:=0.0"], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -657,7 +657,7 @@ def test_recover_keeps_going_without_a_schema_and_leaves_nothing_on_failure(tmp_
     installed .msg files (and said so), every message kept.  Input that is
     not MCAP: an error, and no output file at all."""
     from rclpy.serialization import serialize_message
-    from mml_sim.mcap_write import McapWriter
+    from mml_sim.recording.writer import McapWriter
     path = tmp_path / "noschema.mcap"
     with open(path, "wb") as f:
         w = McapWriter(f, compression="none")

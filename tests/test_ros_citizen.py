@@ -26,13 +26,14 @@ from lockstep_helpers import (SQUARE_UM, assert_equals_offline, call, odom_array
 from mml_field_controller.client import RigNavigator
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
-from mml_field_controller.guidance import simulate
+from mml_field_controller.loop import simulate
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
 from mml_msgs_py.node_utils import ns_to_time
 from mml_sim.model import ChainModel, preset
-from mml_sim.model.params import PRESETS, pivot_offset, table1
-from mml_sim.recorder import RecorderNode
+from mml_sim.model.params import PRESETS, table1
+from mml_sim.model.rigid import pivot_offset
+from mml_sim.recording.recorder import RecorderNode
 from mml_sim.swimmer_node import SwimmerNode
 
 DEFAULT = 10                     # rclpy's default profile: reliable, volatile, depth 10

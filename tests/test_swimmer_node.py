@@ -21,7 +21,7 @@ from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import table1
 from mml_sim.model.integrate import SolverError
 from mml_sim.swimmer_node import SwimmerNode
-from mml_sim.model.forces import rigid_resistance
+from mml_sim.model.rigid import rigid_resistance
 
 
 def make(ros, **params):

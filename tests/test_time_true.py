@@ -123,7 +123,7 @@ def test_emitter_serves_a_frame_only_with_its_heading():
 # ------------------------------------------------------------ lockstep loops
 @pytest.mark.parametrize("camera", [False, True])
 def test_lockstep_ros_loop_equals_the_offline_loop(ros, camera):
-    """Three nodes in lockstep and guidance.simulate on the same scenario:
+    """Three nodes in lockstep and loop.simulate on the same scenario:
     the same head path at every odometry stamp, to 1e-9 m (it is exact:
     the same cores, the same input, the same stretches of integration)."""
     T = 12.0

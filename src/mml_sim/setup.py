@@ -10,11 +10,11 @@ from setuptools import Extension, find_packages, setup
 package_name = "mml_sim"
 LAUNCHERS = {
     "swimmer": "mml_sim.swimmer_node",
-    "recorder": "mml_sim.recorder",
-    "sweep": "mml_sim.sweep",
-    "reproduce": "mml_sim.reproduce",
-    "bag": "mml_sim.bag",
-    "optimize": "mml_sim.optimize",
+    "recorder": "mml_sim.recording.recorder",
+    "sweep": "mml_sim.studies.sweep",
+    "reproduce": "mml_sim.studies.reproduce",
+    "bag": "mml_sim.recording.bag",
+    "optimize": "mml_sim.studies.optimize",
 }
 
 
@@ -43,11 +43,11 @@ setup(
     entry_points={
         "console_scripts": [
             "mml-swimmer = mml_sim.swimmer_node:main",
-            "mml-recorder = mml_sim.recorder:main",
-            "mml-sweep = mml_sim.sweep:main",
-            "mml-reproduce = mml_sim.reproduce:main",
-            "mml-bag = mml_sim.bag:main",
-            "mml-optimize = mml_sim.optimize:main",
+            "mml-recorder = mml_sim.recording.recorder:main",
+            "mml-sweep = mml_sim.studies.sweep:main",
+            "mml-reproduce = mml_sim.studies.reproduce:main",
+            "mml-bag = mml_sim.recording.bag:main",
+            "mml-optimize = mml_sim.studies.optimize:main",
         ],
     },
 )

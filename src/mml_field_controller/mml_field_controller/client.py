@@ -27,7 +27,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.status import as_int, read_status
+from mml_msgs_py.status import as_bool, as_int, read_status
 
 
 class RigNavigator:
@@ -118,6 +118,11 @@ class RigNavigator:
         if controller and gen.get("mode") == "steer" and \
                 as_int(ctl, "heading_subscribers", 0) < 1:
             out.append("the generator reading the controller's headings")
+        # the generator's watchdogs armed: it has heard the nodes it guards against
+        if not as_bool(gen, "swimmer_heard"):
+            out.append("the generator hearing the swimmer's status")
+        if controller and gen.get("mode") == "steer" and not as_bool(gen, "controller_heard"):
+            out.append("the generator hearing the controller's status")
         return out
 
     def wait_for_rig(self, timeout_s: float = 60.0, controller: bool = True,

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -745,7 +745,7 @@ def plots(coils: list, out: Path) -> dict:
         ax3.scatter(p[:, 0], p[:, 1], p[:, 2], s=3, color=f"C{k}", label=s.name)
         summary[s.name]["reach_any_direction_t"] = [float(r.min()) * 1e-3, float(r.max()) * 1e-3]
     ax3.set(xlabel="Bx (mT)", ylabel="By (mT)", zlabel="Bz (mT)")
-    ax3.set_title(f"reachable field at the centre, |I| <= I_max", fontsize=9)
+    ax3.set_title("reachable field at the centre, |I| <= I_max", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "reachable.png", dpi=120)
     plt.close(fig)

@@ -38,7 +38,8 @@ from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, PeerWatch, Rate
                                     StartupError, diagnostic, run_node, steady_clock, time_to_ns)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
 from mml_sim.model import ChainModel
-from mml_sim.model.params import SwimmerParams, pivot_offset, table1
+from mml_sim.model.params import SwimmerParams, table1
+from mml_sim.model.rigid import pivot_offset
 
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
 from .mpc import MPC, MPCSettings

@@ -572,6 +572,8 @@ class FieldGeneratorNode(Node):
              "sample_subscribers": self.pub_samples.get_subscription_count(),
              "field_subscribers": self.pub.get_subscription_count(),
              "frames_waiting": len(self._frames), "coil_model": self.coil_model,
+             # (its watchdogs are armed: it has heard the swimmer, the controller)
+             "swimmer_heard": self.swimmer.seen, "controller_heard": self.controller.seen,
              **({"max_current_a": float(np.abs(self.coils.i).max())} if self.driver else {})}))
 
     def _diagnostics(self):

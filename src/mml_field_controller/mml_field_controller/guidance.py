@@ -30,7 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mml_sim.model.params import pivot_offset  # noqa: F401 - part of this API
+from mml_sim.model.rigid import pivot_offset
+
+from .paths import corner_path
 
 
 LAWS = ("lookahead", "corner", "mpc")
@@ -273,122 +275,3 @@ class Guidance:
         want = min(self._s + self.s.lookahead_m, float(cum[-1]))
         j = int(np.searchsorted(cum, want))
         return pts[min(j, len(pts) - 1)]
-
-
-def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6):
-    """The path for the pivot of the corner law (points (M, 2), arc lengths
-    (M,)), sampled every ``step``.
-
-    The swimmer turns about its pivot, ``offset`` ahead of the head along the
-    body, so the head follows the pivot like a point dragged at that
-    distance.  If the pivot runs along each leg's line and rounds each corner
-    on the arc tangent to both legs at ``offset`` before and after the corner
-    (radius offset / tan(turn / 2)), the head stays on the incoming leg's
-    line up to the corner -- dipping inside by at most (sqrt(2) - 1) x offset
-    for a right angle -- and leaves the corner exactly on the outgoing leg,
-    facing along it.  Past the last waypoint the pivot runs on by ``offset``,
-    so the head arrives there.  (A tangent length is shortened to half of a
-    shorter leg.)"""
-    w = np.vstack([np.asarray(head_start, dtype=float).reshape(1, 2),
-                   np.asarray(waypoints, dtype=float).reshape(-1, 2)])
-    keep = [0] + [i for i in range(1, len(w)) if np.hypot(*(w[i] - w[i - 1])) > 1e-12]
-    w = w[keep]
-    if len(w) < 2:
-        return np.array([w[0], w[0]]), np.array([0.0, 1e-12])
-    u_last = (w[-1] - w[-2]) / np.hypot(*(w[-1] - w[-2]))
-    out = [w[0]]
-    for k in range(1, len(w) - 1):
-        a, c, b = w[k - 1], w[k], w[k + 1]
-        u_in = (c - a) / np.hypot(*(c - a))
-        u_out = (b - c) / np.hypot(*(b - c))
-        turn = math.atan2(u_in[0] * u_out[1] - u_in[1] * u_out[0], float(u_in @ u_out))
-        if abs(turn) < 1e-3:
-            out.append(c)
-            continue
-        T = min(offset, np.hypot(*(c - a)) / 2, np.hypot(*(b - c)) / 2)
-        R = T / math.tan(abs(turn) / 2)
-        p0 = c - T * u_in
-        side = 1.0 if turn > 0 else -1.0
-        n_in = side * np.array([-u_in[1], u_in[0]])
-        centre = p0 + R * n_in
-        a0 = math.atan2(*(p0 - centre)[::-1])
-        n = max(2, int(abs(turn) * R / step) + 1)
-        for th in np.linspace(0.0, turn, n):
-            out.append(centre + R * np.array([math.cos(a0 + th), math.sin(a0 + th)]))
-    out.append(w[-1])
-    out.append(w[-1] + offset * u_last)
-    # resample evenly
-    pts = np.array(out)
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    cum = np.r_[0.0, np.cumsum(seg)]
-    s = np.arange(0.0, cum[-1] + step, step)
-    s[-1] = min(s[-1], cum[-1])
-    return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], 1), s
-
-
-def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
-             frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
-             feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
-             **rig):
-    """Offline closed loop without ROS: the rig in lockstep (see
-    :func:`.loop.closed_loop`; the same swimmer, generator and law as the
-    nodes, so a ROS run in lockstep gives the same path).
-
-    ``guidance`` None: derived from the swimmer and the frequency, as the
-    controller node does (:meth:`GuidanceSettings.for_rig`).  ``y0``: the
-    start state (default: straight along +x, head free end at the origin).
-
-    Returns dict(t, xy (head centre at each state instant), reached,
-    skipped, guidance, ...).  Feedback is the ground truth at
-    ``feedback_rate_hz`` or a ``mml_sim.model.tracking.Camera``; further
-    keyword arguments are :class:`.loop.LoopSettings` fields
-    (sample_rate_hz, lead_s, batch_s, b_max_t, slew_rate_t_per_s).
-    """
-    from .loop import LoopSettings, closed_loop
-    settings = LoopSettings(b_par_t=b_par, b_perp_t=b_perp, frequency_hz=frequency_hz,
-                            publish_rate_hz=feedback_rate_hz, rtol=rtol, **rig)
-    return closed_loop(model, waypoints, guidance, settings, t_end=t_end, camera=camera,
-                       stop_when_done=stop_when_done, y0=y0)
-
-
-def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):
-    """PNG of the head path (and its cycle average) against the waypoints."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    w = check_waypoints(waypoints)
-    xy = result["xy"]
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(xy[:, 0] * 1e6, xy[:, 1] * 1e6, lw=0.5, color="0.6", label="head")
-    ax.plot(w[:, 0] * 1e6, w[:, 1] * 1e6, "s", ms=9, mfc="none", mec="C3", label="waypoints")
-    for i, t, miss in result["reached"]:
-        ax.annotate(f"{i + 1}: {t:.0f} s", w[i] * 1e6, textcoords="offset points",
-                    xytext=(6, 6), color="C3", fontsize=8)
-    ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal", title=title)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
-def main(argv=None):
-    """python -m mml_field_controller.guidance [--out guidance.png]: the square, offline."""
-    import argparse
-    from mml_sim.model import ChainModel
-    from mml_sim.model.params import table1
-    ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--out", default="guidance.png")
-    ap.add_argument("--t-end", type=float, default=120.0)
-    a = ap.parse_args(argv)
-    wp = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
-    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end)
-    for i, t, miss in r["reached"]:
-        print(f"waypoint {i + 1}: reached at {t:.1f} s, {miss * 1e6:.2f} um")
-    print(plot(r, wp, a.out))
-    return 0
-
-
-if __name__ == "__main__":
-    import sys
-    sys.exit(main())

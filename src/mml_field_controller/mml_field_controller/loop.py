@@ -26,7 +26,7 @@ from mml_msgs_py.geometry import axis_of_heading, heading_of_axis, yaw_through_m
 from mml_sim import rig
 
 from .coil import CoilLimits, FieldSource, SampleEmitter, SourceSettings
-from .guidance import Guidance, GuidanceSettings
+from .guidance import Guidance, GuidanceSettings, check_waypoints
 
 
 @dataclass(frozen=True)
@@ -134,3 +134,70 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
     return {"t": np.array(T), "xy": np.array(XY).reshape(-1, 2), "odom": odom,
             "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g, "sim": sim,
             "coils": em.coils}
+
+
+def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
+             frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
+             feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
+             **rig):
+    """Offline closed loop without ROS: the rig in lockstep (see
+    :func:`.loop.closed_loop`; the same swimmer, generator and law as the
+    nodes, so a ROS run in lockstep gives the same path).
+
+    ``guidance`` None: derived from the swimmer and the frequency, as the
+    controller node does (:meth:`GuidanceSettings.for_rig`).  ``y0``: the
+    start state (default: straight along +x, head free end at the origin).
+
+    Returns dict(t, xy (head centre at each state instant), reached,
+    skipped, guidance, ...).  Feedback is the ground truth at
+    ``feedback_rate_hz`` or a ``mml_sim.model.tracking.Camera``; further
+    keyword arguments are :class:`.loop.LoopSettings` fields
+    (sample_rate_hz, lead_s, batch_s, b_max_t, slew_rate_t_per_s).
+    """
+    settings = LoopSettings(b_par_t=b_par, b_perp_t=b_perp, frequency_hz=frequency_hz,
+                            publish_rate_hz=feedback_rate_hz, rtol=rtol, **rig)
+    return closed_loop(model, waypoints, guidance, settings, t_end=t_end, camera=camera,
+                       stop_when_done=stop_when_done, y0=y0)
+
+
+def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):
+    """PNG of the head path (and its cycle average) against the waypoints."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    w = check_waypoints(waypoints)
+    xy = result["xy"]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(xy[:, 0] * 1e6, xy[:, 1] * 1e6, lw=0.5, color="0.6", label="head")
+    ax.plot(w[:, 0] * 1e6, w[:, 1] * 1e6, "s", ms=9, mfc="none", mec="C3", label="waypoints")
+    for i, t, miss in result["reached"]:
+        ax.annotate(f"{i + 1}: {t:.0f} s", w[i] * 1e6, textcoords="offset points",
+                    xytext=(6, 6), color="C3", fontsize=8)
+    ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal", title=title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    """python -m mml_field_controller.loop [--out guidance.png]: the square, offline."""
+    import argparse
+    from mml_sim.model import ChainModel
+    from mml_sim.model.params import table1
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--out", default="guidance.png")
+    ap.add_argument("--t-end", type=float, default=120.0)
+    a = ap.parse_args(argv)
+    wp = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
+    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end)
+    for i, t, miss in r["reached"]:
+        print(f"waypoint {i + 1}: reached at {t:.1f} s, {miss * 1e6:.2f} um")
+    print(plot(r, wp, a.out))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

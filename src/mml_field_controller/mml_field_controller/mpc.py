@@ -58,7 +58,9 @@ import numpy as np
 from mml_sim import fields
 from mml_sim.model import ChainModel
 from mml_sim.model.integrate import integrate
-from mml_sim.model.params import pivot_offset
+from mml_sim.model.rigid import pivot_offset
+
+from .paths import Polyline, corner_path
 
 
 @dataclass(frozen=True)
@@ -229,38 +231,6 @@ def straight_speed(model: ChainModel, b_par_t, b_perp_t, frequency_hz) -> float:
     return float(np.hypot(*(h[1] - h[0]))) / (8 * T)
 
 
-class Polyline:
-    """The head's path: arc length and distance of points from it."""
-
-    def __init__(self, pts):
-        self.p = np.asarray(pts, dtype=float)
-        d = np.diff(self.p, axis=0)
-        self.L = np.hypot(d[:, 0], d[:, 1])
-        self.u = d / self.L[:, None]
-        self.cum = np.r_[0.0, np.cumsum(self.L)]
-
-    def window(self, s_lo: float, s_hi: float) -> tuple[int, int]:
-        """The segments that overlap arc lengths [s_lo, s_hi]."""
-        i0 = max(0, int(np.searchsorted(self.cum, s_lo, side="right")) - 1)
-        i1 = min(len(self.L), max(i0 + 1, int(np.searchsorted(self.cum, s_hi))))
-        return i0, i1
-
-    def project(self, x: np.ndarray, first: int = 0, last: int | None = None):
-        """(distance, arc length) of each point (K, 2) to the segments
-        ``first`` .. ``last`` - 1 (default: to the end)."""
-        last = len(self.L) if last is None else last
-        a = self.p[first:last]
-        u = self.u[first:last]
-        L = self.L[first:last]
-        rel = x[:, None, :] - a[None]                       # (K, S, 2)
-        s = np.clip(np.einsum("ksj,sj->ks", rel, u), 0.0, L[None])
-        foot = a[None] + s[..., None] * u[None]
-        dist = np.hypot(*(x[:, None, :] - foot).transpose(2, 0, 1))
-        j = np.argmin(dist, axis=1)
-        k = np.arange(len(x))
-        return dist[k, j], self.cum[first + j] + s[k, j]
-
-
 def gauss_newton(fun, x0, bound: float, iterations: int, step: float = 0.01):
     """Minimise |fun(x)|^2 over the box |x_i| <= bound: Levenberg-Marquardt
     with a forward-difference Jacobian (``step`` rad), a fixed number of
@@ -338,7 +308,6 @@ class MPC:
         self.path = Polyline(np.vstack([w, w[-1] + 100e-6 * u]))
         # the pivot's path of the corner law (its arcs keep the head on the
         # path), run on past its end too; 1 um chords are plenty here
-        from .guidance import corner_path
         pts, _ = corner_path(head_start, waypoints, self.shadow.offset, step=1e-6)
         self.pivot_path = Polyline(np.vstack([pts, pts[-1] + 100e-6 * u]))
         self.pivot_s = 0.0

@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .paths import distance_to_polyline  # noqa: F401 - the figures' path distance
+
 
 def cycle_average(t, xy, period: float) -> tuple[np.ndarray, np.ndarray]:
     """(times, averaged positions): the mean of the interpolated path over
@@ -49,24 +51,6 @@ def cycle_average(t, xy, period: float) -> tuple[np.ndarray, np.ndarray]:
     te = t[sel]
     mean = (integral(te) - integral(te - period)) / period
     return te, mean
-
-
-def distance_to_polyline(p: np.ndarray, poly: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """Distance of each point (N, 2) to the polyline (M, 2) (vectorised over
-    the segments, in chunks of points: O(N M) work, no Python loop per
-    segment)."""
-    p = np.asarray(p, dtype=float).reshape(-1, 2)
-    poly = np.asarray(poly, dtype=float).reshape(-1, 2)
-    a, ab = poly[:-1], np.diff(poly, axis=0)
-    L2 = np.einsum("ij,ij->i", ab, ab)
-    inv = np.divide(1.0, L2, out=np.zeros_like(L2), where=L2 > 0)
-    out = np.empty(len(p))
-    for i in range(0, len(p), chunk):
-        q = p[i:i + chunk, None, :] - a[None]                  # (n, S, 2)
-        s = np.clip(np.einsum("nsj,sj->ns", q, ab) * inv, 0.0, 1.0)
-        d = q - s[..., None] * ab[None]
-        out[i:i + chunk] = np.sqrt(np.min(np.einsum("nsj,nsj->ns", d, d), axis=1))
-    return out
 
 
 @dataclass

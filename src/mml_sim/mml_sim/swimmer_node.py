@@ -53,7 +53,8 @@ from mml_msgs_py.watch import SequenceGaps, Watchdog
 from . import rig
 from .model import SolverError, load_params, preset
 from .model.medium import HYDRO, build, describe
-from .model.params import PRESETS, design_spec, pivot_offset
+from .model.params import PRESETS, design_spec
+from .model.rigid import pivot_offset
 from .model.tracking import Camera
 
 # wall time one tick may spend integrating before it yields to the executor

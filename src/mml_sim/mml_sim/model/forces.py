@@ -22,7 +22,7 @@ its forces from three terms, in the spirit of PyElastica's
     same assembly), the batched collocation residual and the constants of
     the compiled kernel (``ChainModel``), the literal eq. 10
     (``LiteralEq10``) and the pivot of a straight swimmer
-    (``params.pivot_offset``).
+    (``rigid.pivot_offset``).
 
   A drag whose density depends on position (:class:`SideWall`) is evaluated
   at the current state; the Newton matrices then freeze its body-frame
@@ -54,7 +54,7 @@ import numpy as np
 from .params import SwimmerParams
 
 __all__ = ["Drag", "RFT", "SideWall", "Forcing", "HeadForce", "body_resistance",
-           "rigid_resistance", "magnetic_torque", "spring_torques", "GAUSS_NODES",
+           "magnetic_torque", "spring_torques", "GAUSS_NODES",
            "GAUSS_WEIGHTS"]
 
 # 3-point Gauss-Legendre on [0, 1]: exact to degree 5 (RFT needs degree 2)
@@ -244,16 +244,6 @@ def body_resistance(model, drag: Drag, y_si=None):
     onehot = np.zeros((model.n_bodies, n))
     onehot[model.body_of_segment, seg] = 1.0
     return np.einsum("bn,...nij->...bij", onehot, seg_sum)
-
-
-def rigid_resistance(params: SwimmerParams, drag: Drag | None = None):
-    """The straight swimmer as one rigid body: its 3x3 body-frame resistance
-    about the head's free end x_1 (SI), by the same quadrature."""
-    from .chain import ChainModel
-    rigid = params.replace(kappa=np.full(params.n_segments - 1, np.inf)) \
-        if params.n_segments > 1 else params
-    m = ChainModel(rigid, drag=drag)
-    return body_resistance(m, m.drag)[0]
 
 
 # ---------------------------------------------------------- applied torques

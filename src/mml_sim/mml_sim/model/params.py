@@ -15,7 +15,6 @@ rigid body (this is how Appendix B glues the head to the first link).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -363,19 +362,6 @@ def load_params(path: str | Path) -> SwimmerParams:
         return SwimmerParams.from_dict(data)
     except ValueError as exc:
         raise ValueError(f"parameter file {path}: {exc}") from None
-
-
-def pivot_offset(params: SwimmerParams, drag=None) -> float:
-    """Distance (m) from the head's centre to the straight swimmer's centre of
-    rotation, along the body: where a pure torque turns it.  A rigid rotation
-    about x_1 + c e is force-free where the straight body's resistance about
-    x_1 (forces.rigid_resistance, from the drag law; RFT by default) gives
-    zero normal force: c = D_nw / D_nn (for RFT the first moment of the
-    normal drag over its total, eqs. 3-4); minus l_head / 2 from the head's
-    centre."""
-    from .forces import rigid_resistance
-    D = rigid_resistance(params, drag)
-    return float(D[1, 2] / D[1, 1]) - float(params.lengths[0]) / 2
 
 
 def design_spec(spec: str):

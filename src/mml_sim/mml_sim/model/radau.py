@@ -46,6 +46,8 @@ when the kernel is not built (``kernel=False`` chooses them).
 
 from __future__ import annotations
 
+import importlib
+
 from functools import lru_cache
 
 import numpy as np
@@ -56,7 +58,8 @@ from .stepping import (SolverError, check_tolerances, error_scale, first_step, o
                        scaled_rms)
 
 try:                      # the compiled Newton iteration (_kernel.c), if built
-    from . import _kernel
+    # (by name: an optional extension module, not a source of this package)
+    _kernel = importlib.import_module("mml_sim.model._kernel")
 except ImportError:       # pragma: no cover - the numpy iteration serves
     _kernel = None
 

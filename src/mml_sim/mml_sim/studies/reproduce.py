@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .fields import AbruptTurn, Oscillating, RotatingAxis
-from .model import ChainModel, integrate
-from .model.analysis import (curl_closed_form, curl_numerical, cycle_average, cycle_stats,
+from ..fields import AbruptTurn, Oscillating, RotatingAxis
+from ..model import ChainModel, integrate
+from ..model.analysis import (curl_closed_form, curl_numerical, cycle_average, cycle_stats,
                              fit_circle, fit_linear_mode, fourier_mode, loop_area, run_periods,
                              theta_loop)
-from .model.params import central_joint, multilayer, table1, two_link
+from ..model.params import central_joint, multilayer, table1, two_link
 from .sweep import sweep
 
 # What the paper states (text of the Results and Discussion sections).
@@ -76,7 +76,7 @@ def peak(rows, key):
 # ------------------------------------------------- prose from computed values
 def transient_prose() -> str:
     """How the steady values are measured, with the relaxation times."""
-    from .model.analysis import TRANSIENT_RELAXATIONS, relaxation_time
+    from ..model.analysis import TRANSIENT_RELAXATIONS, relaxation_time
     taus = {name: relaxation_time(ChainModel(p), 0.01) for name, p in
             (("Table 1", table1()), ("multilayer", multilayer()),
              ("central joint", central_joint()), ("multilayer with Table 1's M",
@@ -168,7 +168,7 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print) -> P
     rep += [f"_Run time: {time.perf_counter() - t_start:.0f} s._", ""]
     path = out / "report.md"
     text = "\n".join(rep)
-    # the longer studies (mml-optimize --report, model.hydro --report)
+    # the longer studies (mml-optimize --report, studies.hydro_study --report)
     # generate sections of their own: they are kept when the figures are redone
     import re
     old = path.read_text() if path.exists() else ""
@@ -245,7 +245,7 @@ def figs_2_9_10(out: Path, freqs, rtol: float, jobs, log):
                    key=lambda x: abs(x[1] - 1) + abs(x[2] - 1))
         rep.append(f"- {key}: {best[0]} (displacement ratio {best[1]:.2f}, speed ratio {best[2]:.2f})")
     # the central joint under other mappings of the uncoated gap onto the springs
-    from .model.params import TABLE1, _ej_core
+    from ..model.params import TABLE1, _ej_core
     base = multilayer(magnetization="table1")
     pp = PAPER["central_joint"]
     rep += ["", "The central joint under other mappings of the 10 um uncoated gap onto the "

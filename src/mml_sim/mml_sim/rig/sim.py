@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fields import Constant, LinearGradient, SampleTrack
-from .model import ChainModel, Stepper
-from .model.tracking import Camera
+from ..fields import Constant, LinearGradient, SampleTrack
+from ..model import ChainModel, Stepper
+from ..model.tracking import Camera
 
 __all__ = ["State", "Odometry", "Frame", "Markers", "SwimmerSim", "MAX_STEPS"]
 

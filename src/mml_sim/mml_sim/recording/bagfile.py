@@ -19,7 +19,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from mml_msgs_py.schema import schema_text
 
-from .mcap_write import McapWriter
+from .writer import McapWriter
 
 COMPRESSION = ("zstd", "lz4", "none")
 ROS_DISTRO = "jazzy"

@@ -30,12 +30,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from mml_msgs_py.files import check_range
 
-from .fields import Oscillating
-from .model import SwimmerParams, load_params, preset
-from .model.analysis import cycle_stats
-from .model.many import cycle_stats_many
-from .model.params import design_spec
-from .model.medium import HYDRO, build
+from ..fields import Oscillating
+from ..model import SwimmerParams, load_params, preset
+from ..model.analysis import cycle_stats
+from ..model.many import cycle_stats_many
+from ..model.params import design_spec
+from ..model.medium import HYDRO, build
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
 

@@ -1,7 +1,7 @@
 """``ros2 run mml_sim recorder``: records topics to MCAP without rosbag2.
 
 Raw (serialized) subscriptions: the CDR bytes go to the file untouched, in
-the file form rosbag2 jazzy's MCAP storage writes (``mcap_io.BagWriter``).
+the file form rosbag2 jazzy's MCAP storage writes (``bagfile.BagWriter``).
 Topics are picked up as they appear: every ``<ns>/mml/*`` topic of the rig
 in this node's namespace and ``/clock`` by default, or ``topics`` /
 ``pattern``; the first look is at once, then every 50 ms for the first
@@ -37,7 +37,7 @@ from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, Spec, diagnosti
                                     run_node, steady_clock)
 from mml_msgs_py.watch import SequenceGaps
 
-from .mcap_io import BagWriter, default_path, get_message_class
+from .bagfile import BagWriter, default_path, get_message_class
 
 
 def _check_pattern(v):

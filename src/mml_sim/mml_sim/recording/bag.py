@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from mcap.exceptions import McapError
 
-from . import mcap_io
+from . import bagfile
 
 
 def flatten(msg, prefix: str = "") -> dict:
@@ -50,7 +50,7 @@ class BagError(ValueError):
 
 
 def check_topic(path, topic) -> None:
-    topics = mcap_io.info(path).topics
+    topics = bagfile.info(path).topics
     if topic not in topics:
         raise BagError(f"topic {topic} is not in {path} (it has: {', '.join(sorted(topics))})")
 
@@ -66,9 +66,9 @@ def check_output(src, out, force: bool) -> Path:
 
 
 def rows(path, topic):
-    for sch, ch, m in mcap_io.iter_messages(path, topics=[topic], tolerate_torn=True):
+    for sch, ch, m in bagfile.iter_messages(path, topics=[topic], tolerate_torn=True):
         row = {"log_time_ns": m.log_time, "publish_time_ns": m.publish_time}
-        row.update(flatten(mcap_io.decode(sch, m.data)))
+        row.update(flatten(bagfile.decode(sch, m.data)))
         yield row
 
 
@@ -130,7 +130,7 @@ def plot(path, out, force: bool = False) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     out = check_output(path, out, force)
-    topics = mcap_io.info(path).topics
+    topics = bagfile.info(path).topics
     odom = next((t for t in topics if t.endswith("/mml/head/odom")), None)
     field = next((t for t in topics if t.endswith("/mml/field")), None)
     if odom is None and field is None:
@@ -186,7 +186,7 @@ def recorded_qos(offered_yaml: str, depth: int = 100):
 
     for key in ("deadline", "lifespan", "liveliness_lease_duration"):
         vals = {ns(p.get(key)) for p in profiles}
-        if len(vals) == 1 and None not in vals and next(iter(vals)) < mcap_io.INFINITE_NS:
+        if len(vals) == 1 and None not in vals and next(iter(vals)) < bagfile.INFINITE_NS:
             setattr(q, key, Duration(nanoseconds=next(iter(vals))))
     return q
 
@@ -197,14 +197,14 @@ def _messages_in_log_time_order(path, topics):
     streamed in file order."""
     with open(path, "rb") as f:
         try:
-            reader = mcap_io.make_reader(f)
+            reader = bagfile.make_reader(f)
             indexed = reader.get_summary() is not None
         except Exception:  # noqa: BLE001 - torn
             indexed = False
         if indexed:
             yield from reader.iter_messages(topics=topics, log_time_order=True)
             return
-    yield from mcap_io.iter_messages(path, topics=topics, tolerate_torn=True)
+    yield from bagfile.iter_messages(path, topics=topics, tolerate_torn=True)
 
 
 def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None,
@@ -234,7 +234,7 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
         raise BagError(f"rate: must be > 0, got {rate!r}")
     if not (start_offset_s >= 0 and math.isfinite(start_offset_s)):
         raise BagError(f"start offset: must be >= 0, got {start_offset_s!r}")
-    bi = mcap_io.info(path)
+    bi = bagfile.info(path)
     wanted = set(topics) if topics else set(bi.topics)
     missing = wanted - set(bi.topics)
     if missing:
@@ -260,13 +260,13 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
                 if durability:
                     prof.durability = DurabilityPolicy.TRANSIENT_LOCAL \
                         if durability == "transient_local" else DurabilityPolicy.VOLATILE
-                made[ch.topic] = node.create_publisher(mcap_io.get_message_class(type_name),
+                made[ch.topic] = node.create_publisher(bagfile.get_message_class(type_name),
                                                        ch.topic, prof)
             return made[ch.topic]
 
         with open(path, "rb") as f:
             try:
-                channels = mcap_io.make_reader(f).get_summary().channels.values()
+                channels = bagfile.make_reader(f).get_summary().channels.values()
             except Exception:  # noqa: BLE001 - torn: learn the channels while streaming
                 channels = []
         clock_pub = node.create_publisher(Clock, "/clock", qos.CLOCK) if clock else None
@@ -315,8 +315,8 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
 
 def print_info(path) -> None:
     """What ``ros2 bag info`` shows, from the file's own records."""
-    bi = mcap_io.info(path)
-    md = mcap_io.bag_metadata(path)
+    bi = bagfile.info(path)
+    md = bagfile.bag_metadata(path)
     print(f"Files:             {path}")
     print(f"Bag size:          {Path(path).stat().st_size / 1024:.1f} KiB")
     print("Storage id:        mcap")
@@ -373,8 +373,8 @@ def main(argv=None):
         print(f"mml-bag: no such file: {path}", file=sys.stderr)
         return 2
     try:
-        mcap_io.check_mcap(path)
-    except mcap_io.NotMcapError as exc:
+        bagfile.check_mcap(path)
+    except bagfile.NotMcapError as exc:
         print(f"mml-bag: {exc}", file=sys.stderr)
         return 2
     if a.cmd == "play" and not (math.isfinite(a.rate) and a.rate > 0):
@@ -398,7 +398,7 @@ def main(argv=None):
                      durability=a.qos_durability)
             print(f"\nplayed {n} messages", file=sys.stderr)
         elif a.cmd == "recover":
-            r = mcap_io.recover(path, a.output, force=a.force)
+            r = bagfile.recover(path, a.output, force=a.force)
             print(f"recovered {r.messages} messages -> {r.path}")
             if r.corrupt_chunks:
                 print(f"  {r.corrupt_chunks} chunks ({r.corrupt_bytes} bytes) failed their CRC "
@@ -407,7 +407,7 @@ def main(argv=None):
                 print(f"  {t}: {k} messages skipped (its channel or schema record was lost)")
             for t in r.rebuilt_schemas:
                 print(f"  {t}: schema record lost, rebuilt from the installed .msg files")
-    except (BagError, FileExistsError, mcap_io.DecodeError, mcap_io.NotMcapError,
+    except (BagError, FileExistsError, bagfile.DecodeError, bagfile.NotMcapError,
             McapError) as exc:
         print(f"mml-bag: {exc}", file=sys.stderr)
         return 2

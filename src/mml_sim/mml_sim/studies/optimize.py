@@ -74,10 +74,11 @@ import numpy as np
 
 from mml_msgs_py.files import check_range, writable_dir, writable_file
 
-from .fields import Oscillating, Waveform
-from .model import ChainModel, SwimmerParams
-from .model.analysis import default_periods, relaxation_time, run_periods
-from .model.params import E2_AL, TABLE1, central_joint, multilayer, table1
+from ..fields import Oscillating, Waveform
+from ..model import ChainModel, SwimmerParams
+from ..model.analysis import default_periods, relaxation_time, run_periods
+from ..model.params import E2_AL, TABLE1, central_joint, multilayer, table1
+from .report import insert_section
 
 B_LIMIT_T = math.hypot(TABLE1.Bx, TABLE1.By)      # the paper's field at its peak: 14.1 mT
 RATIO_PAPER = math.atan2(TABLE1.By, TABLE1.Bx)    # By/Bx = 1: 45 degrees
@@ -552,7 +553,7 @@ def reevaluate_with_sweep(best_json: Path, frequency_hz: float, bx_t: float, by_
                           periods: tuple[int, int], rtol: float = 1e-7) -> dict:
     """The optimum's speed from its JSON by ``mml-sweep`` in a separate
     process (the same periods), as the honesty check asks."""
-    cmd = [sys.executable, "-m", "mml_sim.sweep", "--params", str(best_json), "--freqs",
+    cmd = [sys.executable, "-m", "mml_sim.studies.sweep", "--params", str(best_json), "--freqs",
            repr(float(frequency_hz)), "--bx", repr(float(bx_t)), "--by", repr(float(by_t)),
            "--periods", str(periods[0]), "--steady", str(periods[1]), "--rtol", repr(rtol),
            "--jobs", "1", "--json"]
@@ -705,18 +706,6 @@ def report_section(result: dict, rel: str) -> str:
     return "\n".join(lines)
 
 
-def insert_section(report: Path, section: str, begin: str = BEGIN, end: str = END) -> None:
-    """Put the section into the report, replacing an earlier one."""
-    text = report.read_text() if report.exists() else ""
-    if begin in text and end in text:
-        a = text.index(begin)
-        b = text.index(end) + len(end)
-        text = text[:a] + section + text[b:]
-    else:
-        text = text.rstrip() + "\n\n" + section + "\n"
-    report.write_text(text)
-
-
 def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | None = None,
         rtol: float = 1e-5, waveform_budget: int = 400, report: Path | None = None,
         log=sys.stderr) -> dict:
@@ -777,7 +766,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
     section = report_section(result, os.path.relpath(out, report.parent) if report else ".")
     (out / "report_section.md").write_text(section + "\n")
     if report is not None:
-        insert_section(report, section)
+        insert_section(report, section, BEGIN, END)
     return result
 
 

@@ -1,0 +1,102 @@
+"""The wall studies (beyond the paper): the paper's three designs swimming
+above a coverslip (:func:`wall_study`, against the wall's height) and along
+a channel side (:func:`side_wall_study`, against the distance to it).  The
+walls' physics is :mod:`mml_sim.model.walls` and :class:`mml_sim.model.forces.SideWall`."""
+
+from __future__ import annotations
+
+from ..fields import Oscillating
+from ..model.analysis import cycle_stats
+from ..model.chain import ChainModel
+from ..model.forces import SideWall
+from ..model.params import central_joint, multilayer, table1
+from ..model.walls import near_wall
+from .sweep import sweep
+
+
+def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000),
+               frequency_hz=8.0) -> dict:
+    """Steady drift per cycle and speed of the paper's three designs against
+    the wall height (eq. 11 at the paper's field), with the free-space
+    values."""
+    out = {}
+    for name, p in (("table1", table1()), ("multilayer", multilayer()),
+                    ("central_joint", central_joint())):
+        rows = []
+        free = sweep(p, [frequency_hz], jobs=1)[0]
+        for h in heights_um:
+            r = sweep(near_wall(p, h * 1e-6), [frequency_hz], jobs=1)[0]
+            rows.append({"height_um": h, "steady_m": r["steady_m"], "speed_m_s": r["speed_m_s"],
+                         "relative_to_free": r["steady_m"] / free["steady_m"]})
+        out[name] = {"free": free, "rows": rows}
+    return out
+
+
+def side_wall_study(distances_um=(40, 45, 50, 60, 80, 120, 200), frequency_hz=8.0,
+                    designs=None) -> dict:
+    """The paper's designs swimming along a channel side (a wall
+    perpendicular to the plane) at a distance d from their start axis: steady
+    drift per cycle along the wall and across it (positive: away from the
+    wall), against d, with the free values.  None where the body's stroke
+    reaches the wall."""
+    designs = designs or {"table1": table1(), "multilayer": multilayer(),
+                          "central_joint": central_joint()}
+    w = Oscillating(0.01, 0.01, frequency_hz)
+    out = {}
+    for name, p in designs.items():
+        free = cycle_stats(ChainModel(p), w, rtol=1e-7, atol=1e-9)
+        rows = []
+        first, last = free.steady_periods
+        for d in distances_um:
+            try:
+                m = ChainModel(p, drag=SideWall(p, -d * 1e-6))
+                cs = cycle_stats(m, w, last, last - first + 1, rtol=1e-7, atol=1e-9)
+                rows.append({"distance_um": d, "steady_m": cs.steady, "steady_y_m": cs.steady_y,
+                             "relative_to_free": cs.steady / free.steady})
+            except ValueError:
+                rows.append({"distance_um": d, "steady_m": None, "steady_y_m": None,
+                             "relative_to_free": None})
+        out[name] = {"free": {"steady_m": free.steady, "steady_y_m": free.steady_y},
+                     "rows": rows}
+    return out
+
+
+def main(argv=None) -> int:
+    """python -m mml_sim.studies.walls_study [--frequency 8] [--side]: drift against
+    the height of a wall under the swimmer, or (--side) against the distance
+    to a channel side."""
+    import argparse
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--frequency", type=float, default=8.0)
+    ap.add_argument("--side", action="store_true", help="a channel side, not a coverslip")
+    a = ap.parse_args(argv)
+    if a.side:
+        res = side_wall_study(frequency_hz=a.frequency)
+        ds = [r["distance_um"] for r in next(iter(res.values()))["rows"]]
+        print(f"steady displacement per cycle along a side wall at {a.frequency:g} Hz (um) "
+              "[and across it, + away], wall at distance d (um) from the start axis; "
+              "- : the stroke reaches the wall")
+        print("| design | " + " | ".join(f"d = {d:g}" for d in ds) + " | free |")
+        print("|---" * (len(ds) + 2) + "|")
+        for name, r in res.items():
+            cells = [("-" if x["steady_m"] is None else
+                      f"{x['steady_m'] * 1e6:.4f} [{x['steady_y_m'] * 1e6:+.4f}]")
+                     for x in r["rows"]]
+            print(f"| {name} | " + " | ".join(cells) +
+                  f" | {r['free']['steady_m'] * 1e6:.4f} [{r['free']['steady_y_m'] * 1e6:+.4f}] |")
+        return 0
+    res = wall_study(frequency_hz=a.frequency)
+    hs = [r["height_um"] for r in next(iter(res.values()))["rows"]]
+    print(f"steady displacement per cycle at {a.frequency:g} Hz (um), wall at height h (um); "
+          "free = no wall")
+    print("| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |")
+    print("|---" * (len(hs) + 2) + "|")
+    for name, d in res.items():
+        print(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"]) +
+              f" | {d['free']['steady_m'] * 1e6:.4f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -34,7 +34,7 @@ def open_loop(sim_s: float, generator: dict, label: str) -> None:
 
     from mml_field_controller.demo import start
     from mml_msgs_py import names, qos
-    from mml_msgs_py.node_utils import time_to_ns
+    from mml_msgs_py.codecs import time_to_ns
     from mml_sim.fields import Oscillating, SampleTrack
     from mml_sim.model import ChainModel, integrate
     from mml_sim.model.analysis import cycle_stats

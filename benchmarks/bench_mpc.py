@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from mml_field_controller.guidance import GuidanceSettings
-from mml_field_controller.loop import LoopSettings, closed_loop
+from mml_field_controller.loop import closed_loop, rig_configs
 from mml_field_controller.tracking import measure
 from mml_sim.model import ChainModel, preset
 from mml_sim.model.tracking import Camera
@@ -28,7 +28,7 @@ def run(law: str, name: str = "table1", camera: bool = False) -> dict:
                                  lookahead_m=20e-6 if law == "lookahead" else 10e-6)
     cam = Camera(30.0, 0.05, 1e-6) if camera else None
     t0 = time.perf_counter()
-    r = closed_loop(m, SQ, g, LoopSettings(publish_rate_hz=100.0 if camera else 25.0),
+    r = closed_loop(m, SQ, g, *rig_configs(feedback_rate_hz=100.0 if camera else 25.0),
                     t_end=200.0, camera=cam, y0=m.straight_state(-20e-6, 0.0, 0.0),
                     stop_when_done=False)
     wall = time.perf_counter() - t0

@@ -11,7 +11,7 @@ from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
-from mml_msgs_py.node_utils import time_to_ns
+from mml_msgs_py.codecs import time_to_ns
 from mml_sim.swimmer_node import SwimmerNode
 
 SQUARE_UM = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float)

@@ -17,7 +17,7 @@ from mml_field_controller.guidance import Guidance, check_waypoints
 from mml_sim.model.rigid import pivot_offset
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, odometry_to_np
-from mml_msgs_py.node_utils import ns_to_time, time_to_ns
+from mml_msgs_py.codecs import ns_to_time, time_to_ns
 from mml_sim import fields
 from mml_sim.model import ChainModel
 from mml_sim.model.analysis import cycle_stats
@@ -126,18 +126,18 @@ def test_generator_steer_mode_and_heading_timeout(ros):
     assert all(m.x == 0.0 and m.y == 0.0 for m in got)      # no heading yet: off
     assert ros.spin_until(lambda: hp.get_subscription_count() > 0)
     hp.publish(Float64(data=math.pi / 2))
-    assert ros.spin_until(lambda: gen.source.heading == math.pi / 2)
+    assert ros.spin_until(lambda: gen.core.source.heading == math.pi / 2)
     got.clear()
     # mean axis now +y: Bx = -B_perp sin(wt), By = B_par = 0.01 (samples in
     # flight when the list was cleared may still be the old ones)
     assert ros.spin_until(lambda: len(got) > 10 and np.allclose([m.y for m in got[-10:]], 0.01))
     assert np.ptp([m.x for m in got[-10:]]) > 0
-    assert ros.spin_until(lambda: "controller" in gen.faults, 3)   # controller went quiet
+    assert ros.spin_until(lambda: "controller" in gen.core.faults, 3)   # controller went quiet
     got.clear()
     assert ros.spin_until(lambda: len(got) > 10 and
                           all(m.x == 0.0 and m.y == 0.0 for m in got[-10:]))
     hp.publish(Float64(data=math.inf))                      # invalid: refused
-    assert ros.spin_until(lambda: gen.rejected_headings == 1)
+    assert ros.spin_until(lambda: gen.core.rejected_headings == 1)
 
 
 def test_controller_feedback_timeout_and_bad_paths(ros):
@@ -153,28 +153,28 @@ def test_controller_feedback_timeout_and_bad_paths(ros):
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10_000_000)))
     assert ros.spin_until(lambda: len(headings) >= 5)
     assert headings[-1] == pytest.approx(0.0, abs=1e-9)      # towards +x
-    assert ros.spin_until(lambda: ctl.stale, 3)              # feedback stopped
+    assert ros.spin_until(lambda: ctl.core.stale, 3)              # feedback stopped
     headings.clear()
     ros.spin_for(0.2)
     assert headings and all(math.isnan(h) for h in headings)  # field off
     op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(60_000_000)))
-    assert ros.spin_until(lambda: not ctl.stale)
+    assert ros.spin_until(lambda: not ctl.core.stale)
     # bad paths are refused and change nothing
-    before = ctl.guidance.waypoints.copy()
+    before = ctl.core.guidance.waypoints.copy()
     assert ros.spin_until(lambda: pp.get_subscription_count() > 0)
     in_map = Path()
     in_map.header.frame_id = "map"
     in_map.poses = [PoseStamped()]
     pp.publish(in_map)
-    assert ros.spin_until(lambda: ctl.rejected_paths == 1)
-    assert "frame 'map'" in ctl.last_rejection and "TF" in ctl.last_rejection
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 1)
+    assert "frame 'map'" in ctl.core.last_rejection and "TF" in ctl.core.last_rejection
     bad = Path()
     ps = PoseStamped()
     ps.pose.position.x = math.nan
     bad.poses = [ps]
     pp.publish(bad)
-    assert ros.spin_until(lambda: ctl.rejected_paths == 2)
-    assert np.array_equal(ctl.guidance.waypoints, before)
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 2)
+    assert np.array_equal(ctl.core.guidance.waypoints, before)
     r = ctl.set_parameters([Parameter("waypoints", value=[1.0, math.nan])])[0]
     assert not r.successful and "NaN" in r.reason
 
@@ -184,14 +184,14 @@ def run_square(ros, **swimmer_params):
     the numbers do not depend on the machine's speed."""
     from lockstep_helpers import start_rig
     sw, gen, ctl, odom = start_rig(ros, t_end=200.0, swimmer=swimmer_params)
-    assert ros.spin_until(lambda: ctl.state == "done", 300), \
-        f"stopped at waypoint {ctl.guidance.index}, sim t={sw.sim_ns * 1e-9:.1f}s"
-    assert gen.late_frames == 0            # every frame waited for its heading
+    assert ros.spin_until(lambda: ctl.core.state == "done", 300), \
+        f"stopped at waypoint {ctl.core.guidance.index}, sim t={sw.sim_ns * 1e-9:.1f}s"
+    assert gen.core.late_frames == 0            # every frame waited for its heading
     return sw, ctl, odom
 
 
 def check_square(ctl, odom):
-    g = ctl.guidance
+    g = ctl.core.guidance
     assert not g.skipped and [i for i, _, _ in g.reached] == [0, 1, 2, 3]
     speed = cycle_stats(ChainModel(table1()), fields.Oscillating(0.01, 0.01, 8.0)).speed
     t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in odom])
@@ -241,19 +241,19 @@ def test_generator_parameters_change_at_run_time_with_continuous_phase(ros):
     gen = ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=[
         Parameter("mode", value="oscillating")]))
     import copy
-    old = copy.deepcopy(gen.source)
+    old = copy.deepcopy(gen.core.source)
     r = gen.set_parameters([Parameter("frequency_hz", value=20.0)])[0]
-    assert r.successful and gen.source.s.frequency_hz == 20.0
-    tc = gen.source._t_phase                  # the instant the change took effect
+    assert r.successful and gen.core.source.s.frequency_hz == 20.0
+    tc = gen.core.source._t_phase                  # the instant the change took effect
     assert tc >= old._t_phase
-    assert np.allclose(gen.source(tc), old(tc), rtol=0, atol=1e-12)     # continuous there
+    assert np.allclose(gen.core.source(tc), old(tc), rtol=0, atol=1e-12)     # continuous there
     # one 20 Hz period later, the same value (tc + 0.05 is off by up to one
     # ulp of the system clock, 2.4e-7 s: 3e-7 T of a 0.01 T, 20 Hz wave)
-    assert np.allclose(gen.source(tc + 1 / 20.0), old(tc), rtol=0, atol=1e-6)
+    assert np.allclose(gen.core.source(tc + 1 / 20.0), old(tc), rtol=0, atol=1e-6)
     assert not gen.set_parameters([Parameter("mode", value="spin")])[0].successful
     assert not gen.set_parameters([Parameter("frequency_hz", value=-1.0)])[0].successful
     assert gen.set_parameters([Parameter("mode", value="constant"),
                                Parameter("b_perp_t", value=0.0)])[0].successful
-    assert np.allclose(gen.source(gen._now()), [0.01, 0.0])
+    assert np.allclose(gen.core.source(gen.core.ros_now()), [0.01, 0.0])
     assert gen.set_parameters([Parameter("b_max_t", value=0.005)])[0].successful
-    assert np.allclose(gen.coils.apply([0.01, 0.0], 1.0), [0.005, 0.0])
+    assert np.allclose(gen.core.coils.apply([0.01, 0.0], 1.0), [0.005, 0.0])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mml_field_controller import coilsys as cs
-from mml_field_controller.coilsys import MU0, Coil, CoilDriver, loop_field
+from mml_field_controller.coilsys import MU0, Coil, CoilDriver
 
 
 def _loop(a=0.05, n=100):
@@ -199,14 +199,14 @@ def test_the_loop_reaches_the_square_through_helmholtz_coils():
     the Helmholtz set's actual currents: every waypoint in order and issue
     17's targets, the coils cool and within limits."""
     from mml_field_controller.guidance import GuidanceSettings
-    from mml_field_controller.loop import LoopSettings, closed_loop
+    from mml_field_controller.loop import closed_loop, rig_configs
     from mml_field_controller.tracking import measure
     from mml_sim.model import ChainModel
     from mml_sim.model.params import table1
     from test_tracking import SQ, check_targets
     m = ChainModel(table1())
     r = closed_loop(m, SQ, GuidanceSettings.for_rig(m.params, 8.0),
-                    LoopSettings(publish_rate_hz=25.0, coil_model="helmholtz"), t_end=170.0,
+                    *rig_configs(feedback_rate_hz=25.0, coil_model="helmholtz"), t_end=170.0,
                     y0=m.straight_state(-20e-6, 0.0, 0.0), stop_when_done=False)
     check_targets(measure(r["t"], r["xy"], SQ, period=0.125, tolerance_m=5e-6))
     st = r["coils"].status()
@@ -239,7 +239,7 @@ def test_generator_with_a_coil_model_in_lockstep(ros):
     assert max(abs(v) for v in m.effort) > 1.0                 # amps, the paper's field
     b = got["B"][-1].magnetic_field
     assert 0.005 < math.hypot(b.x, b.y) < 0.02 and abs(b.z) < 1e-9
-    v = gen._coil_values()
+    v = gen.core._coil_values()
     assert v["coil_set"] == "helmholtz" and v["power_w"] > 0 and v["unreachable"] == 0
 
 
@@ -300,4 +300,4 @@ def test_wall_mode_generator_drives_the_coils(ros):
     b = fields[-1]
     assert b.x == pytest.approx(0.01, rel=1e-3) and b.y == pytest.approx(0.01, rel=1e-3)
     assert list(cur[-1].name) == [f"c{k}" for k in range(8)]
-    assert gen._coil_values()["max_current_a"] > 1.0
+    assert gen.core._coil_values()["max_current_a"] > 1.0

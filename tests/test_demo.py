@@ -14,7 +14,7 @@ from mcap_ros2.reader import read_ros2_messages
 from mml_field_controller import demo
 from mml_field_controller.loop import simulate
 from mml_msgs_py import names
-from mml_msgs_py.node_utils import time_to_ns
+from mml_msgs_py.codecs import time_to_ns
 from mml_sim.model import ChainModel
 from mml_sim.model.params import table1
 from mml_sim.recording import bagfile as mcap_io

@@ -25,7 +25,7 @@ from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
 from mml_msgs_py.geometry import clamp_norm
-from mml_msgs_py.node_utils import ns_to_time, time_to_ns
+from mml_msgs_py.codecs import ns_to_time, time_to_ns
 from mml_msgs_py.status import read_status
 from mml_msgs_py.watch import SequenceGaps, Watchdog
 from mml_sim.swimmer_node import SwimmerNode
@@ -99,9 +99,9 @@ def test_paused_is_a_state_with_the_clock_held(ros):
     ros.spin_for(1.0)
     assert st and st[-1]["state"] == "paused" and st[-1]["level"] == 0
     assert len(clocks) >= 10 and set(clocks) == {0}         # held at its value
-    assert sw.stats["merged"] == 0 and sw.stats["held_while_paused"] > 0
-    assert not gen.faults, gen.faults                        # the clock stands, not gone
-    assert not ctl.stale and ctl._level()[0] == 0
+    assert sw.rig.stats["merged"] == 0 and sw.rig.stats["held_while_paused"] > 0
+    assert not gen.core.faults, gen.core.faults                        # the clock stands, not gone
+    assert not ctl.core.stale and ctl.core.level()[0] == 0
 
 
 def test_wall_swimmer_watches_samples_too(ros):
@@ -120,11 +120,11 @@ def test_wall_swimmer_watches_samples_too(ros):
         m.points = [JointTrajectoryPoint(positions=[0.02, 0.0, 0.0])]
         return m
     pub.publish(batch(sw.sim_ns + 10_000_000))
-    assert ros.spin_until(lambda: abs(sw.B[0] - 0.02) < 1e-12, 5)
-    assert ros.spin_until(lambda: sw.watchdog and np.all(sw.B == 0.0), 3)
+    assert ros.spin_until(lambda: abs(sw.rig.sim.field[0] - 0.02) < 1e-12, 5)
+    assert ros.spin_until(lambda: sw.rig.watchdog and np.all(sw.rig.sim.field == 0.0), 3)
     assert sw._state()[0] == 2
     pub.publish(batch(sw.sim_ns + 10_000_000))
-    assert ros.spin_until(lambda: not sw.watchdog and abs(sw.B[0] - 0.02) < 1e-12, 5)
+    assert ros.spin_until(lambda: not sw.rig.watchdog and abs(sw.rig.sim.field[0] - 0.02) < 1e-12, 5)
 
 
 def test_a_lost_batch_stops_the_lockstep_loop(ros):
@@ -149,11 +149,11 @@ def test_a_lost_batch_stops_the_lockstep_loop(ros):
     pub.publish(batch(4, 8))
     assert ros.spin_until(lambda: sw.sim_ns == 70_000_000, 5)
     pub.publish(batch(1000, 1004))                         # far ahead: refused, no harm
-    assert ros.spin_until(lambda: sw.stats["rejected_batches"] == 1, 5)
-    assert not sw.broken
+    assert ros.spin_until(lambda: sw.rig.stats["rejected_batches"] == 1, 5)
+    assert not sw.rig.broken
     pub.publish(batch(12, 16))                             # 8..11 lost
-    assert ros.spin_until(lambda: bool(sw.broken), 5)
-    assert "8" not in sw.broken or "missing" in sw.broken
+    assert ros.spin_until(lambda: bool(sw.rig.broken), 5)
+    assert "8" not in sw.rig.broken or "missing" in sw.rig.broken
     ros.spin_for(0.3)
     assert sw.sim_ns == 70_000_000 and sw._state()[:2] == (2, "stopped")
 
@@ -187,8 +187,8 @@ def test_a_law_that_misbehaves_turns_the_field_off(ros, monkeypatch):
         for k in range(5):
             pub.publish(_odom(k * 10_000_000))
             ros.spin_for(0.02)
-        assert ros.spin_until(lambda: ctl.law_errors >= 1, 5), law
-        assert ctl._level()[0] == 2 and "field off" in ctl.law_error
+        assert ros.spin_until(lambda: ctl.core.law_errors >= 1, 5), law
+        assert ctl.core.level()[0] == 2 and "field off" in ctl.core.law_error
         ros.executor.remove_node(ctl)
         ctl.destroy_node()
         ros.nodes.remove(ctl)
@@ -196,12 +196,12 @@ def test_a_law_that_misbehaves_turns_the_field_off(ros, monkeypatch):
 
 def test_a_law_module_that_hangs_at_import_is_refused(monkeypatch, tmp_path):
     import sys
-    from mml_field_controller import controller_node as cn
+    from mml_field_controller import policy
     (tmp_path / "slow_law.py").write_text("import time\ntime.sleep(30)\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(cn, "LAW_IMPORT_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(policy, "LAW_IMPORT_TIMEOUT_S", 0.5)
     t0 = time.monotonic()
-    assert "did not finish" in cn._check_law("python:slow_law.f")
+    assert "did not finish" in policy.check_law("python:slow_law.f")
     assert time.monotonic() - t0 < 5
     sys.modules.pop("slow_law", None)
 
@@ -225,10 +225,10 @@ def test_paths_and_run_time_changes_are_checked(ros):
         big.poses.append(ps)
     t0 = time.monotonic()
     pp.publish(big)
-    assert ros.spin_until(lambda: ctl.rejected_paths == 1, 20)
-    assert "max_waypoints" in ctl.last_rejection and time.monotonic() - t0 < 20
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 1, 20)
+    assert "max_waypoints" in ctl.core.last_rejection and time.monotonic() - t0 < 20
     assert ctl.set_parameters([Parameter("waypoints", value=[100e-6, 0.0, 100e-6, 100e-6])])[
-        0].successful and ctl.state == "following"
+        0].successful and ctl.core.state == "following"
     r = ctl.set_parameters([Parameter("tolerance_m", value=80e-6)])[0]
     assert not r.successful and "being followed" in r.reason
     r = ctl.set_parameters([Parameter("workspace_radius_m", value=50e-6)])[0]
@@ -236,8 +236,8 @@ def test_paths_and_run_time_changes_are_checked(ros):
     # what `ros2 param set /controller waypoints "[]"` sends: an empty array
     assert ctl.set_parameters([Parameter("waypoints", Parameter.Type.BOOL_ARRAY, [])])[
         0].successful
-    assert ctl.state == "idle"
+    assert ctl.core.state == "idle"
     po.publish(_odom(50_000_000))
-    assert ros.spin_until(lambda: ctl._last_stamp_ns == 50_000_000, 5)
+    assert ros.spin_until(lambda: ctl.core.last_stamp_ns == 50_000_000, 5)
     po.publish(_odom(40_000_000))
-    assert ros.spin_until(lambda: ctl.refused_odometry == 1, 5)
+    assert ros.spin_until(lambda: ctl.core.refused_odometry == 1, 5)

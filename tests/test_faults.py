@@ -37,7 +37,7 @@ from lockstep_helpers import params
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import ns_to_time
+from mml_msgs_py.codecs import ns_to_time
 from mml_msgs_py.status import read_status
 from mml_sim.swimmer_node import SwimmerNode
 
@@ -201,8 +201,8 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
     try:
         # on, and every watchdog armed (each is armed by the first message
         # of its input: the generator has heard the swimmer and the controller)
-        assert ros.spin_until(lambda: probe.on(0.0) and gen.swimmer.seen and
-                              gen.controller.seen, 30), "the rig never came on"
+        assert ros.spin_until(lambda: probe.on(0.0) and gen.core.swimmer.seen and
+                              gen.core.controller.seen, 30), "the rig never came on"
         took = {}
         for who in ("swimmer", "controller"):
             took[f"stop {who}"] = _fault(ros, probe, with_coils, nodes[who].stop,
@@ -210,7 +210,7 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
         took["hang the law"] = _fault(ros, probe, with_coils, law_examples.HANG.set,
                                       law_examples.HANG.clear, "hang the law")
         # mis-stamped messages are refused, counted, and change nothing
-        before = dict(gen.refused)
+        before = dict(gen.core.refused)
         h = Vector3Stamped()
         h.header.stamp = ns_to_time((2**31 - 1) * 10**9)
         h.vector.x = 1.0
@@ -225,15 +225,15 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
                         JointTrajectoryPoint(positions=[0.03, 0.0, 0.0])]
         batch.points[1].time_from_start.nanosec = 10_000_000
         sw = nodes["swimmer"].node
-        rejected = sw.stats["rejected_batches"]
+        rejected = sw.rig.stats["rejected_batches"]
         probe.samples.publish(batch)
         want = {"future"} | ({"future_frame"} if lockstep else set())
-        assert ros.spin_until(lambda: all(gen.refused.get(k, 0) > before.get(k, 0)
+        assert ros.spin_until(lambda: all(gen.core.refused.get(k, 0) > before.get(k, 0)
                                           for k in want)
-                              and sw.stats["rejected_batches"] > rejected, 10)
+                              and sw.rig.stats["rejected_batches"] > rejected, 10)
         t_mis = time.monotonic()
         ros.spin_for(1.0)
-        assert probe.on(t_mis) and not sw.broken, "a mis-stamped message changed the run"
+        assert probe.on(t_mis) and not sw.rig.broken, "a mis-stamped message changed the run"
         # killed and started again
         for who in ("controller", "swimmer"):
             def kill(w=who):
@@ -242,7 +242,7 @@ def test_every_fault_turns_the_field_off_and_back(ros, lockstep, coils):
             def restart(w=who):
                 nodes[w] = NodeThread(ros, make[w]())
                 # (armed again only by the new node's first status)
-                peer = {"swimmer": gen.swimmer, "controller": gen.controller}[w]
+                peer = {"swimmer": gen.core.swimmer, "controller": gen.core.controller}[w]
                 assert ros.spin_until(lambda: peer.dog.armed and not peer.gone, 20)
             took[f"kill {who}"] = _fault(ros, probe, with_coils, kill, restart, f"kill {who}")
         # the generator killed: the swimmer holds zero field (wall), or stands

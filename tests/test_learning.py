@@ -16,7 +16,7 @@ from mml_field_controller.learning import SQUARE, SwimmerTrackEnv, make_vector_e
 from mml_field_controller.policy import aim_policy, observe
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
-from mml_msgs_py.node_utils import ns_to_time
+from mml_msgs_py.codecs import ns_to_time
 from rclpy.parameter import Parameter
 
 CALLS = {"n": 0}
@@ -82,7 +82,7 @@ def test_a_law_runs_the_same_in_the_environment_and_in_the_rig(ros):
     n = min(len(t), len(et))
     assert n > 250 and np.array_equal(t[:n], et[:n])
     assert np.abs(xy[:n] - exy[:n]).max() <= 1e-8
-    assert ctl.law_errors == 0
+    assert ctl.core.law_errors == 0
 
 
 @pytest.mark.parametrize("law", ["python:test_learning.raising_law",
@@ -99,8 +99,8 @@ def test_a_law_that_fails_turns_the_field_off_and_the_node_lives(ros, law):
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10**7)))
     assert ros.spin_until(lambda: len(headings) >= 20)
     assert all(math.isnan(h) for h in headings)              # the safe state, every time
-    assert ctl.law_errors >= 19 and ctl._level()[0] == 2     # ERROR
-    assert ctl.state == "following"                          # alive, and still asking
+    assert ctl.core.law_errors >= 19 and ctl.core.level()[0] == 2     # ERROR
+    assert ctl.core.state == "following"                          # alive, and still asking
 
 
 def test_a_law_that_cannot_be_loaded_is_refused_at_start(ros):

@@ -4,7 +4,6 @@ frequency, and the sideways drift is not an artefact at 1 kHz."""
 
 import math
 
-import numpy as np
 import pytest
 
 from mml_sim.fields import Oscillating

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from mml_field_controller.mpc import MPC, MPCSettings, Shadow, gauss_newton, straight_speed
+from mml_field_controller.mpc import MPCSettings, Shadow, gauss_newton, straight_speed
 from mml_field_controller.paths import Polyline
 from mml_sim import fields
 from mml_sim.model import ChainModel
@@ -17,7 +17,7 @@ from mml_sim.model.integrate import integrate
 from mml_sim.model.params import table1
 from mml_sim.model.rigid import pivot_offset
 
-from lockstep_helpers import assert_equals_offline, odom_arrays, run_until, start_rig
+from lockstep_helpers import assert_equals_offline, run_until, start_rig
 from test_tracking import _square, check_targets
 
 MODEL = ChainModel(table1())
@@ -138,12 +138,12 @@ def test_mpc_node_in_lockstep_is_the_offline_loop(ros):
     T = 16.0
     sw, gen, ctl, odom = start_rig(
         ros, t_end=T, waypoints=wp, controller_params={"law": "mpc"},
-        wait_for=lambda sw, gen, ctl: ctl.guidance.planner is not None)
+        wait_for=lambda sw, gen, ctl: ctl.core.guidance.planner is not None)
     run_until(ros, sw, T)
     assert_equals_offline(odom, wp, T, ros=ros, law="mpc")
     v = ctl._values()
     assert v["mpc_decisions"] >= 12 and 0 < v["mpc_solve_median_s"] <= v["mpc_solve_max_s"]
-    assert ctl.guidance.reached and ctl.guidance.reached[0][0] == 0
+    assert ctl.core.guidance.reached and ctl.core.guidance.reached[0][0] == 0
 
 
 def test_mpc_without_the_rigs_announcements_keeps_the_field_off(ros):
@@ -153,9 +153,9 @@ def test_mpc_without_the_rigs_announcements_keeps_the_field_off(ros):
     from mml_field_controller.controller_node import ControllerNode
     ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
         Parameter("law", value="mpc"), Parameter("waypoints", value=[1e-4, 0.0])]))
-    assert ctl.guidance.planner is None
-    assert ctl.guidance.update(0.0, [0.0, 0.0], 0.0) is None
-    lvl, msg = ctl._level()
+    assert ctl.core.guidance.planner is None
+    assert ctl.core.guidance.update(0.0, [0.0, 0.0], 0.0) is None
+    lvl, msg = ctl.core.level()
     assert lvl == 1 and "waiting for the swimmer's design" in msg
 
 
@@ -164,12 +164,12 @@ def test_mpc_horizon_is_a_distance_so_a_fast_swimmer_keeps_to_the_path():
     the time to swim 50 um (4.9 s), not Table 1's 7.7 s, which would reach
     past the next corner and cut it (measured: waypoints missed, 85 um RMS);
     with it the issue's targets hold (measured 5.8 / 10.6 um)."""
-    from mml_field_controller.loop import make_planner, LoopSettings
+    from mml_field_controller.loop import GENERATOR, make_planner
     from mml_field_controller.guidance import GuidanceSettings
     from mml_sim.model import preset
     m = ChainModel(preset("two_link"))
-    pl = make_planner(m, LoopSettings(), GuidanceSettings.for_rig(m.params, 8.0, law="mpc"))
+    pl = make_planner(m, GENERATOR, GuidanceSettings.for_rig(m.params, 8.0, law="mpc"))
     assert pl.horizon_s == pytest.approx(50e-6 / pl.speed) and 4.5 < pl.horizon_s < 5.5
-    assert make_planner(MODEL, LoopSettings(), GuidanceSettings(law="mpc")).horizon_s == \
+    assert make_planner(MODEL, GENERATOR, GuidanceSettings(law="mpc")).horizon_s == \
         pytest.approx(50e-6 / straight_speed(MODEL, 0.01, 0.01, 8.0))
     check_targets(_square(law="mpc", name="two_link"))

@@ -135,7 +135,7 @@ def test_posearray_cdr_is_the_message_serialized():
     from rclpy.serialization import deserialize_message
 
     from mml_msgs_py.convert import posearray_cdr
-    from mml_msgs_py.node_utils import ns_to_time
+    from mml_msgs_py.codecs import ns_to_time
     rng = np.random.default_rng(3)
     for n in (1, 2, 11, 41):
         xy, yaw = rng.normal(0, 1e-4, (n, 2)), rng.uniform(-7, 7, n)

@@ -16,7 +16,7 @@ from std_srvs.srv import Trigger
 from lockstep_helpers import call, params
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np
-from mml_msgs_py.node_utils import time_to_ns
+from mml_msgs_py.codecs import time_to_ns
 from mml_sim import rig
 from mml_sim.model.medium import build
 from mml_sim.model.params import multilayer, table1
@@ -34,7 +34,7 @@ def _stepped(ros, steps=2, step_s=0.05, **extra):
     pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
     pub.publish(Vector3(x=B[0], y=B[1], z=0.0))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
     step = n.create_client(Trigger, names.STEP)
     ns = int(round(step_s * 1e9))
     for k in range(1, steps + 1):
@@ -63,12 +63,12 @@ def test_more_swimmers_under_one_field_on_their_own_topics(ros):
     probe.create_subscription(String, f"b/{names.DESIGN}", design.append, qos.LATCHED)
     sw, _, t = _stepped(ros, swimmers=["b=multilayer@0,60"])
     assert ros.spin_until(lambda: got and time_to_ns(got[-1].header.stamp) == t and design, 10)
-    ps = sw.passengers[0]
+    ps = sw.rig.swimmers.members[0]
     a = _offline(build(table1()), t)
     m = build(multilayer())
     assert ps.pose == pytest.approx((0.0, 60e-6, 0.0), abs=1e-18)
     b = _offline(m, t, m.straight_state(*ps.pose))
-    assert np.array_equal(sw.stepper.y, a) and np.array_equal(ps.sim.stepper.y, b)
+    assert np.array_equal(sw.rig.sim.stepper.y, a) and np.array_equal(ps.sim.stepper.y, b)
     assert odometry_to_np(got[-1])["xy"] == pytest.approx(m.head_center(b), abs=1e-12)
     assert json.loads(design[-1].data)["name"] == "multilayer"
     assert abs(b[1] - 60e-6 - a[1]) > 1e-7         # different designs, different paths
@@ -87,7 +87,7 @@ def test_the_node_swims_along_a_side_wall_as_offline(ros):
     is the offline model's, bit for bit, and differs from free space."""
     sw, _, t = _stepped(ros, hydro="wall", side_wall=True, side_wall_y_m=-45e-6)
     y = _offline(build(table1(), "wall", side_wall_y_m=-45e-6), t)
-    assert np.array_equal(sw.stepper.y, y)
+    assert np.array_equal(sw.rig.sim.stepper.y, y)
     assert not np.array_equal(y, _offline(build(table1()), t))
 
 
@@ -96,9 +96,9 @@ def test_a_field_gradient_in_the_node(ros):
     force; the node picks the Rosenbrock-W core and matches it offline."""
     sw, _, t = _stepped(ros, gradient_axial_t_per_m=50.0)
     G = np.array([[50.0, 0.0], [0.0, -50.0]])
-    assert sw.sim.stepper.method == "ros34pw2"
+    assert sw.rig.sim.stepper.method == "ros34pw2"
     y = _offline(build(table1()), t, method="ros34pw2", gradient=G)
-    assert np.array_equal(sw.stepper.y, y)
+    assert np.array_equal(sw.rig.sim.stepper.y, y)
     assert np.abs(y - _offline(build(table1()), t, method="ros34pw2")).max() > 1e-9
 
 
@@ -108,7 +108,7 @@ def test_the_node_runs_the_hydrodynamic_interactions(ros):
     sw, _, t = _stepped(ros, steps=2, step_s=0.01, hydro="stokeslet",
                         stokeslet_points_per_segment=2)
     y = _offline(build(table1(), "stokeslet", points_per_segment=2, head_points=24), t)
-    assert np.array_equal(sw.stepper.y, y)
+    assert np.array_equal(sw.rig.sim.stepper.y, y)
 
 
 def test_more_swimmers_under_stokeslets_swim_in_one_flow(ros):
@@ -122,14 +122,14 @@ def test_more_swimmers_under_stokeslets_swim_in_one_flow(ros):
     probe.create_subscription(Odometry, f"b/{names.HEAD_ODOM}", got.append, qos.STATE)
     sw, _, t = _stepped(ros, steps=2, step_s=0.01, hydro="stokeslet",
                         stokeslet_points_per_segment=2, swimmers=["b=table1@0,30"])
-    assert sw.coupled and isinstance(sw.model, StokesletGroup)
+    assert sw.rig.swimmers.coupled and isinstance(sw.rig.swimmers.model, StokesletGroup)
     kw = dict(points_per_segment=2, head_points=24)
     a = build(table1(), "stokeslet", **kw)
     b = build(table1(), "stokeslet", mu=a.mu, **kw)
     g = StokesletGroup([a, b])
-    pose = sw.passengers[0].pose
+    pose = sw.rig.swimmers.members[0].pose
     Y = _offline(g, t, np.r_[a.straight_state(), b.straight_state(*pose)])
-    assert np.array_equal(sw.stepper.y, Y)
+    assert np.array_equal(sw.rig.sim.stepper.y, Y)
     assert ros.spin_until(lambda: got and time_to_ns(got[-1].header.stamp) == t, 10)
     assert odometry_to_np(got[-1])["xy"] == pytest.approx(b.head_center(g.split(Y)[1]),
                                                           abs=1e-15)

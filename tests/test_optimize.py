@@ -156,7 +156,7 @@ def test_the_node_reads_the_optimum(ros, tmp_path):
     f.write_text(json.dumps(d.params.to_dict()))
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=[
         Parameter("params_file", value=str(f))]))
-    assert np.allclose(sw.model.params.kappa, d.params.kappa)
+    assert np.allclose(sw.rig.swimmers.params.kappa, d.params.kappa)
 
 
 @pytest.mark.parametrize("args,words", [(["--free", "bogus"], "unknown"),

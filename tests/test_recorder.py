@@ -22,7 +22,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry, poses_to_posearray
-from mml_msgs_py.node_utils import ns_to_time
+from mml_msgs_py.codecs import ns_to_time
 from mml_sim.recording import bag, bagfile as mcap_io
 from mml_sim.recording.recorder import RecorderNode
 

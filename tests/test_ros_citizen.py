@@ -29,7 +29,7 @@ from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_field_controller.loop import simulate
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
-from mml_msgs_py.node_utils import ns_to_time
+from mml_msgs_py.codecs import ns_to_time
 from mml_sim.model import ChainModel, preset
 from mml_sim.model.params import PRESETS, table1
 from mml_sim.model.rigid import pivot_offset
@@ -102,13 +102,13 @@ def test_every_reader_takes_default_profile_publishers(ros, tmp_path):
     pp.publish(path)
     # (each on its own: the generator's heading goes stale 2 s after it came)
     headings = []
-    orig = gen.source.set_heading
-    gen.source.set_heading = lambda th, *a: (headings.append(th), orig(th, *a))
+    orig = gen.core.source.set_heading
+    gen.core.source.set_heading = lambda th, *a: (headings.append(th), orig(th, *a))
     ph.publish(Float64(data=0.5))
-    assert ros.spin_until(lambda: sw.stats["commands"] >= 1, 10)
-    assert ros.spin_until(lambda: sw.stats["sample_batches"] >= 1, 10)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] >= 1, 10)
+    assert ros.spin_until(lambda: sw.rig.stats["sample_batches"] >= 1, 10)
     assert ros.spin_until(lambda: 0.5 in headings, 10)
-    assert ros.spin_until(lambda: ctl.state == "following", 10)
+    assert ros.spin_until(lambda: ctl.core.state == "following", 10)
 
 
 def test_two_namespaced_rigs_on_one_domain(ros):
@@ -125,7 +125,7 @@ def test_two_namespaced_rigs_on_one_domain(ros):
     run_until(ros, r2[0], T)
     for (sw, gen, ctl, odom), wp in ((r1, wp1), (r2, wp2)):
         assert_equals_offline(odom, wp, T, ros=ros)
-        assert gen.late_frames == 0
+        assert gen.core.late_frames == 0
     # the two runs differ: rig1 swims along +x, rig2 heads down x = 5 um
     x1, x2 = odom_arrays(r1[3])[1][-25:, 0].mean(), odom_arrays(r2[3])[1][-25:, 0].mean()
     assert x1 - x2 > 30e-6                         # (exact: lockstep)
@@ -171,23 +171,23 @@ def test_announcements_and_what_the_controller_derives(ros):
     assert d["n_segments"] == 3 and d["params"]["name"] == preset("two_link").name
     assert (w["mode"], w["frequency_hz"], w["period_s"]) == ("steer", 5.0, 0.2)
     ctl = ros.add(ControllerNode(context=ros.context))
-    assert ros.spin_until(lambda: ctl.design is not None and ctl.waveform is not None)
-    assert ctl.guidance.s.pivot_offset_m == d["pivot_offset_m"]
-    assert ctl.guidance.s.average_s == pytest.approx(0.2)
+    assert ros.spin_until(lambda: ctl.core.design is not None and ctl.core.waveform is not None)
+    assert ctl.core.guidance.s.pivot_offset_m == d["pivot_offset_m"]
+    assert ctl.core.guidance.s.average_s == pytest.approx(0.2)
     # the frequency changes: the window follows
     gen.set_parameters([Parameter("frequency_hz", value=10.0)])
-    assert ros.spin_until(lambda: ctl.guidance.s.average_s == pytest.approx(0.1))
+    assert ros.spin_until(lambda: ctl.core.guidance.s.average_s == pytest.approx(0.1))
     # set by hand and wrong: used, and reported
     assert ctl.set_parameters([Parameter("pivot_offset_m", value=20e-6)])[0].successful
-    assert ctl.guidance.s.pivot_offset_m == 20e-6
-    assert "pivot_offset_m" in ctl.mismatch and ctl._level()[0] == 1   # WARN
+    assert ctl.core.guidance.s.pivot_offset_m == 20e-6
+    assert "pivot_offset_m" in ctl.core.mismatch and ctl.core.level()[0] == 1   # WARN
     assert ctl.set_parameters([Parameter("pivot_offset_m", value=-1.0)])[0].successful
-    assert ctl.guidance.s.pivot_offset_m == d["pivot_offset_m"] and not ctl.mismatch
+    assert ctl.core.guidance.s.pivot_offset_m == d["pivot_offset_m"] and not ctl.core.mismatch
     # a generator that does not steer: following a path is reported as WARN
     assert ctl.set_parameters([Parameter("waypoints", value=[1e-4, 0.0])])[0].successful
-    assert ctl._level()[0] == 0
+    assert ctl.core.level()[0] == 0
     gen.set_parameters([Parameter("mode", value="oscillating")])
-    assert ros.spin_until(lambda: ctl._level()[0] == 1 and "not steer" in ctl._level()[1])
+    assert ros.spin_until(lambda: ctl.core.level()[0] == 1 and "not steer" in ctl.core.level()[1])
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -234,16 +234,16 @@ def test_waypoints_frames_workspace_stop_and_latched_status(ros):
         return m
 
     pp.publish(path([(1e-4, 0.0)], frame="map"))
-    assert ros.spin_until(lambda: ctl.rejected_paths == 1)
-    assert ctl.state == "idle" and "'map'" in ctl.last_rejection
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 1)
+    assert ctl.core.state == "idle" and "'map'" in ctl.core.last_rejection
     pp.publish(path([(1e-4, 0.0), (6e-3, 0.0)]))           # outside the 5 mm workspace
-    assert ros.spin_until(lambda: ctl.rejected_paths == 2)
-    assert "#1" in ctl.last_rejection and "radius" in ctl.last_rejection
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 2)
+    assert "#1" in ctl.core.last_rejection and "radius" in ctl.core.last_rejection
     pp.publish(path([(1e-4, 0.0), (1e-4, 8e-6)]))          # 8 um apart: both "reached" at once
-    assert ros.spin_until(lambda: ctl.rejected_paths == 3)
-    assert "twice the arrival tolerance" in ctl.last_rejection
+    assert ros.spin_until(lambda: ctl.core.rejected_paths == 3)
+    assert "twice the arrival tolerance" in ctl.core.last_rejection
     pp.publish(path([(1e-4, 0.0), (1e-4, 1e-4)]))
-    assert ros.spin_until(lambda: ctl.state == "following")
+    assert ros.spin_until(lambda: ctl.core.state == "following")
     for k in range(30):                    # 0.3 s of odometry: one averaging window
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10**7)))
     assert ros.spin_until(lambda: len(headings) >= 30 and math.isfinite(headings[-1]))
@@ -259,14 +259,14 @@ def test_waypoints_frames_workspace_stop_and_latched_status(ros):
     # an empty path stops: field off, idle
     headings.clear()
     pp.publish(Path())
-    assert ros.spin_until(lambda: ctl.state == "idle" and headings and math.isnan(headings[-1]))
+    assert ros.spin_until(lambda: ctl.core.state == "idle" and headings and math.isnan(headings[-1]))
     assert ros.spin_until(lambda: {kv.key: kv.value for kv in st[-1].values}["state"] == "idle")
     # the parameter too: set, then emptied at run time (it used to kill the node)
     assert ctl.set_parameters([Parameter("waypoints", value=[1e-4, 0.0])])[0].successful
-    assert ctl.state == "following"
+    assert ctl.core.state == "following"
     r = ctl.set_parameters([Parameter("waypoints", type_=Parameter.Type.DOUBLE_ARRAY,
                                       value=[])])[0]
-    assert r.successful and ctl.state == "idle"
+    assert r.successful and ctl.core.state == "idle"
     assert not ctl.set_parameters([Parameter("waypoints", value=[1.0, 0.0])])[0].successful
 
 
@@ -285,7 +285,7 @@ def test_rig_navigator_drives_a_lockstep_rig(ros):
     while not nav.is_task_complete():
         seen.append(nav.feedback())
     assert nav.result() == "succeeded"
-    assert [i for i, _, _ in ctl.guidance.reached] == [0, 1]
+    assert [i for i, _, _ in ctl.core.guidance.reached] == [0, 1]
     # the tracking figures, online, in the status and diagnostics
     v = ctl._values()
     assert v["law"] == "corner" and 0 < v["cross_track_rms_m"] <= 8e-6
@@ -296,7 +296,7 @@ def test_rig_navigator_drives_a_lockstep_rig(ros):
     nav.follow_waypoints([(5e-6, 100e-6)])
     assert nav.result() == "running"
     nav.cancel()
-    assert nav.is_task_complete() and nav.result() == "canceled" and ctl.state == "idle"
+    assert nav.is_task_complete() and nav.result() == "canceled" and ctl.core.state == "idle"
 
 
 # ------------------------------------------------------------------- services
@@ -309,7 +309,7 @@ def test_a_burst_of_500_service_calls_is_answered_in_full(ros):
     futs = [step.call_async(Trigger.Request()) for _ in range(500)]
     assert ros.spin_until(lambda: all(f.done() for f in futs), 60)
     assert all(f.result().success for f in futs)
-    assert ros.spin_until(lambda: sw.sim_ns == 500 * sw.step_ns, 60)   # every step counted
+    assert ros.spin_until(lambda: sw.sim_ns == 500 * sw.cfg.step_ns, 60)   # every step counted
     assert call(ros, step, Trigger.Request()).success
 
 

@@ -14,7 +14,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import odometry_to_np, posearray_to_np
-from mml_msgs_py.node_utils import time_to_ns
+from mml_msgs_py.codecs import time_to_ns
 from mml_sim.fields import Oscillating
 from mml_sim.model import ChainModel, integrate
 from mml_sim.model.analysis import cycle_stats
@@ -58,7 +58,7 @@ def test_topic_round_trip(ros):
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     assert ros.spin_until(lambda: len(odom.msgs) > 5 and len(seg.msgs) > 5 and len(clock.msgs) > 5)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.01, 0.0]))
     o = odom.msgs[-1]
     assert o.header.frame_id == "world" and o.child_frame_id == "head"
     xy, yaw = posearray_to_np(seg.msgs[-1])
@@ -72,17 +72,17 @@ def test_constant_field_turns_the_swimmer_into_alignment(ros):
     """Through the node: tan(a/2) decays as exp(-k t), k = m B / zeta_rot of the
     straight swimmer (the core's analytic limit), within 5%; odometry follows."""
     sw = make(ros, initial_theta_rad=0.5, real_time_factor=1.0)
-    sw.sim.input_log = []
+    sw.rig.sim.input_log = []
     odom = Listener(ros, names.HEAD_ODOM, Odometry)
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
     # the field acts from the command's receive instant; before it the field
     # is zero and the straight swimmer at rest, at its initial angle
-    assert ros.spin_until(lambda: any(k == "hold" for _, k, _ in sw.sim.input_log), 10)
-    t0, a0 = next(t for t, k, _ in sw.sim.input_log if k == "hold") * 1e-9, 0.5
+    assert ros.spin_until(lambda: any(k == "hold" for _, k, _ in sw.rig.sim.input_log), 10)
+    t0, a0 = next(t for t, k, _ in sw.rig.sim.input_log if k == "hold") * 1e-9, 0.5
     assert ros.spin_until(lambda: sw.sim_ns * 1e-9 > t0 + 0.06, 10)
-    t1, a1 = sw.sim_ns * 1e-9, float(sw.stepper.y[2:].mean())
+    t1, a1 = sw.sim_ns * 1e-9, float(sw.rig.sim.stepper.y[2:].mean())
     # the listener has caught up with that instant (it shares the executor)
     assert ros.spin_until(lambda: odom.msgs and time_to_ns(odom.msgs[-1].header.stamp) * 1e-9
                           >= t1 - 0.02, 30)
@@ -108,12 +108,12 @@ def test_fidelity_against_the_offline_core(ros):
     batches = []
 
     def instrument(sw):                   # every batch the swimmer takes, from the first
-        orig = sw.sim.samples
+        orig = sw.rig.sim.samples
 
         def keep(t, B, dB=None):
             batches.append((np.array(t), np.array(B), None if dB is None else np.array(dB)))
             return orig(t, B, dB)
-        sw.sim.samples = keep
+        sw.rig.sim.samples = keep
 
     sw, gen, _, odom = start_rig(ros, t_end=12 * T + 0.05, mode="oscillating",
                                  swimmer={"publish_rate_hz": 40.0},   # a period: 5 samples
@@ -145,18 +145,18 @@ def test_reset_and_pause(ros):
     n = ros.node("client")
     pub = field_publisher(ros, n)
     pub.publish(Vector3(x=0.0, y=0.01, z=0.0))     # turns the swimmer
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
     # from its receive instant (up to max_advance_s ahead when the node lags)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.0, 0.01]), 10)
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.0, 0.01]), 10)
     t_cmd = sw.sim_ns
     assert ros.spin_until(lambda: sw.sim_ns > t_cmd + 0.1e9)
-    assert abs(sw.stepper.y[2]) > 0.1
+    assert abs(sw.rig.sim.stepper.y[2]) > 0.1
     pause = n.create_client(SetBool, names.PAUSE)
     r = call(ros, pause, SetBool.Request(data=True))
     assert r.success
-    t_paused, y_paused = sw.sim_ns, sw.stepper.y.copy()
+    t_paused, y_paused = sw.sim_ns, sw.rig.sim.stepper.y.copy()
     ros.spin_for(0.3)
-    assert sw.sim_ns == t_paused and np.array_equal(sw.stepper.y, y_paused)
+    assert sw.sim_ns == t_paused and np.array_equal(sw.rig.sim.stepper.y, y_paused)
     r = call(ros, pause, SetBool.Request(data=False))
     ros.spin_until(lambda: sw.sim_ns > t_paused + 0.05e9)
     assert sw.sim_ns > t_paused
@@ -166,9 +166,9 @@ def test_reset_and_pause(ros):
     r = call(ros, reset, Trigger.Request())
     assert r.success
     assert sw.sim_ns >= t_before                  # time is never set back
-    y = sw.stepper.y
+    y = sw.rig.sim.stepper.y
     assert y[0] == 0.0 and y[1] == 0.0 and np.all(y[2:] == 0.0)
-    assert sw.stats["resets"] == 1
+    assert sw.rig.stats["resets"] == 1
     assert call(ros, pause, SetBool.Request(data=False)).success
     assert ros.spin_until(lambda: sw.sim_ns > t_before)
 
@@ -179,7 +179,7 @@ def test_start_paused_waits_for_resume(ros):
     sw = make(ros, start_paused=True, real_time_factor=2.0)
     n = ros.node("client")
     ros.spin_for(0.3)
-    assert sw.paused and sw.sim_ns == 0
+    assert sw.rig.paused and sw.sim_ns == 0
     pause = n.create_client(SetBool, names.PAUSE)
     assert call(ros, pause, SetBool.Request(data=False)).success
     assert ros.spin_until(lambda: sw.sim_ns > 0.05e9)
@@ -190,25 +190,25 @@ def test_bad_field_commands_change_nothing(ros):
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.01, 0.0]))
     for bad in (Vector3(x=math.nan, y=0.0, z=0.0), Vector3(x=0.0, y=math.inf, z=0.0)):
         pub.publish(bad)
-    assert ros.spin_until(lambda: sw.stats["commands"] == 3)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 3)
     ros.spin_for(0.05)                    # two ticks: nothing pending may act
-    assert np.allclose(sw.B, [0.01, 0.0]) and sw.stats["rejected_nonfinite"] == 2
+    assert np.allclose(sw.rig.sim.field, [0.01, 0.0]) and sw.rig.stats["rejected_nonfinite"] == 2
     pub.publish(Vector3(x=0.03, y=0.04, z=0.0))          # |B| = 0.05 > 0.02
-    assert ros.spin_until(lambda: sw.stats["commands"] == 4)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.012, 0.016]))   # from its own instant
-    assert sw.stats["clamped"] == 1
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 4)
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.012, 0.016]))   # from its own instant
+    assert sw.rig.stats["clamped"] == 1
     pub.publish(Vector3(x=0.0, y=0.01, z=0.5))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 5)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.0, 0.01]))
-    assert sw.stats["z_ignored"] == 1
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 5)
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.0, 0.01]))
+    assert sw.rig.stats["z_ignored"] == 1
     assert ros.spin_until(lambda: any(
         {kv.key: kv.value for kv in d.status[0].values}.get("rejected_nonfinite") == "2"
         for d in diags.msgs), 5)
-    assert np.all(np.isfinite(sw.stepper.y))
+    assert np.all(np.isfinite(sw.rig.sim.stepper.y))
 
 
 def test_parameter_updates_validated(ros):
@@ -222,13 +222,13 @@ def test_parameter_updates_validated(ros):
 
     r = set_("real_time_factor", -3.0)
     assert not r.successful and "real_time_factor" in r.reason
-    assert sw.rtf == 1.0
+    assert sw.cfg.real_time_factor == 1.0
     r = set_("preset", "two_link")
     assert not r.successful                     # structural: read-only
     r = set_("b_max_t", math.nan)
     assert not r.successful
     r = set_("real_time_factor", 3.0)
-    assert r.successful and sw.rtf == 3.0
+    assert r.successful and sw.cfg.real_time_factor == 3.0
     with pytest.raises(Exception):
         SwimmerNode(context=ros.context, parameter_overrides=[Parameter("n_tail", value=0)])
 
@@ -238,18 +238,18 @@ def test_watchdog_zeroes_the_field(ros):
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.01, z=0.0))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
-    assert ros.spin_until(lambda: sw.watchdog, 2.0)
-    assert np.all(sw.B == 0.0) and sw.stats["watchdog_trips"] == 1
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
+    assert ros.spin_until(lambda: sw.rig.watchdog, 2.0)
+    assert np.all(sw.rig.sim.field == 0.0) and sw.rig.stats["watchdog_trips"] == 1
     assert ros.spin_until(lambda: any("watchdog" in d.status[0].message for d in diags.msgs), 3)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
-    assert ros.spin_until(lambda: not sw.watchdog)
-    assert ros.spin_until(lambda: np.allclose(sw.B, [0.01, 0.0]))
+    assert ros.spin_until(lambda: not sw.rig.watchdog)
+    assert ros.spin_until(lambda: np.allclose(sw.rig.sim.field, [0.01, 0.0]))
 
 
 def test_solver_failure_resets_and_pauses(ros):
     sw = make(ros)
-    original = sw.stepper.advance_to
+    original = sw.rig.sim.stepper.advance_to
     calls = {"n": 0}
 
     def failing(t, B, **kw):
@@ -258,15 +258,15 @@ def test_solver_failure_resets_and_pauses(ros):
             raise SolverError("step size underflow (injected)")
         return original(t, B, **kw)
 
-    sw.stepper.advance_to = failing
+    sw.rig.sim.stepper.advance_to = failing
     pub = field_publisher(ros)
     pub.publish(Vector3(x=0.01, y=0.0, z=0.0))
     diags = Listener(ros, names.DIAGNOSTICS, DiagnosticArray, qos.DIAGNOSTICS)
-    assert ros.spin_until(lambda: sw.paused, 5)
-    assert sw.stats["solver_failures"] == 1
+    assert ros.spin_until(lambda: sw.rig.paused, 5)
+    assert sw.rig.stats["solver_failures"] == 1
     assert ros.spin_until(lambda: any(d.status[0].level == b"\x02" for d in diags.msgs), 3)
     # the node is alive and resumes on request
-    sw.paused = False
-    sw._sync_clock()
+    sw.rig.paused = False
+    sw.rig.sync_clock()
     t = sw.sim_ns
     assert ros.spin_until(lambda: sw.sim_ns > t)

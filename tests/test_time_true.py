@@ -28,7 +28,7 @@ from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
 from mml_msgs_py import names, qos
 from mml_msgs_py.convert import make_odometry
-from mml_msgs_py.node_utils import ns_to_time
+from mml_msgs_py.codecs import ns_to_time
 from mml_sim import rig
 from mml_sim.fields import SampleTrack
 from mml_sim.model import ChainModel
@@ -132,7 +132,7 @@ def test_lockstep_ros_loop_equals_the_offline_loop(ros, camera):
     run_until(ros, sw, T)
     assert_equals_offline(odom, SQUARE_UM * 1e-6, T, ros=ros,
                           camera=Camera(30.0, 0.05, 1e-6) if camera else None)
-    assert gen.late_frames == 0
+    assert gen.core.late_frames == 0
     xy = odom_arrays(odom)[1]
     assert xy[-1, 0] - xy[0, 0] > 15e-6        # it swam towards the first waypoint
 
@@ -144,7 +144,7 @@ def _run_rig(T: float):
         run_until(h, sw, T)
         assert h.spin_until(lambda: odom and odom[-1].header.stamp.sec >= int(T) - 1, 10)
         t, xy = odom_arrays(odom)
-        return t, xy, gen.late_frames
+        return t, xy, gen.core.late_frames
     finally:
         h.close()
 
@@ -181,13 +181,13 @@ def test_wall_mode_commands_act_at_their_receive_instants(ros):
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
         {"real_time_factor": 1.0, "marker_rate_hz": 0.0, "min_hold_s": 0.0,
          "field_timeout_s": 600.0})))
-    sw.sim.input_log = []
+    sw.rig.sim.input_log = []
     seen = []                                  # (expected instant, B) as the node took them
     orig = sw._on_field
 
     def spy(msg, info=None):
         if info is not None:
-            seen.append((sw._sim_at(int(info["received_timestamp"])), sw.sim.now_ns, msg.y))
+            seen.append((sw.rig.sim_at(int(info["received_timestamp"])), sw.rig.sim.now_ns, msg.y))
         orig(msg, info)
 
     sw._on_field = spy
@@ -196,9 +196,9 @@ def test_wall_mode_commands_act_at_their_receive_instants(ros):
     for k in range(120):
         pub.publish(Vector3(x=0.01, y=0.01 if k % 2 else -0.01, z=0.0))
         ros.spin_for(0.004)
-    assert ros.spin_until(lambda: len([e for e in sw.sim.input_log if e[1] == "hold"]) >= 120, 60)
-    holds = [(t, B[1]) for t, kind, B in sw.sim.input_log if kind == "hold"][:120]
-    assert len(seen) == 120 and sw.stats["merged"] == 0
+    assert ros.spin_until(lambda: len([e for e in sw.rig.sim.input_log if e[1] == "hold"]) >= 120, 60)
+    holds = [(t, B[1]) for t, kind, B in sw.rig.sim.input_log if kind == "hold"][:120]
+    assert len(seen) == 120 and sw.rig.stats["merged"] == 0
     assert [b for _, b in holds] == [y for _, _, y in seen]      # each one acted, in order
     late, prev = 0, 0
     for (t_acted, _), (t_recv, now, _) in zip(holds, seen):
@@ -208,7 +208,7 @@ def test_wall_mode_commands_act_at_their_receive_instants(ros):
             late += 1                               # integrated already (or an earlier one
             assert t_acted == max(now, prev)        # is later): as soon as it can
         prev = t_acted
-    assert late == sw.stats["late"] and late < 120
+    assert late == sw.rig.stats["late"] and late < 120
 
 
 def test_step_and_run_until_are_exact(ros):
@@ -220,22 +220,22 @@ def test_step_and_run_until_are_exact(ros):
     pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
     pub.publish(Vector3(x=0.01, y=0.005, z=0.0))
-    assert ros.spin_until(lambda: sw.stats["commands"] == 1)
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
     step = n.create_client(Trigger, names.STEP)
     for k in (1, 2):
         assert call(ros, step, Trigger.Request()).success
         assert ros.spin_until(lambda: sw.sim_ns == k * 50_000_000, 10)
     ros.spin_for(0.1)
-    assert sw.sim_ns == 100_000_000 and sw.paused
+    assert sw.sim_ns == 100_000_000 and sw.rig.paused
     ref = rig.SwimmerSim(ChainModel(table1()), publish_period_ns=10_000_000)
     ref.command(0, [0.01, 0.005])
     ref.advance(50_000_000)
     ref.advance(100_000_000)
-    assert np.array_equal(ref.stepper.y, sw.stepper.y)
+    assert np.array_equal(ref.stepper.y, sw.rig.sim.stepper.y)
     assert sw.set_parameters([Parameter("run_until_s", value=0.3),
                               Parameter("real_time_factor", value=5.0)])[0].successful
     assert call(ros, n.create_client(SetBool, names.PAUSE), SetBool.Request(data=False)).success
-    assert ros.spin_until(lambda: sw.paused, 10)
+    assert ros.spin_until(lambda: sw.rig.paused, 10)
     assert sw.sim_ns == 300_000_000
 
 
@@ -265,7 +265,7 @@ def test_generator_turns_the_field_off_when_ros_time_stops(ros):
         cp.publish(Clock(clock=ns_to_time(k * 10_000_000)))
         ros.spin_for(0.005)
     assert got and got[-1].x == pytest.approx(0.01)
-    assert ros.spin_until(lambda: "clock" in gen.faults, 3)    # the clock stopped
+    assert ros.spin_until(lambda: "clock" in gen.core.faults, 3)    # the clock stopped
     got.clear()
     # (a sample sent just before may still be on its way)
     assert ros.spin_until(lambda: len(got) > 10 and
@@ -273,7 +273,7 @@ def test_generator_turns_the_field_off_when_ros_time_stops(ros):
     for k in range(60, 80):
         cp.publish(Clock(clock=ns_to_time(k * 10_000_000)))
         ros.spin_for(0.005)
-    assert ros.spin_until(lambda: not gen.faults, 3)
+    assert ros.spin_until(lambda: not gen.core.faults, 3)
 
 
 def test_controller_goes_off_on_wall_time_when_the_clock_freezes(ros):
@@ -292,7 +292,7 @@ def test_controller_goes_off_on_wall_time_when_the_clock_freezes(ros):
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10_000_000)))
         ros.spin_for(0.01)
     assert ros.spin_until(lambda: headings and math.isfinite(headings[-1]))
-    assert ros.spin_until(lambda: ctl.stale, 3)                 # frozen clock, wall timeout
+    assert ros.spin_until(lambda: ctl.core.stale, 3)                 # frozen clock, wall timeout
     headings.clear()
     ros.spin_for(0.2)
     assert headings and all(math.isnan(h) for h in headings)
@@ -333,14 +333,14 @@ def test_a_solver_that_cannot_advance_fails_cleanly(ros, tmp_path):
     def failing(self, *a, **kw):
         kw["max_steps"] = 0
         return real(self, *a, **kw)
-    sw.sim.advance = failing.__get__(sw.sim)
+    sw.rig.sim.advance = failing.__get__(sw.rig.sim)
     diags = []
     n = ros.node("probe")
     n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, qos.DIAGNOSTICS)
     pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
     pub.publish(Vector3(x=0.01, y=0.01, z=0.0))
-    assert ros.spin_until(lambda: sw.paused and sw.stats["solver_failures"] >= 1, 10)
+    assert ros.spin_until(lambda: sw.rig.paused and sw.rig.stats["solver_failures"] >= 1, 10)
     assert ros.spin_until(lambda: any(d.status[0].level == b"\x02" for d in diags), 3)
     assert sw.set_parameters([Parameter("real_time_factor", value=2.0)])[0].successful
 
@@ -359,16 +359,16 @@ def test_bad_sample_batches_are_refused_whole(ros):
         return m
 
     pub.publish(batch([0, 10], [(0.01, 0.0), (0.03, 0.04)]))     # good (second one clamped)
-    assert ros.spin_until(lambda: sw.stats["sample_batches"] == 1)
-    assert sw.sim.horizon_ns == 10_000_000 and sw.stats["clamped"] == 1
+    assert ros.spin_until(lambda: sw.rig.stats["sample_batches"] == 1)
+    assert sw.rig.sim.horizon_ns == 10_000_000 and sw.rig.stats["clamped"] == 1
     for bad in (batch([20, 15], [(0.0, 0.0), (0.0, 0.0)]),           # not increasing
                 batch([5], [(0.0, 0.0)]),                              # before the horizon
                 batch([30], [(math.nan, 0.0)]),                        # not finite
                 batch([30], [(0.0, 0.0)], joints=("x", "y"))):         # not a field
         pub.publish(bad)
-    assert ros.spin_until(lambda: sw.stats["rejected_batches"] == 4)
-    assert sw.sim.horizon_ns == 10_000_000
-    assert np.allclose(sw.sim.track.B[-1], [0.012, 0.016])
+    assert ros.spin_until(lambda: sw.rig.stats["rejected_batches"] == 4)
+    assert sw.rig.sim.horizon_ns == 10_000_000
+    assert np.allclose(sw.rig.sim.track.B[-1], [0.012, 0.016])
     assert ros.spin_until(lambda: sw.sim_ns == 10_000_000, 5)     # lockstep: up to the horizon
     ros.spin_for(0.1)
-    assert sw.sim_ns == 10_000_000 and sw.waiting
+    assert sw.sim_ns == 10_000_000 and sw.rig.waiting

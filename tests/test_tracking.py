@@ -87,12 +87,12 @@ SQ = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
 
 def _square(law="corner", camera=None, name="table1", rate=25.0):
     from mml_field_controller.guidance import GuidanceSettings
-    from mml_field_controller.loop import LoopSettings, closed_loop
+    from mml_field_controller.loop import closed_loop, rig_configs
     from mml_sim.model import ChainModel, preset
     m = ChainModel(preset(name))
     g = GuidanceSettings.for_rig(m.params, 8.0, law=law,
                                  lookahead_m=10e-6 if law == "corner" else 20e-6)
-    r = closed_loop(m, SQ, g, LoopSettings(publish_rate_hz=rate), t_end=170.0, camera=camera,
+    r = closed_loop(m, SQ, g, *rig_configs(feedback_rate_hz=rate), t_end=170.0, camera=camera,
                     y0=m.straight_state(-20e-6, 0.0, 0.0), stop_when_done=False)
     return measure(r["t"], r["xy"], SQ, period=P, tolerance_m=5e-6)
 

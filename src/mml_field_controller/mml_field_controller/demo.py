@@ -97,7 +97,7 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
     from rosgraph_msgs.msg import Clock
 
     from mml_msgs_py import names, qos
-    from mml_msgs_py.node_utils import time_to_ns
+    from mml_msgs_py.codecs import time_to_ns
     rclpy.init()
     node = rclpy.create_node("mml_demo_watch")
     last = {"t": 0.0}

@@ -22,21 +22,18 @@ generator); ``make_vector_env`` gives synchronous vectorised copies.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import gymnasium as gym
 import numpy as np
 
-from mml_sim import rig
 from mml_sim.model import ChainModel, preset
 from mml_sim.model.tracking import Camera
 
-from mml_msgs_py.geometry import axis_of_heading, heading_of_axis, yaw_through_message
-
+from .config import GeneratorConfig
 from .guidance import Guidance, GuidanceSettings
-from .policy import aim_policy, observe  # noqa: F401 - part of this API
-from .tracking import distance_to_polyline
-from .loop import LoopSettings, make_emitter, ns
+from .loop import LockstepLoop, rig_configs
+from .paths import Polyline
+from .policy import observe
 
 SQUARE = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float) * 1e-6
 
@@ -47,40 +44,18 @@ class SwimmerTrackEnv(gym.Env):
     def __init__(self, waypoints=SQUARE, swimmer: str = "table1", start_um=(-20.0, 0.0),
                  feedback_rate_hz: float = 25.0, camera: tuple | None = None,
                  max_time_s: float = 120.0, cross_track_weight: float = 0.1,
-                 settings: LoopSettings | None = None):
+                 generator: GeneratorConfig | None = None):
         self.waypoints = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.model = ChainModel(preset(swimmer))
         self.start = (float(start_um[0]) * 1e-6, float(start_um[1]) * 1e-6)
-        self.settings = settings or LoopSettings(publish_rate_hz=feedback_rate_hz)
+        sw, gen = rig_configs(feedback_rate_hz=feedback_rate_hz)
+        self.swimmer_cfg, self.generator_cfg = sw, generator or gen
         self.camera_spec = camera            # (rate_hz, latency_s, noise_m) or None
         self.max_time_s = float(max_time_s)
         self.w_ct = float(cross_track_weight)
         self.observation_space = gym.spaces.Box(-1e4, 1e4, shape=(6,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-math.pi, math.pi, shape=(1,), dtype=np.float32)
-        self._sim = None
-
-    # -------------------------------------------------------------- loop
-    def _consume(self, outs) -> None:
-        for o in outs:
-            # (the yaw as the controller reads it from the message's quaternion)
-            if isinstance(o, rig.State) and o.odometry:
-                self._odom.append((o.t_ns, np.array(o.head, dtype=float),
-                                   yaw_through_message(o.yaw)))
-            elif isinstance(o, rig.Odometry):
-                self._odom.append((o.stamp_ns, np.array(o.head, dtype=float),
-                                   yaw_through_message(o.yaw)))
-            elif isinstance(o, rig.Frame):
-                self._frames.append(o)
-
-    def _run_to_next_odometry(self) -> None:
-        """Advance the lockstep loop until an odometry message is out whose
-        answer the generator will need (then the policy is asked)."""
-        while not self._odom:
-            while self._frames and self._em.ready(self._frames[0].odom_stamp_ns):
-                f = self._frames.popleft()
-                for batch in self._em.on_frame(f.t_ns, f.odom_stamp_ns):
-                    self._sim.samples(*batch)
-            self._consume(self._sim.advance(self._sim.horizon_ns))
+        self._loop = None
 
     def _observe(self) -> np.ndarray:
         _, xy, yaw = self._last
@@ -89,23 +64,17 @@ class SwimmerTrackEnv(gym.Env):
     # ------------------------------------------------------------- API
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        s = self.settings
         cam = None
         if self.camera_spec is not None:
             rate, latency, noise = self.camera_spec
             cam = Camera(rate, latency, noise, seed=int(self.np_random.integers(2**31)))
         y0 = self.model.straight_state(self.start[0], self.start[1], 0.0)
-        self._sim = rig.SwimmerSim(self.model, y0, rtol=s.rtol,
-                                   publish_period_ns=ns(1.0 / s.publish_rate_hz), camera=cam)
-        self._em = make_emitter("steer", s)
-        self._g = Guidance(GuidanceSettings.for_rig(self.model.params, s.frequency_hz))
+        self._loop = LockstepLoop(self.model, self.swimmer_cfg, self.generator_cfg, camera=cam,
+                                  y0=y0)
+        self._g = Guidance(GuidanceSettings.for_rig(self.model.params,
+                                                    self.generator_cfg.frequency_hz))
         self._g.set_waypoints(self.waypoints)
-        self._frames: deque = deque()
-        self._odom: deque = deque()
-        self._consume(self._sim.outputs(force=True))
-        self._consume([self._sim.frame()])
-        self._run_to_next_odometry()
-        self._last = self._odom.popleft()
+        self._last = self._loop.next_odometry()
         self._g.update(self._last[0] * 1e-9, self._last[1], self._last[2])
         self._poly = None
         self._progress = 0.0
@@ -116,32 +85,27 @@ class SwimmerTrackEnv(gym.Env):
         path's start; its distance to the path).  The leg is the one towards
         the current waypoint, so a path that comes back near its start never
         counts as done early."""
-        poly = self._poly
-        k = min(self._g.index, len(poly) - 2)
-        a, b = poly[k], poly[k + 1]
-        ab = b - a
-        L = float(np.hypot(*ab))
-        u = float(np.clip((p - a) @ ab / (L * L), 0.0, 1.0)) if L > 0 else 0.0
-        before = float(np.sum(np.hypot(*np.diff(poly[:k + 1], axis=0).T))) if k else 0.0
-        return before + u * L, float(distance_to_polyline(p, poly)[0])
+        k = min(self._g.index, len(self._poly.L) - 1)
+        x = np.asarray(p, dtype=float).reshape(1, 2)
+        _, s = self._poly.project(x, k, k + 1)
+        d, _ = self._poly.project(x)
+        return float(s[0]), float(d[0])
 
     def step(self, action):
         theta = float(np.asarray(action, dtype=float).reshape(-1)[0])
         if not math.isfinite(theta):
             raise ValueError(f"action: the heading must be finite, got {theta!r}")
         stamp, _, _ = self._last
-        # (through the stamped heading message, as the generator receives it)
-        self._em.heading(stamp, heading_of_axis(*axis_of_heading(theta)))
-        self._run_to_next_odometry()
+        self._loop.answer(stamp, theta)
         prev_t = self._last[0]
-        self._last = self._odom.popleft()
+        self._last = self._loop.next_odometry()
         t_ns, xy, yaw = self._last
         self._g.update(t_ns * 1e-9, xy, yaw)
         avg = self._g.averaged()
         reward = 0.0
         if avg is not None:
             if self._poly is None:
-                self._poly = np.vstack([avg, self.waypoints])
+                self._poly = Polyline(np.vstack([avg, self.waypoints]))
             s, d = self._along(avg)
             reward = (s - self._progress) * 1e6 - self.w_ct * d * 1e6 * (t_ns - prev_t) * 1e-9
             self._progress = max(self._progress, s)

@@ -1,167 +1,197 @@
-"""The rig's closed loop in lockstep, without ROS (no rclpy).
+"""The rig's closed loop in lockstep, without ROS (no rclpy): one driver.
 
-The swimmer (:class:`mml_sim.rig.SwimmerSim`), the generator's lockstep
-output (:class:`.coil.SampleEmitter`) and the guidance law
-(:class:`.guidance.Guidance`) are the objects the three nodes run; this
-module wires them the way the lockstep messages do (docs/interfaces.md):
+The swimmer (:class:`mml_sim.rig.SwimmerSim`) and the generator's lockstep
+output (:class:`.coil.SampleEmitter`), built from the nodes' own
+configurations (:class:`mml_sim.rig.config.SwimmerConfig`,
+:class:`.config.GeneratorConfig`), wired the way the lockstep messages do
+(docs/interfaces.md)::
 
     swimmer --odometry--> controller --stamped heading--> generator
     swimmer --frame--> generator --field samples--> swimmer
 
-and passes every number through the same conversions the messages apply
-(a pose's yaw through its quaternion, a heading through its unit axis).  So
-the same scenario run here and through ROS in lockstep gives the same head
-path, to the last bit, and a study here is a study of the rig.
+:class:`LockstepLoop` runs it; whoever answers the odometry -- the guidance
+law (:func:`closed_loop`), a learning agent (:mod:`.learning`) -- gets each
+odometry as the controller node reads it (the yaw through its quaternion)
+and answers through the stamped heading's unit axis.  So the same scenario
+run here and through ROS in lockstep gives the same head path, to the last
+bit, and a study here is a study of the rig.
 """
 
 from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from mml_msgs_py.clock import seconds_to_ns
+from mml_msgs_py.config import build
 from mml_msgs_py.geometry import axis_of_heading, heading_of_axis, yaw_through_message
 from mml_sim import rig
+from mml_sim.rig.config import SwimmerConfig
 
-from .coil import CoilLimits, FieldSource, SampleEmitter, SourceSettings
+from .config import GeneratorConfig
+from .generator import make_coils, make_emitter
 from .guidance import Guidance, GuidanceSettings, check_waypoints
 
-
-@dataclass(frozen=True)
-class LoopSettings:
-    """The rig's settings that shape a closed-loop run (the nodes' defaults)."""
-    b_par_t: float = 0.01
-    b_perp_t: float = 0.01
-    frequency_hz: float = 8.0
-    b_max_t: float = 0.05             # the generator's coil limit
-    slew_rate_t_per_s: float = 100.0
-    sample_rate_hz: float = 100.0     # generator samples (lockstep)
-    lead_s: float = 0.16              # generator send-ahead = the loop's control latency
-    batch_s: float = 0.04             # generator batch = the swimmer's frame spacing
-    publish_rate_hz: float = 100.0    # swimmer state (and ground-truth odometry) rate
-    rtol: float = 1e-4                # swimmer integrator tolerance
-    stop_ramp_s: float = 2.0          # generator: a controller's "off" fades out over this
-    coil_model: str = "ideal"         # generator: ideal, a coil-set preset or file (.coilsys)
+# the offline loop's rig: the nodes' defaults, in lockstep and steering
+SWIMMER = SwimmerConfig(clock_mode="lockstep")
+GENERATOR = GeneratorConfig(mode="steer", clock_mode="lockstep")
 
 
-def ns(seconds: float) -> int:
-    """Seconds to the integer nanoseconds the nodes use."""
-    return int(round(seconds * 1e9))
+class LockstepLoop:
+    """Swimmer and generator in lockstep; the odometry comes out to be
+    answered (:meth:`next_odometry`, :meth:`answer`).
+
+    ``t`` and ``xy``: the head at every state instant; ``odom``: every
+    odometry as the controller saw it, (stamp_ns, head, yaw)."""
+
+    def __init__(self, model, swimmer: SwimmerConfig = SWIMMER,
+                 generator: GeneratorConfig = GENERATOR, *, camera=None, y0=None):
+        self.swimmer_cfg, self.generator_cfg = swimmer, generator
+        self.sim = rig.SwimmerSim(model, y0, rtol=swimmer.rtol,
+                                  publish_period_ns=swimmer.publish_period_ns, camera=camera)
+        self.coils = make_coils(generator)
+        self.emitter = make_emitter(generator, self.coils)
+        self._frames: collections.deque = collections.deque()
+        self._pending: collections.deque = collections.deque()
+        self.t, self.xy, self.odom = [], [], []
+        self._consume(self.sim.outputs(force=True))
+        self._consume([self.sim.frame()])
+
+    def _consume(self, outs) -> None:
+        for o in outs:
+            if isinstance(o, rig.State):
+                self.t.append(o.t_ns * 1e-9)
+                self.xy.append(o.head)
+                if o.odometry:
+                    self._odometry(o.t_ns, o.head, o.yaw)
+            elif isinstance(o, rig.Odometry):
+                self._odometry(o.stamp_ns, o.head, o.yaw)
+            elif isinstance(o, rig.Frame):
+                self._frames.append(o)
+
+    def _odometry(self, stamp_ns: int, head, yaw: float) -> None:
+        # (the yaw as the controller reads it from the message's quaternion)
+        od = (stamp_ns, np.array(head, dtype=float), yaw_through_message(yaw))
+        self.odom.append(od)
+        self._pending.append(od)
+        self.emitter.position(stamp_ns, head)   # (a coil model's generator reads it too)
+
+    def answer(self, stamp_ns: int, heading: float) -> None:
+        """The controller's heading (rad; NaN = off) answering the odometry
+        stamped ``stamp_ns``, through the stamped heading's unit axis."""
+        self.emitter.heading(stamp_ns, heading_of_axis(*axis_of_heading(heading)))
+
+    def next_odometry(self, end_ns: int | None = None):
+        """Run until an odometry is out to be answered (serving every frame
+        whose answer is in); that odometry, or None at ``end_ns``."""
+        while not self._pending:
+            if end_ns is not None and self.sim.t_ns >= end_ns:
+                return None
+            while self._frames and self.emitter.ready(self._frames[0].odom_stamp_ns):
+                f = self._frames.popleft()
+                for batch in self.emitter.on_frame(f.t_ns, f.odom_stamp_ns):
+                    self.sim.samples(*batch)
+            if self._frames:
+                raise RuntimeError("lockstep loop: a frame waits for an answer that never "
+                                   "came (answer every odometry)")
+            limit = self.sim.horizon_ns if end_ns is None else min(self.sim.horizon_ns, end_ns)
+            self._consume(self.sim.advance(limit))
+        return self._pending.popleft()
+
+    def run(self, controller, end_ns: int, stop=lambda: False) -> None:
+        """Answer every odometry with ``controller(stamp_ns, head, yaw) ->
+        heading`` until ``end_ns`` or ``stop()``."""
+        while not stop():
+            od = self.next_odometry(end_ns)
+            if od is None:
+                return
+            self.answer(od[0], controller(*od))
+
+    def result(self) -> dict:
+        return {"t": np.array(self.t), "xy": np.array(self.xy).reshape(-1, 2), "odom": self.odom,
+                "sim": self.sim, "coils": self.coils}
 
 
-def make_emitter(mode: str, s: LoopSettings, t_max_s: float = 40.0, heading_rad: float = 0.0):
-    """The generator's lockstep output for a mode with these settings."""
-    src = FieldSource(SourceSettings(mode, s.b_par_t, s.b_perp_t, s.frequency_hz, t_max_s,
-                                     heading_rad), stop_ramp_s=s.stop_ramp_s)
-    if s.coil_model == "ideal":
-        coils = CoilLimits(s.b_max_t, s.slew_rate_t_per_s)
-    else:
-        from .coilsys import CoilDriver, load_coilset
-        coils = CoilDriver(load_coilset(s.coil_model))
-    return SampleEmitter(src, coils,
-                         sample_period_ns=ns(1.0 / s.sample_rate_hz), lead_ns=ns(s.lead_s),
-                         batch_ns=ns(s.batch_s))
-
-
-def make_planner(model, s: LoopSettings, guidance: GuidanceSettings, mpc=None):
+def make_planner(model, generator: GeneratorConfig, guidance: GuidanceSettings, mpc=None):
     """The mpc law's planner for this rig (latency = the generator's lead)."""
     from .mpc import MPC, MPCSettings
-    mpc = MPCSettings(latency_s=s.lead_s, tolerance_m=guidance.tolerance_m) if mpc is None \
-        else mpc
-    return MPC(model, s.b_par_t, s.b_perp_t, s.frequency_hz, guidance.turn_rate_rad_s, mpc)
+    mpc = MPCSettings(latency_s=generator.lead_s, tolerance_m=guidance.tolerance_m) \
+        if mpc is None else mpc
+    return MPC(model, generator.b_par_t, generator.b_perp_t, generator.frequency_hz,
+               guidance.turn_rate_rad_s, mpc)
 
 
 def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
-                settings: LoopSettings = LoopSettings(), *, t_end: float = 200.0,
-                camera=None, y0=None, stop_when_done: bool = True, mpc=None) -> dict:
-    """Run swimmer, generator (steer) and controller in lockstep to ``t_end``
-    (s of simulated time), or until the last waypoint is done.
+                swimmer: SwimmerConfig = SWIMMER, generator: GeneratorConfig = GENERATOR, *,
+                t_end: float = 200.0, camera=None, y0=None, stop_when_done: bool = True,
+                mpc=None) -> dict:
+    """Run swimmer, generator (steer) and the guidance law in lockstep to
+    ``t_end`` (s of simulated time), or until the last waypoint is done.
 
     Returns dict(t (K,) s and xy (K, 2) m: the head at every state
-    instant; odom: list of (stamp_ns, xy, yaw) as the controller saw it;
-    reached, skipped, guidance, sim).  ``guidance`` None: derived from the
+    instant; odom: (stamp_ns, xy, yaw) as the controller saw it; reached,
+    skipped, guidance, sim, coils).  ``guidance`` None: derived from the
     swimmer and the frequency, as the controller node does.  With
     ``guidance.law == "mpc"`` the planner is built on ``model`` with the
-    rig's field and latency (the generator's lead), as the node builds it
-    from the rig's announcements; ``mpc``: its :class:`.mpc.MPCSettings`.
+    rig's field and latency (the generator's lead); ``mpc``: its settings.
     """
-    s = settings
     if guidance is None:
-        guidance = GuidanceSettings.for_rig(model.params, s.frequency_hz)
-    sim = rig.SwimmerSim(model, y0, rtol=s.rtol, publish_period_ns=ns(1.0 / s.publish_rate_hz),
-                         camera=camera)
-    em = make_emitter("steer", s)
+        guidance = GuidanceSettings.for_rig(model.params, generator.frequency_hz)
+    loop = LockstepLoop(model, swimmer, generator, camera=camera, y0=y0)
     g = Guidance(guidance)
     if guidance.law == "mpc":
-        g.planner = make_planner(model, s, guidance, mpc)
+        g.planner = make_planner(model, generator, guidance, mpc)
     g.set_waypoints(waypoints)
-    frames: collections.deque = collections.deque()
-    T, XY, odom = [], [], []
 
-    def controller(stamp_ns: int, head, yaw: float) -> None:
-        yaw = yaw_through_message(yaw)
-        odom.append((stamp_ns, np.array(head, dtype=float), yaw))
+    def controller(stamp_ns, head, yaw):
         h = g.update(stamp_ns * 1e-9, head, yaw)
-        theta = heading_of_axis(*axis_of_heading(math.nan if h is None else h))
-        em.position(stamp_ns, head)        # (a coil model's generator reads the odometry too)
-        em.heading(stamp_ns, theta)
+        return math.nan if h is None else h
+    loop.run(controller, seconds_to_ns(t_end), stop=lambda: stop_when_done and g.done)
+    return {**loop.result(), "reached": list(g.reached), "skipped": list(g.skipped),
+            "guidance": g}
 
-    def consume(outs) -> None:
-        for o in outs:
-            if isinstance(o, rig.State):
-                T.append(o.t_ns * 1e-9)
-                XY.append(o.head)
-                if o.odometry:
-                    controller(o.t_ns, o.head, o.yaw)
-            elif isinstance(o, rig.Odometry):
-                controller(o.stamp_ns, o.head, o.yaw)
-            elif isinstance(o, rig.Frame):
-                frames.append(o)
 
-    consume(sim.outputs(force=True))
-    consume([sim.frame()])
-    end = ns(t_end)
-    while sim.t_ns < end and not (stop_when_done and g.done):
-        while frames and em.ready(frames[0].odom_stamp_ns):
-            f = frames.popleft()
-            for batch in em.on_frame(f.t_ns, f.odom_stamp_ns):
-                sim.samples(*batch)
-        if frames:                       # cannot happen: the controller answers at once
-            raise RuntimeError("lockstep loop: a frame waits for a heading that never came")
-        consume(sim.advance(min(sim.horizon_ns, end)))
-    return {"t": np.array(T), "xy": np.array(XY).reshape(-1, 2), "odom": odom,
-            "reached": list(g.reached), "skipped": list(g.skipped), "guidance": g, "sim": sim,
-            "coils": em.coils}
+def rig_configs(frequency_hz=8.0, b_par=0.01, b_perp=0.01, feedback_rate_hz=50.0, rtol=1e-4,
+                **generator) -> tuple[SwimmerConfig, GeneratorConfig]:
+    """The offline loop's swimmer and generator: the nodes' configurations
+    with these values (``generator``: any further GeneratorConfig field)."""
+    sw = build(SwimmerConfig, {**_fields(SWIMMER), "publish_rate_hz": feedback_rate_hz,
+                               "rtol": rtol})
+    gen = build(GeneratorConfig, {**_fields(GENERATOR), "frequency_hz": frequency_hz,
+                                  "b_par_t": b_par, "b_perp_t": b_perp, **generator})
+    return sw, gen
+
+
+def _fields(cfg) -> dict:
+    from dataclasses import fields
+    return {f.name: getattr(cfg, f.name) for f in fields(cfg)}
 
 
 def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
              frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
              feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
-             **rig):
+             **generator):
     """Offline closed loop without ROS: the rig in lockstep (see
-    :func:`.loop.closed_loop`; the same swimmer, generator and law as the
-    nodes, so a ROS run in lockstep gives the same path).
+    :func:`closed_loop`; the same swimmer, generator and law as the nodes,
+    so a ROS run in lockstep gives the same path).
 
     ``guidance`` None: derived from the swimmer and the frequency, as the
     controller node does (:meth:`GuidanceSettings.for_rig`).  ``y0``: the
     start state (default: straight along +x, head free end at the origin).
-
-    Returns dict(t, xy (head centre at each state instant), reached,
-    skipped, guidance, ...).  Feedback is the ground truth at
-    ``feedback_rate_hz`` or a ``mml_sim.model.tracking.Camera``; further
-    keyword arguments are :class:`.loop.LoopSettings` fields
-    (sample_rate_hz, lead_s, batch_s, b_max_t, slew_rate_t_per_s).
+    Feedback is the ground truth at ``feedback_rate_hz`` or a
+    ``mml_sim.model.tracking.Camera``; further keyword arguments are
+    :class:`.config.GeneratorConfig` fields (sample_rate_hz, lead_s,
+    batch_s, b_max_t, slew_rate_t_per_s, coil_model, stop_ramp_s).
     """
-    settings = LoopSettings(b_par_t=b_par, b_perp_t=b_perp, frequency_hz=frequency_hz,
-                            publish_rate_hz=feedback_rate_hz, rtol=rtol, **rig)
-    return closed_loop(model, waypoints, guidance, settings, t_end=t_end, camera=camera,
+    sw, gen = rig_configs(frequency_hz, b_par, b_perp, feedback_rate_hz, rtol, **generator)
+    return closed_loop(model, waypoints, guidance, sw, gen, t_end=t_end, camera=camera,
                        stop_when_done=stop_when_done, y0=y0)
 
 
 def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):
-    """PNG of the head path (and its cycle average) against the waypoints."""
+    """PNG of the head path against the waypoints."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -191,7 +221,8 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=120.0)
     a = ap.parse_args(argv)
     wp = np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
-    r = simulate(ChainModel(table1()), wp, GuidanceSettings(), t_end=a.t_end)
+    m = ChainModel(table1())
+    r = simulate(m, wp, GuidanceSettings.for_rig(m.params, 8.0), t_end=a.t_end)
     for i, t, miss in r["reached"]:
         print(f"waypoint {i + 1}: reached at {t:.1f} s, {miss * 1e6:.2f} um")
     print(plot(r, wp, a.out))

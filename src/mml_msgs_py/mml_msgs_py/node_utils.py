@@ -6,32 +6,16 @@ One implementation, so the four nodes validate and report the same way.
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Callable
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 
-from .status import ERROR, OK, STALE, WARN, make_status, read_status  # noqa: F401
+from .config import Spec, usage
+from .status import make_status, read_status
 from .watch import Watchdog
-
-
-@dataclass
-class Spec:
-    """A parameter: default, description, optional range / choices / check."""
-
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    read_only: bool = False
-    choices: tuple | None = None
-    check: Callable[[Any], str | None] | None = None   # returns a reason or None
-    dynamic: bool = False          # any type is taken (the check decides), e.g. [] for a list
 
 
 # parameters every node has or rclpy adds, besides a node's own
@@ -109,19 +93,7 @@ class Parameters:
         return {n: self.value(n) for n in self.specs}
 
     def reason(self, name: str, v) -> str | None:
-        s = self.specs[name]
-        if isinstance(s.default, float):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                return f"expected a number, got {v!r}"
-            if not math.isfinite(v):
-                return f"must be finite, got {v!r}"
-        if s.lo is not None and isinstance(v, (int, float)) and not (s.lo <= v <= s.hi):
-            return f"{v!r} is outside [{s.lo}, {s.hi}]"
-        if s.choices and v not in s.choices:
-            return f"{v!r} is not one of {list(s.choices)}"
-        if s.check is not None:
-            return s.check(v)
-        return None
+        return self.specs[name].reason(v)
 
     def _validate(self, params) -> SetParametersResult:
         for p in params:
@@ -166,34 +138,6 @@ def diagnostic(name: str, hardware_id: str, level: int, message: str, values: di
         arr.header.stamp = stamp
     arr.status = [make_status(name, hardware_id, level, message, values)]
     return arr
-
-
-def ns_to_time(ns: int) -> Time:
-    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
-
-
-def time_to_ns(t: Time) -> int:
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
-
-
-def usage(prog: str, specs: dict[str, Spec], about: str = "") -> str:
-    """``--help`` text: every parameter with its default, range and meaning."""
-    lines = [f"usage: {prog} [--ros-args -p NAME:=VALUE ... -r __ns:=/NAMESPACE ...]", ""]
-    if about:
-        lines += [about.strip(), ""]
-    lines.append("parameters (set at start with -p NAME:=VALUE, later with ros2 param set;")
-    lines.append("write SI micro-values with a decimal point, 1.0e-5, not 1e-5):")
-    for name, s in specs.items():
-        extra = []
-        if s.lo is not None:
-            extra.append(f"[{s.lo:g}, {s.hi:g}]")
-        if s.choices:
-            extra.append("one of " + "|".join(map(str, s.choices)))
-        if s.read_only:
-            extra.append("read-only after start")
-        lines.append(f"  {name} (default {s.default!r}{'; ' if extra else ''}{'; '.join(extra)})")
-        lines.append(f"      {s.description}")
-    return "\n".join(lines)
 
 
 def _wants_help(argv) -> bool:

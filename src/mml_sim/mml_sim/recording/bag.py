@@ -229,7 +229,7 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
     from rosgraph_msgs.msg import Clock
 
     from mml_msgs_py import qos
-    from mml_msgs_py.node_utils import ns_to_time
+    from mml_msgs_py.codecs import ns_to_time
     if not (rate > 0 and math.isfinite(rate)):
         raise BagError(f"rate: must be > 0, got {rate!r}")
     if not (start_offset_s >= 0 and math.isfinite(start_offset_s)):

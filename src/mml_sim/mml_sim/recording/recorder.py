@@ -33,8 +33,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mml_msgs_py import names, qos
-from mml_msgs_py.node_utils import (ERROR, OK, WARN, Parameters, Spec, diagnostic, drain,
-                                    run_node, steady_clock)
+from mml_msgs_py.config import Spec
+from mml_msgs_py.node_utils import Parameters, diagnostic, drain, run_node, steady_clock
+from mml_msgs_py.status import ERROR, OK, WARN
 from mml_msgs_py.watch import SequenceGaps
 
 from .bagfile import BagWriter, default_path, get_message_class

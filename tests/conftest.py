@@ -27,6 +27,11 @@ DOMAIN_LO, DOMAIN_N = 150, 80
 _BASE = os.getpid()
 _counter = itertools.count(1)
 _SHM_BEFORE: set[str] = set()
+# shared-memory files of participants a test killed on purpose (SIGKILL): the
+# victim cannot remove them, and while a live participant (this process, a
+# peer) still maps one it cannot be removed either; they are removed once
+# nothing maps them, at the session's end at the latest
+_KILLED_SHM: set[str] = set()
 
 
 def next_domain_id() -> tuple[int, object]:
@@ -62,9 +67,11 @@ def pytest_sessionfinish(session, exitstatus):
     # a child process that a test stopped may still be exiting (on a loaded
     # machine for seconds): give its files time to go before calling them left
     deadline = time.monotonic() + 15.0
+    remove_orphaned_shm(_KILLED_SHM)
     left = _all_shm() - _SHM_BEFORE
     while left and time.monotonic() < deadline:
         time.sleep(0.2)
+        remove_orphaned_shm(_KILLED_SHM)
         left = _all_shm() - _SHM_BEFORE
     # Fast DDS keeps port lock files while any participant of this process
     # lives; after every context is shut down none of ours may remain.
@@ -74,7 +81,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 def shm_files() -> set[str]:
-    return set(glob.glob("/dev/shm/fastrtps_*"))
+    return _all_shm()
 
 
 def mapped_shm(pid: int) -> set[str]:
@@ -93,6 +100,17 @@ def mapped_shm(pid: int) -> set[str]:
         if name.startswith("fastrtps_port") and not name.endswith("_el"):
             extra.add(f"/dev/shm/sem.{name}_mutex")
     return out | extra
+
+
+def killed_shm(pid: int | None = None, files=()) -> set[str]:
+    """Note, before a test SIGKILLs ``pid``, the shared-memory files it maps
+    (or ``files``, what a child that could not tidy up left): they are the
+    victim's to remove, and it no longer can.  They are removed (by
+    remove_orphaned_shm and at the session's end) once no live process maps
+    them."""
+    files = set(files) | (mapped_shm(pid) if pid is not None else set())
+    _KILLED_SHM.update(files)
+    return files
 
 
 def remove_orphaned_shm(candidates) -> list[str]:

@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState, MagneticField, TimeReference
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 import law_examples
-from conftest import remove_orphaned_shm, shm_files
+from conftest import killed_shm
 from lockstep_helpers import params
 from mml_field_controller.controller_node import ControllerNode
 from mml_field_controller.field_generator_node import FieldGeneratorNode
@@ -288,7 +288,6 @@ def _start(exe, args, env):
 def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
     mode = "lockstep" if lockstep else "wall"
     env = ros.env
-    shm_before = shm_files()
     procs = {
         "swimmer": _start("mml-swimmer", {"clock_mode": mode, "field_timeout_s": TIMEOUT,
                                           "publish_rate_hz": 50.0, "marker_rate_hz": 0.0,
@@ -305,6 +304,8 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
             probe._last(probe.gen).get("controller_heard") == "true"       # noqa: E731
         assert ros.spin_until(lambda: probe.on(0.0) and heard(), 60), "the rig never came on"
         t0 = time.monotonic()
+        if sig == signal.SIGKILL:
+            killed_shm(procs[victim].pid)
         os.kill(procs[victim].pid, sig)
         assert ros.spin_until(lambda: probe.zero(coils != "ideal"), TIMEOUT + MARGIN + 1.0), \
             f"{sig.name} {victim}: the field not zero: {probe.describe()}"
@@ -332,8 +333,7 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
                 p.wait(15)
             except subprocess.TimeoutExpired:
                 slow.append(name)
+                killed_shm(p.pid)
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(5)
-        # what the SIGKILLed participant left (no live process maps it any more)
-        remove_orphaned_shm(shm_files() - shm_before)
         assert not slow, f"{slow} did not stop on SIGINT within 15 s"

@@ -1,6 +1,7 @@
 """mml_msgs_py: the interface contract in code."""
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,19 +41,43 @@ def test_names_follow_interfaces_md():
     assert (names.WORLD_FRAME, names.HEAD_FRAME) == ("world", "head")
 
 
-@pytest.mark.parametrize("module,heading", [
-    ("mml_sim.swimmer_node", "### swimmer"),
-    ("mml_field_controller.field_generator_node", "### field_generator"),
-    ("mml_field_controller.controller_node", "### controller"),
-    ("mml_sim.recording.recorder", "### recorder"),
-])
-def test_every_parameter_is_documented(module, heading):
-    import importlib
-    specs = importlib.import_module(module).SPECS
-    documented = set()
-    for r in _doc_rows(heading):
-        documented |= {p.strip().strip("`") for p in r[0].split(",")}
-    assert documented == set(specs)
+def test_the_parameter_tables_are_the_code_s():
+    """docs/interfaces.md's parameter tables are what the nodes'
+    configurations make (tools/interfaces_tables.py writes them): every
+    parameter, its default, range, read-only flag and description."""
+    import subprocess
+    import sys
+    tool = Path(__file__).resolve().parents[1] / "tools" / "interfaces_tables.py"
+    r = subprocess.run([sys.executable, str(tool), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, ("docs/interfaces.md's parameter tables differ from the code: "
+                               "run python tools/interfaces_tables.py", r.stderr)
+
+
+def test_every_status_key_is_documented(ros):
+    """Each key of each node's status (what it really publishes) is named in
+    docs/interfaces.md's row of that topic."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from lockstep_helpers import params
+    from mml_field_controller.controller_node import ControllerNode
+    from mml_field_controller.field_generator_node import FieldGeneratorNode
+    from mml_msgs_py.status import read_status
+    from mml_sim.swimmer_node import SwimmerNode
+    ros.add(SwimmerNode(context=ros.context))
+    ros.add(FieldGeneratorNode(context=ros.context, parameter_overrides=params(
+        {"mode": "steer", "coil_model": "helmholtz"})))
+    ros.add(ControllerNode(context=ros.context, parameter_overrides=params({"law": "mpc"})))
+    got = {}
+    n = ros.node("probe")
+    for topic in (names.SWIMMER_STATUS, names.GENERATOR_STATUS, names.STATUS):
+        n.create_subscription(DiagnosticStatus, topic,
+                              lambda m, t=topic: got.__setitem__(t, read_status(m)), qos.LATCHED)
+    assert ros.spin_until(lambda: len(got) == 3, 20)
+    rows = {r[0]: r[-1] for r in _doc_rows("## Topics")}
+    for topic, values in got.items():
+        keys = set(values) - {"level", "message", "name"}
+        named = set(re.findall(r"[a-z_]+", rows[topic]))
+        missing = sorted(keys - named)
+        assert not missing, (topic, missing)
 
 
 def test_qos_choices():

@@ -26,7 +26,7 @@ from mml_msgs_py.codecs import ns_to_time
 from mml_sim.recording import bag, bagfile as mcap_io
 from mml_sim.recording.recorder import RecorderNode
 
-from conftest import mapped_shm, remove_orphaned_shm, shm_files
+from conftest import killed_shm, remove_orphaned_shm, shm_files
 from foxglove import foxglove_decode, leaves
 
 TALKER = """
@@ -278,7 +278,7 @@ def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
         while (not out.exists() or out.stat().st_size < 20000) and time.monotonic() - t0 < 30:
             time.sleep(0.05)
         time.sleep(1.2)
-        leftovers = mapped_shm(p.pid)
+        leftovers = killed_shm(p.pid)
         t_kill = time.time_ns()
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=10)
@@ -423,7 +423,7 @@ def test_a_full_disk_stops_the_recorder_with_counts_and_nothing_lost_before(ros,
     # what the size-limited child could not tidy away (its limit applies to
     # every file it writes, Fast DDS's lock files too: a 1-byte one stays);
     # only files no live process maps are removed
-    remove_orphaned_shm(shm_files() - shm_before)
+    remove_orphaned_shm(killed_shm(files=shm_files() - shm_before))
     assert p.returncode == 1, err[-2000:]
     assert "recording stopped:" in err and "File too large" in err
     assert "/mml/field" in out_s and "written" in out_s and "ERROR" in out_s   # the counts

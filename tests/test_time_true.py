@@ -121,17 +121,21 @@ def test_emitter_serves_a_frame_only_with_its_heading():
 
 
 # ------------------------------------------------------------ lockstep loops
-@pytest.mark.parametrize("camera", [False, True])
-def test_lockstep_ros_loop_equals_the_offline_loop(ros, camera):
+@pytest.mark.parametrize("camera,rate_hz", [(False, 50.0), (True, 50.0), (False, 60.0)],
+                         ids=["truth-50Hz", "camera", "truth-60Hz"])
+def test_lockstep_ros_loop_equals_the_offline_loop(ros, camera, rate_hz):
     """Three nodes in lockstep and loop.simulate on the same scenario:
     the same head path at every odometry stamp, to 1e-9 m (it is exact:
-    the same cores, the same input, the same stretches of integration)."""
+    the same cores, the same input, the same stretches of integration) --
+    also at a publish rate whose period is not a whole number of
+    nanoseconds (60 Hz: node and loop round it the same way)."""
     T = 12.0
     cam = dict(camera_rate_hz=30.0, camera_latency_s=0.05, camera_noise_m=1e-6) if camera else {}
-    sw, gen, ctl, odom = start_rig(ros, t_end=T, swimmer=cam)
+    sw, gen, ctl, odom = start_rig(ros, t_end=T, swimmer={**cam, "publish_rate_hz": rate_hz})
     run_until(ros, sw, T)
     assert_equals_offline(odom, SQUARE_UM * 1e-6, T, ros=ros,
-                          camera=Camera(30.0, 0.05, 1e-6) if camera else None)
+                          camera=Camera(30.0, 0.05, 1e-6) if camera else None,
+                          feedback_rate_hz=rate_hz)
     assert gen.core.late_frames == 0
     xy = odom_arrays(odom)[1]
     assert xy[-1, 0] - xy[0, 0] > 15e-6        # it swam towards the first waypoint

@@ -70,8 +70,7 @@ def _truth(heading_knots, t_end, y0):
     f = fields.Steered(lambda t: float(np.interp(t, tk, hk)), 0.01, 0.01, 8.0)
     te = np.linspace(0.0, t_end, int(round(t_end * 8 * 16)) + 1)
     sol = integrate(MODEL, f, (0.0, t_end), y0, t_eval=te, rtol=1e-6, breakpoints=tk[1:-1])
-    ys = sol.y.T if sol.y.shape[0] == MODEL.n_state else sol.y
-    return te, ys
+    return te, sol.y
 
 
 def test_the_shadow_anchored_to_measurements_predicts_the_core():
@@ -173,3 +172,27 @@ def test_mpc_horizon_is_a_distance_so_a_fast_swimmer_keeps_to_the_path():
     assert make_planner(MODEL, GENERATOR, GuidanceSettings(law="mpc")).horizon_s == \
         pytest.approx(50e-6 / straight_speed(MODEL, 0.01, 0.01, 8.0))
     check_targets(_square(law="mpc", name="two_link"))
+
+
+@pytest.mark.parametrize("n_tail", [13, 14, 15])
+def test_the_shadow_follows_the_core_at_any_tail_length(n_tail):
+    """Regression: the shadow once transposed its states when the number of
+    samples per period plus one (17) equalled the state size (n_tail 14):
+    its state was then wrong by ~1.  Advanced period by period, it stays on
+    a direct integration of the same field, and its period averages are the
+    trapezoid means of that integration's head."""
+    model = ChainModel(table1(n_tail=n_tail))
+    assert (model.n_state == Shadow.SAMPLES + 1) == (n_tail == 14)
+    sh = Shadow(model, 0.01, 0.01, 8.0, 0.0, rtol=1e-8)
+    sh.start(0.0, (0.0, 0.0), 0.0)
+    sh.command(0.0, 0.2)
+    y0 = sh.y.copy()
+    for k in range(1, 5):
+        avg = sh.advance(k * 0.125)
+    f = fields.Steered(lambda t: 0.2, 0.01, 0.01, 8.0)
+    te = np.linspace(0.375, 0.5, Shadow.SAMPLES + 1)
+    sol = integrate(model, f, (0.0, 0.5), y0, t_eval=np.r_[0.0, te], rtol=1e-8)
+    assert np.abs(sh.y - sol.y[-1]).max() < 1e-6 * (1 + np.abs(sol.y[-1]).max())
+    head = model.head_center(sol.y[1:])
+    want = (head[1:] + head[:-1]).sum(0) / (2 * Shadow.SAMPLES)
+    assert np.hypot(*(avg[0] - want)) < 1e-9, np.hypot(*(avg[0] - want))

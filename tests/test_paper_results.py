@@ -7,7 +7,8 @@ import pytest
 
 from mml_sim.fields import AbruptTurn, Oscillating, RotatingAxis
 from mml_sim.model import ChainModel, integrate
-from mml_sim.model.analysis import (curl_closed_form, curl_numerical, cycle_average, cycle_stats,
+from mml_sim.model.averages import block_means
+from mml_sim.model.analysis import (curl_closed_form, curl_numerical, cycle_stats,
                                     fit_circle, fit_linear_mode, fourier_mode, loop_area,
                                     run_periods, theta_loop)
 from mml_sim.model.params import table1, two_link
@@ -57,7 +58,7 @@ def test_fig4_straight_swimming_with_oscillating_head():
     w = Oscillating(0.01, 0.01, 8.0)
     sol = run_periods(model(), w, 10, 64, rtol=1e-8)
     head = model().head_center(sol.y)
-    tc, avg = cycle_average(sol.t, head, w.period)
+    tc, avg = block_means(sol.t, head, w.period)
     assert np.all(np.diff(avg[:, 0]) > 0)               # steady progress along +x
     assert np.ptp(avg[2:, 1]) < 0.05 * np.ptp(avg[2:, 0])  # and straight
     assert np.ptp(head[-64:, 1]) > 1e-6                 # while the head wiggles (Fig. 4 right)
@@ -73,7 +74,7 @@ def test_fig5_circle():
     w = RotatingAxis(0.01, 0.01, 8.0, T_max=T_max)
     t = np.arange(0, int(T_max * 8) * 32 + 1) / (8 * 32)
     sol = integrate(model(), w, (0, t[-1]), t_eval=t, rtol=1e-6)
-    tc, avg = cycle_average(sol.t, sol.y[:, :2], 1 / 8)
+    tc, avg = block_means(sol.t, sol.y[:, :2], 1 / 8)
     c, r, resid = fit_circle(avg[8:])
     speed = cycle_stats(model(), Oscillating(0.01, 0.01, 8.0)).speed
     D = rigid_resistance(model().params)       # the straight body about x_1
@@ -91,7 +92,7 @@ def test_fig6_abrupt_turn():
     w = AbruptTurn(0.01, 0.01, 8.0, T_max=T_max)
     t = np.arange(0, int(T_max * 8) * 16 + 1) / (8 * 16)
     sol = integrate(model(), w, (0, t[-1]), t_eval=t, rtol=1e-6)
-    tc, avg = cycle_average(sol.t, sol.y[:, :2], 1 / 8)
+    tc, avg = block_means(sol.t, sol.y[:, :2], 1 / 8)
     before = avg[(tc > 1) & (tc < 4)]
     after = avg[tc > 7]
     hb = math.atan2(*(before[-1] - before[0])[::-1])

@@ -4,7 +4,7 @@ answers are known, and on the closed loop as it steers today."""
 import numpy as np
 import pytest
 
-from mml_field_controller.tracking import cycle_average, distance_to_polyline, measure
+from mml_field_controller.tracking import distance_to_polyline, measure
 
 P = 0.125                                   # one field period at 8 Hz
 
@@ -27,14 +27,6 @@ def path_through(points, speed, rate=100.0, wobble=10e-6):
         moving = si < s_end
         xy[i] = pts[k] + u * (si - cum[k]) + n * wobble * np.sin(2 * np.pi * t[i] / P) * moving
     return t, xy
-
-
-def test_cycle_average_removes_the_stroke_exactly():
-    t = np.arange(0, 2, 0.01)
-    xy = np.stack([3e-6 * t + 1e-5 * np.sin(2 * np.pi * t / P), np.zeros_like(t)], 1)
-    ta, pa = cycle_average(t, xy, P)
-    # the mean of a line over [t - P, t] is its value at t - P/2
-    assert np.allclose(pa[:, 0], 3e-6 * (ta - P / 2), rtol=0, atol=2e-9)
 
 
 def test_a_path_on_the_polyline_has_no_cross_track_error_and_arrives_in_order():

@@ -229,8 +229,6 @@ class SampleEmitter:
         self.sent_ns = -1                  # newest sample time sent
         self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading) not yet used
         self.answered_ns = -1             # newest odometry stamp a heading answered
-        self._last_answer = None
-        self.samples_sent = 0
         # a coil model takes the field at the swimmer's head: the head of the
         # odometry each frame names (so which position a sample uses never
         # depends on message timing either)
@@ -261,7 +259,6 @@ class SampleEmitter:
         n = max(1, self.batch // self.period)
         times = np.arange(k0, k0 + n, dtype=np.int64) * self.period
         self.sent_ns = int(times[-1])
-        self.samples_sent += times.size
         return times, np.zeros((times.size, 2)), np.zeros((times.size, 2))
 
     def position(self, stamp_ns: int, head_xy) -> None:
@@ -317,7 +314,6 @@ class SampleEmitter:
             # limit acted, the chord from the previous sample
             dB[i] = self.source.rate(t) if np.array_equal(got, want) else (got - before) / dt
         self.sent_ns = int(times[-1])
-        self.samples_sent += times.size
         # split on the batch grid: each batch ends at a multiple of batch_ns
         # (or at the newest sample), and each end is a frame of the swimmer
         cut = np.nonzero(np.diff(-(-times // self.batch)) > 0)[0] + 1

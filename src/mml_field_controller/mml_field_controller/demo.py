@@ -170,7 +170,7 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
     import matplotlib.pyplot as plt
 
     from mml_sim.recording import bag, bagfile as mcap_io
-    from mml_sim.model.analysis import period_means
+    from mml_sim.model.averages import period_means
     od = bag.to_numpy(bag_path, "/mml/head/odom")
     x, y = od["pose.pose.position.x"], od["pose.pose.position.y"]
     # simulated time (the stamps), not when the messages happened to be sent

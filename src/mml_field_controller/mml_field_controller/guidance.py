@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mml_sim.model.averages import trailing_mean
 from mml_sim.model.rigid import pivot_offset
 
 from .paths import corner_path
@@ -143,35 +144,13 @@ class Guidance:
         m = self._window_mean()
         return None if m is None else m[0]
 
-    def averaged_pivot(self) -> np.ndarray | None:
-        m = self._window_mean()
-        return None if m is None else m[1]
-
     def _window_mean(self) -> np.ndarray | None:
         """Time averages (2, 2) of the head and the pivot position over the
-        last ``average_s`` (trapezoids, the window's start interpolated
-        between the samples around it).
-
-        A plain mean of the samples in the window aliases the stroke: a
-        30 Hz camera catches 3 or 4 frames of an 8 Hz period, and the mean
-        of those is off by up to ~7% of the oscillation amplitude (a few
-        um); the time average over exactly one period is off by <1%.
-        """
+        last ``average_s`` (averages.trailing_mean)."""
         h = self._hist
         if not h:
             return None
-        t = np.array([e[0] for e in h])
-        x = np.array([(e[1], e[2]) for e in h])          # (samples, head|pivot, xy)
-        if len(t) == 1 or t[-1] <= t[0]:
-            return x.mean(axis=0)
-        t0 = t[-1] - self.s.average_s
-        if t[0] < t0:                       # h keeps one sample before the window
-            j = int(np.searchsorted(t, t0))
-            a = (t0 - t[j - 1]) / (t[j] - t[j - 1]) if t[j] > t[j - 1] else 1.0
-            x = np.concatenate([(x[j - 1] + a * (x[j] - x[j - 1]))[None], x[j:]])
-            t = np.r_[t0, t[j:]]
-        dt = np.diff(t)
-        return ((x[1:] + x[:-1]) * 0.5 * dt[:, None, None]).sum(axis=0) / dt.sum()
+        return trailing_mean([e[0] for e in h], [(e[1], e[2]) for e in h], self.s.average_s)
 
     def update(self, t: float, xy, yaw: float = 0.0) -> float | None:
         """Feed a measurement (time s, head position m, head angle rad);

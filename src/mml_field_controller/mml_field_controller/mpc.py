@@ -57,6 +57,7 @@ import numpy as np
 
 from mml_sim import fields
 from mml_sim.model import ChainModel
+from mml_sim.model.averages import uniform_window_means
 from mml_sim.model.integrate import integrate
 from mml_sim.model.rigid import pivot_offset
 
@@ -177,13 +178,14 @@ class Shadow:
         # a little: no breakpoints, the error control follows it)
         sol = integrate(self.model, self._field(tk, hk), (self.t, t1), self.y, t_eval=te,
                         rtol=self.rtol)
-        ys = sol.y.T if sol.y.shape[0] == self.model.n_state else sol.y
+        ys = sol.y
         self.y = ys[-1].copy()
         self.t = t1
         if te is None:
             return None
         h, q = self.head_and_pivot(ys)
-        return _trapezoid_mean(h), _trapezoid_mean(q)
+        return (uniform_window_means(h, [len(h) - 1], len(h) - 1)[0],
+                uniform_window_means(q, [len(q) - 1], len(q) - 1)[0])
 
     def anchor(self, shadow_avg, measured_avg) -> float:
         """Rotate and shift the shadow so its averaged head and pivot match
@@ -210,14 +212,10 @@ class Shadow:
         kinks = [b for b in tk if self.t < b < t_end]
         sol = integrate(self.model, self._field(tk, hk), (self.t, t_end), self.y,
                         t_eval=t_eval, rtol=self.rtol_rollout, breakpoints=kinks)
-        ys = sol.y.T if sol.y.shape[0] == self.model.n_state else sol.y
+        ys = sol.y
         return self.head_and_pivot(ys)
 
     rtol_rollout = 1e-3
-
-
-def _trapezoid_mean(x: np.ndarray) -> np.ndarray:
-    return (x[1:] + x[:-1]).sum(axis=0) / (2 * (len(x) - 1))
 
 
 def straight_speed(model: ChainModel, b_par_t, b_perp_t, frequency_hz) -> float:
@@ -226,7 +224,7 @@ def straight_speed(model: ChainModel, b_par_t, b_perp_t, frequency_hz) -> float:
     f = fields.Steered(lambda t: 0.0, b_par_t, b_perp_t, frequency_hz)
     te = np.array([4 * T, 12 * T])
     sol = integrate(model, f, (0.0, 12 * T), model.straight_state(), t_eval=te, rtol=1e-6)
-    ys = sol.y.T if sol.y.shape[0] == model.n_state else sol.y
+    ys = sol.y
     h = model.head_center(ys)
     return float(np.hypot(*(h[1] - h[0]))) / (8 * T)
 
@@ -368,8 +366,7 @@ class MPC:
         s_wp = self.path.cum[leg + 1]
 
         def period_means(x):
-            c = np.cumsum(np.vstack([np.zeros((1, 2)), (x[1:] + x[:-1]) / 2]), axis=0)
-            return (c[ends] - c[ends - m]) / m
+            return uniform_window_means(x, ends, m)
 
         # (the head against its current leg and the next: a fast swimmer's
         # horizon can reach past the next corner, and a point near a later
@@ -390,7 +387,7 @@ class MPC:
                          s.waypoint_weight * miss * um]
 
         bound = self.turn_rate * dt
-        x, self.last_cost = gauss_newton(residuals, x0, bound, s.iterations)
+        x, _ = gauss_newton(residuals, x0, bound, s.iterations)
         self.plan_t = knots
         self.plan_h = h0 + np.r_[0.0, np.cumsum(x)]
         self.solve_s.append(time.perf_counter() - t_start)

@@ -26,31 +26,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from mml_sim.model.averages import sliding_means
+
 from .paths import distance_to_polyline  # noqa: F401 - the figures' path distance
-
-
-def cycle_average(t, xy, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """(times, averaged positions): the mean of the interpolated path over
-    the window of one ``period`` ending at each sample from t[0] + period."""
-    t = np.asarray(t, dtype=float)
-    xy = np.asarray(xy, dtype=float).reshape(len(t), 2)
-    if len(t) < 2 or t[-1] - t[0] < period:
-        return np.zeros(0), np.zeros((0, 2))
-    # exact integral of the piecewise-linear path
-    seg = np.diff(t)[:, None] * (xy[1:] + xy[:-1]) / 2
-    cum = np.vstack([np.zeros((1, 2)), np.cumsum(seg, axis=0)])
-
-    def integral(at):
-        i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 2)
-        dt = (at - t[i])[:, None]
-        v0 = xy[i]
-        slope = (xy[i + 1] - xy[i]) / (t[i + 1] - t[i])[:, None]
-        return cum[i] + v0 * dt + slope * dt ** 2 / 2
-
-    sel = t >= t[0] + period
-    te = t[sel]
-    mean = (integral(te) - integral(te - period)) / period
-    return te, mean
 
 
 @dataclass
@@ -86,7 +64,7 @@ def measure(t, xy, waypoints, *, period: float = 0.125, tolerance_m: float = 5e-
     """The tracking figures of a head path (t in s, xy in m) against its
     waypoints (K, 2) in m; see the module's docstring."""
     w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
-    ta, pa = cycle_average(t, xy, period)
+    ta, pa = sliding_means(t, np.asarray(xy, dtype=float).reshape(len(t), 2), period)
     if len(ta) == 0:
         return Tracking(False, [None] * len(w))
     start = pa[0]

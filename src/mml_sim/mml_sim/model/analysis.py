@@ -19,7 +19,7 @@ from .params import SwimmerParams
 
 __all__ = ["run_periods", "CycleStats", "cycle_stats", "fourier_mode", "LinearModeFit",
            "fit_linear_mode", "loop_area", "theta_loop", "curl_closed_form",
-           "curl_numerical", "two_link_g", "cycle_average", "period_means", "fit_circle",
+           "curl_numerical", "two_link_g", "fit_circle",
            "heading_of_motion", "default_periods", "relaxation_time", "TRANSIENT_RELAXATIONS",
            "mean_field_along_axis"]
 
@@ -139,8 +139,7 @@ def arc_positions(params: SwimmerParams) -> np.ndarray:
     return np.cumsum(l) - l / 2
 
 
-def fourier_mode(model: ChainModel, sol: Solution, period: float, n: int = 1,
-                 last_period: bool = True):
+def fourier_mode(model: ChainModel, sol: Solution, period: float, n: int = 1):
     """Psi_hat_n(s) = int_0^T Psi(s, t) exp(i n w t) dt on the segments (eq. 12).
 
     ``sol`` must be sampled uniformly with a whole number of samples per
@@ -254,33 +253,6 @@ def curl_numerical(model: ChainModel, h: float = 1e-5) -> float:
     dgR = (two_link_g(model, h, 0)[1] - two_link_g(model, -h, 0)[1]) / (2 * h)
     dgL = (two_link_g(model, 0, h)[0] - two_link_g(model, 0, -h)[0]) / (2 * h)
     return float(dgR - dgL)
-
-
-def cycle_average(t: np.ndarray, xy: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """Average positions over each whole period (uniform samples)."""
-    dt = t[1] - t[0]
-    spp = int(round(period / dt))
-    k = (len(t) - 1) // spp
-    seg = xy[: k * spp].reshape(k, spp, -1).mean(1)
-    tc = t[: k * spp].reshape(k, spp).mean(1)
-    return tc, seg
-
-
-def period_means(t: np.ndarray, xy: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """Time averages of a sampled path over consecutive whole periods from
-    t[0] (linear interpolation between samples, so any sampling rate or a
-    lost sample leaves them unbiased; a plain mean of the samples in a
-    period aliases the stroke).  Returns (period centres (K,), means (K, d))."""
-    t = np.asarray(t, dtype=float)
-    xy = np.asarray(xy, dtype=float).reshape(len(t), -1)
-    k = int((t[-1] - t[0]) // period) if len(t) > 1 else 0
-    centres, means = [], []
-    for i in range(k):
-        grid = np.linspace(t[0] + i * period, t[0] + (i + 1) * period, 201)
-        means.append([np.trapezoid(np.interp(grid, t, xy[:, j]), grid) / period
-                      for j in range(xy.shape[1])])
-        centres.append(grid[100])
-    return np.array(centres), np.array(means).reshape(k, xy.shape[1])
 
 
 def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float, float]:

@@ -176,7 +176,7 @@ class StokesletSwimmer:
             J[after, 1, 2 + b] = Lb[b] * math.cos(th[b])
         return X, J.reshape(3 * P, n)
 
-    # integrated by the dense core (integrate.DenseCore: scipy's Radau),
+    # integrated by the dense core (cores.DenseCore: scipy's Radau),
     # never by the banded ones; the chain model supplies the geometry
     dense = True
     _FROM_CHAIN = ("params", "units", "n_state", "n_bodies", "straight_state", "check_state",

@@ -146,10 +146,8 @@ def _radau_iia(s: int) -> RadauIIA:
 class RadauCore:
     """Adaptive Radau IIA integrator on the internal state of a ChainModel.
 
-    Same contract as the ROS34PW2 core: ``step_to(t, y, t_end, field, g,
-    on_step)`` advances to exactly ``t_end`` (the field must be smooth on
-    the open interval) and calls ``on_step(t0, t1, dense)`` after each
-    accepted step, ``dense(tau)`` giving states at t0 + tau (t1 - t0).
+    The core contract of :mod:`.cores`; a step's dense output is its
+    collocation polynomial.
     """
 
     KAPPA = 0.03       # Newton stops when the predicted remaining error is < KAPPA

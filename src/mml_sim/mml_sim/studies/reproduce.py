@@ -18,7 +18,8 @@ import numpy as np
 
 from ..fields import AbruptTurn, Oscillating, RotatingAxis
 from ..model import ChainModel, integrate
-from ..model.analysis import (curl_closed_form, curl_numerical, cycle_average, cycle_stats,
+from ..model.averages import block_means
+from ..model.analysis import (curl_closed_form, curl_numerical, cycle_stats,
                              fit_circle, fit_linear_mode, fourier_mode, loop_area, run_periods,
                              theta_loop)
 from ..model.params import central_joint, multilayer, table1, two_link
@@ -323,7 +324,7 @@ def figs_4_6(out: Path, m: ChainModel, rtol: float, sweeps: dict, log) -> list:
     t = np.arange(0, int(T_max / 4 * 8) * 32 + 1) / (8 * 32)
     sol5 = integrate(m, wr, (0, t[-1]), t_eval=t, rtol=1e-6)
     h5 = m.head_center(sol5.y)
-    tc, avg = cycle_average(sol5.t, h5, 1 / 8)
+    tc, avg = block_means(sol5.t, h5, 1 / 8)
     c, r, res = fit_circle(avg[4:])
     fig, ax = plt.subplots(figsize=(5.5, 5))
     ax.plot(h5[:, 0] * 1e6, h5[:, 1] * 1e6, lw=0.5)
@@ -340,7 +341,7 @@ def figs_4_6(out: Path, m: ChainModel, rtol: float, sweeps: dict, log) -> list:
     t = np.arange(0, 80 * 16 + 1) / (8 * 16)
     sol6 = integrate(m, wt, (0, t[-1]), t_eval=t, rtol=1e-6)
     h6 = m.head_center(sol6.y)
-    tc6, avg6 = cycle_average(sol6.t, h6, 1 / 8)
+    tc6, avg6 = block_means(sol6.t, h6, 1 / 8)
     bef, aft = avg6[(tc6 > 1) & (tc6 < 4)], avg6[tc6 > 7]
     hb = math.degrees(math.atan2(*(bef[-1] - bef[0])[::-1]))
     ha = math.degrees(math.atan2(*(aft[-1] - aft[0])[::-1]))

@@ -55,7 +55,7 @@ def test_the_parameter_tables_are_the_code_s():
 
 def test_every_status_key_is_documented(ros):
     """Each key of each node's status (what it really publishes) is named in
-    docs/interfaces.md's row of that topic."""
+    docs/interfaces.md's row of that topic; every writer uses qos.BY_TOPIC."""
     from diagnostic_msgs.msg import DiagnosticStatus
     from lockstep_helpers import params
     from mml_field_controller.controller_node import ControllerNode
@@ -72,6 +72,16 @@ def test_every_status_key_is_documented(ros):
         n.create_subscription(DiagnosticStatus, topic,
                               lambda m, t=topic: got.__setitem__(t, read_status(m)), qos.LATCHED)
     assert ros.spin_until(lambda: len(got) == 3, 20)
+    # every writer of ours offers its topic's profile of the one table
+    checked = set()
+    for topic, want in qos.BY_TOPIC.items():
+        for info in n.get_publishers_info_by_topic(names.resolve(topic)):
+            if info.node_name in ("swimmer", "field_generator", "controller"):
+                got_qos = info.qos_profile
+                assert (got_qos.reliability, got_qos.durability) == \
+                    (want.reliability, want.durability), (topic, info.node_name)
+                checked.add(topic)
+    assert len(checked) >= 15, sorted(set(qos.BY_TOPIC) - checked)
     rows = {r[0]: r[-1] for r in _doc_rows("## Topics")}
     for topic, values in got.items():
         keys = set(values) - {"level", "message", "name"}

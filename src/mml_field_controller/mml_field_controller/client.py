@@ -48,7 +48,7 @@ class RigNavigator:
         self._status: dict | None = None
         self._mine = None              # the `paths` count that answers our newest request
         self._canceled = False
-        self.pub = node.create_publisher(Path, names.WAYPOINTS, qos.COMMAND)
+        self.pub = node.create_publisher(Path, names.WAYPOINTS, qos.writer(names.WAYPOINTS))
         self.sub = node.create_subscription(DiagnosticStatus, names.STATUS, self._on_status,
                                             qos.LATCHED)
         # the other nodes' heartbeats, for wait_for_rig

@@ -100,11 +100,10 @@ class ControllerNode(Node):
         self._last_stamp = None
         self._last_answer = None       # the newest stamped heading, repeated for late readers
         self._heading_readers = 0
-        self.pub = self.create_publisher(Float64, names.HEADING, qos.COMMAND)
-        self.pub_stamped = self.create_publisher(Vector3Stamped, names.HEADING_STAMPED,
-                                                 qos.LOCKSTEP)
-        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.STATUS)
+        self.pub = self.create_publisher(Float64, names.HEADING, qos.writer(names.HEADING))
+        self.pub_stamped = self.create_publisher(Vector3Stamped, names.HEADING_STAMPED, qos.writer(names.HEADING_STAMPED))
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.writer(names.DIAGNOSTICS))
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.writer(names.STATUS))
         wp = flat_waypoints(self.cfg.waypoints)
         if wp:
             self.core.follow(np.reshape(wp, (-1, 2)), None, "parameter")

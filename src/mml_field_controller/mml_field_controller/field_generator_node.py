@@ -71,19 +71,17 @@ class FieldGeneratorNode(Node):
         self.core = GeneratorCore(self.cfg, lambda: self.get_clock().now().nanoseconds,
                                   sim_time, _Log(self), swimmer, controller)
         controller.on_new_instance = self.core.controller_restarted
-        self.pub = self.create_publisher(Vector3, names.FIELD, qos.COMMAND)
-        self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.LOCKSTEP)
-        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.LATCHED)
-        self.pub_status = self.create_publisher(DiagnosticStatus, names.GENERATOR_STATUS,
-                                                qos.STATUS)
+        self.pub = self.create_publisher(Vector3, names.FIELD, qos.writer(names.FIELD))
+        self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.writer(names.FIELD_SAMPLES))
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.writer(names.DIAGNOSTICS))
+        self.pub_waveform = self.create_publisher(String, names.WAVEFORM, qos.writer(names.WAVEFORM))
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.GENERATOR_STATUS, qos.writer(names.GENERATOR_STATUS))
         if self.core.driver:
             # the field is made and felt at the swimmer's head
             self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
-            self.pub_setpoints = self.create_publisher(JointState, names.COIL_SETPOINTS, qos.STATE)
-            self.pub_currents = self.create_publisher(JointState, names.COIL_CURRENTS, qos.STATE)
-            self.pub_produced = self.create_publisher(MagneticField, names.FIELD_PRODUCED,
-                                                      qos.STATE)
+            self.pub_setpoints = self.create_publisher(JointState, names.COIL_SETPOINTS, qos.writer(names.COIL_SETPOINTS))
+            self.pub_currents = self.create_publisher(JointState, names.COIL_CURRENTS, qos.writer(names.COIL_CURRENTS))
+            self.pub_produced = self.create_publisher(MagneticField, names.FIELD_PRODUCED, qos.writer(names.FIELD_PRODUCED))
         self._announce()
         if not self.cfg.lockstep:   # lockstep steer follows the stamped heading only
             self.create_subscription(Float64, names.HEADING,

@@ -38,23 +38,35 @@ def heading_of_axis(x: float, y: float) -> float:
     return math.atan2(y, x)
 
 
-def clamp_norm(v, limit: float):
-    """(v scaled to length ``limit`` where longer, which rows were) for one
-    vector (n,) or rows (K, n): the coil limit on |B|.  Overflow-safe: a
-    vector of 1.7e308 components keeps its direction (its length, inf in
-    floating point, is then taken after scaling by the largest component)."""
+def clamp_factors(rows, limit: float):
+    """(factor (K,), over (K,)) for rows (K, n): the factor that brings each
+    row longer than ``limit`` to that length (1 elsewhere).  Overflow-safe:
+    a row of 1.7e308 components, whose length is inf in floating point, is
+    measured after dividing by its largest component."""
     import numpy as np
-    a = np.array(v, dtype=float)
-    rows = np.atleast_2d(a)
+    rows = np.asarray(rows, dtype=float)
     with np.errstate(over="ignore"):
         norm = np.hypot(rows[:, 0], rows[:, 1]) if rows.shape[1] == 2 else \
             np.sqrt(np.sum(rows ** 2, axis=1))
     over = norm > limit
+    factor = np.ones(len(rows))
+    fin = over & np.isfinite(norm)
+    factor[fin] = limit / norm[fin]
+    huge = over & ~np.isfinite(norm)
+    if np.any(huge):
+        big = np.max(np.abs(rows[huge]), axis=1)
+        unit = rows[huge] / big[:, None]
+        factor[huge] = limit / np.sqrt(np.sum(unit ** 2, axis=1)) / big
+    return factor, over
+
+
+def clamp_norm(v, limit: float):
+    """(v scaled to length ``limit`` where longer, which rows were) for one
+    vector (n,) or rows (K, n): the coil limit on |B| (see clamp_factors)."""
+    import numpy as np
+    a = np.array(v, dtype=float)
+    rows = np.atleast_2d(a)
+    factor, over = clamp_factors(rows, limit)
     if np.any(over):
-        fin = over & np.isfinite(norm)
-        rows[fin] *= (limit / norm[fin])[:, None]
-        huge = over & ~np.isfinite(norm)
-        if np.any(huge):
-            unit = rows[huge] / np.max(np.abs(rows[huge]), axis=1)[:, None]
-            rows[huge] = unit / np.sqrt(np.sum(unit ** 2, axis=1))[:, None] * limit
+        rows[over] *= factor[over, None]
     return (rows.reshape(a.shape), over if a.ndim > 1 else bool(over[0]))

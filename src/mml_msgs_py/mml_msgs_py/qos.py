@@ -91,3 +91,12 @@ BY_TOPIC = {
     _n.CLOCK: CLOCK,
     _n.DIAGNOSTICS: DIAGNOSTICS,
 }
+
+
+def writer(topic: str) -> QoSProfile:
+    """The profile every writer of ``topic`` (a name of .names) uses: the
+    one table above, which docs/interfaces.md states and the tests check."""
+    try:
+        return BY_TOPIC[topic]
+    except KeyError:
+        raise KeyError(f"{topic!r}: not a topic of mml_msgs_py.names") from None

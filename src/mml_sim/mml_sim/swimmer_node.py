@@ -91,12 +91,11 @@ class SwimmerNode(Node):
                                                     self._on_samples_now, qos.LOCKSTEP_IN)
         self.pubs = {"": self._state_publishers("")}
         self.pub_odom = self.pubs[""]["odom"]
-        self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK) \
+        self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.writer(names.CLOCK)) \
             if self.cfg.publish_clock else None
-        self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.LOCKSTEP)
-        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, names.SWIMMER_STATUS,
-                                                qos.STATUS)
+        self.pub_frame = self.create_publisher(TimeReference, names.FRAME, qos.writer(names.FRAME))
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.writer(names.DIAGNOSTICS))
+        self.pub_status = self.create_publisher(DiagnosticStatus, names.SWIMMER_STATUS, qos.writer(names.SWIMMER_STATUS))
         # the generator's heartbeat, and our own status topic: a second
         # swimmer of the same name speaks there too (the older keeps /clock)
         self.gen_peer = PeerWatch(self, names.GENERATOR_STATUS, self.cfg.field_timeout_s)
@@ -129,10 +128,10 @@ class SwimmerNode(Node):
             f"clock {self.cfg.clock_mode}, real-time factor {self.cfg.real_time_factor}")
 
     def _state_publishers(self, prefix: str) -> dict:
-        return {"seg": self.create_publisher(PoseArray, prefix + names.SEGMENTS, qos.STATE),
-                "odom": self.create_publisher(Odometry, prefix + names.HEAD_ODOM, qos.STATE),
-                "mark": self.create_publisher(MarkerArray, prefix + names.MARKERS, qos.VIEW),
-                "design": self.create_publisher(String, prefix + names.DESIGN, qos.LATCHED)}
+        return {"seg": self.create_publisher(PoseArray, prefix + names.SEGMENTS, qos.writer(names.SEGMENTS)),
+                "odom": self.create_publisher(Odometry, prefix + names.HEAD_ODOM, qos.writer(names.HEAD_ODOM)),
+                "mark": self.create_publisher(MarkerArray, prefix + names.MARKERS, qos.writer(names.MARKERS)),
+                "design": self.create_publisher(String, prefix + names.DESIGN, qos.writer(names.DESIGN))}
 
     # ----------------------------------------------------------- settings
     def _refuse_sim_time(self) -> None:
@@ -157,7 +156,7 @@ class SwimmerNode(Node):
         self.gen_peer.dog.timeout = self.cfg.field_timeout_s
         if "publish_clock" in changed:
             if self.cfg.publish_clock and self.pub_clock is None:
-                self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.CLOCK)
+                self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.writer(names.CLOCK))
             elif not self.cfg.publish_clock and self.pub_clock is not None:
                 self.destroy_publisher(self.pub_clock)
                 self.pub_clock = None

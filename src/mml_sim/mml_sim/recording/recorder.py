@@ -109,7 +109,7 @@ class RecorderNode(Node):
         # numbers, and the middleware's own lost-sample events
         self.gaps: dict[str, SequenceGaps] = {}
         self.lost_events: dict[str, int] = {}
-        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.writer(names.DIAGNOSTICS))
         self._discover()
         self._t_start = time.monotonic()
         # (timers on the steady clock: with use_sim_time the flush period,

@@ -21,7 +21,7 @@ import math
 import time
 
 import numpy as np
-from mml_msgs_py.geometry import clamp_norm
+from mml_msgs_py.geometry import clamp_factors, clamp_norm
 from mml_msgs_py.status import ERROR, OK, WARN
 from mml_msgs_py.watch import Watchdog
 
@@ -291,17 +291,14 @@ class SwimmerRig:
             self.stats["z_ignored"] += 1
             self.log.warn("z", "field samples with bz != 0: z ignored (the model is planar)")
         B, dB = P[:, :2].copy(), None if V is None else V[:, :2].copy()
-        clamped, over = clamp_norm(B, self.cfg.b_max_t)
+        factor, over = clamp_factors(B, self.cfg.b_max_t)
         if np.any(over):
             self.stats["clamped"] += int(over.sum())
             self.log.warn("clamp", f"field samples over the coil limit {self.cfg.b_max_t} T: "
                           "clamped")
+            B[over] *= factor[over, None]
             if dB is not None:          # the rate scaled with the value it belongs to
-                big = np.max(np.abs(B[over]), axis=1)
-                scale = self.cfg.b_max_t / (big * np.sqrt(np.sum((B[over] / big[:, None]) ** 2,
-                                                                 1)))
-                dB[over] *= scale[:, None]
-            B = clamped
+                dB[over] *= factor[over, None]
         return t, B, dB
 
     def _check_continuous(self, t) -> None:

@@ -85,7 +85,7 @@ def test_constant_field_aligns_at_the_drag_predicted_rate(rigid):
 
 def test_table1_reference_values():
     """Two independent implementations: 0.814 um steady per cycle at 8 Hz,
-    4.98 um in the first cycle, both at x_1 (science.md); within 1%. Tail first."""
+    4.98 um in the first cycle, both at x_1 (docs/science.md); within 1%. Tail first."""
     cs = cycle_stats(ChainModel(table1()), F8)
     assert cs.steady == pytest.approx(0.814e-6, rel=0.01)
     assert cs.first_cycle == pytest.approx(4.98e-6, rel=0.01)
@@ -122,7 +122,7 @@ def test_convergence_in_number_of_segments():
 
 
 def test_first_cycle_is_mostly_recoil():
-    """science.md: in the first cycle the centroid moves slightly backwards
+    """docs/science.md: in the first cycle the centroid moves slightly backwards
     while x_1 moves ~5 um forward; the head centre moves ~4.47 um."""
     m = ChainModel(table1())
     sol = run_periods(m, F8, 1, 0, rtol=1e-9)

@@ -55,7 +55,7 @@ def test_relaxation_times_are_the_alignment_modes():
 
 
 def test_evaluation_is_the_cores_cycle_measurement():
-    """The objective's speed is science.md's steady speed: the core's
+    """The objective's speed is docs/science.md's steady speed: the core's
     cycle_stats over the same periods at a tight tolerance agrees to 2e-5."""
     for p, f in ((table1(), 8.0), (multilayer(), 30.0)):
         r = opt.evaluate(p, f)

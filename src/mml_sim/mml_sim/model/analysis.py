@@ -1,6 +1,6 @@
-"""Trajectory analysis: the quantities of ../docs (science.md) and the paper.
+"""Trajectory analysis: the quantities of docs/science.md and the paper.
 
-Definitions (science.md): the reference point is the head's free end x_1;
+Definitions (docs/science.md): the reference point is the head's free end x_1;
 the steady displacement per cycle is (x_1(t0 + kT) - x_1(t0)) / k over whole
 periods after the start-up transient; the first-cycle displacement is
 x_1(T) - x_1(0) from the straight start; speed = steady displacement x f.

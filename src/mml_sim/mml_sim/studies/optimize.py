@@ -50,7 +50,7 @@ Constraints, as penalties on the objective (each stated in result.json):
 The objective is one steady speed (or displacement per cycle) at one
 frequency: the swimmer from the straight start, 10 slowest relaxation times
 of transient (:func:`periods_for`), then 4 or 5 steady periods, measured at the
-head's free end as science.md defines it.  The global stage is scipy's
+head's free end as docs/science.md defines it.  The global stage is scipy's
 ``differential_evolution`` (seeded, ``workers`` = the cores, deferred
 updating, so the result depends on the seed only), then Powell's method
 polishes the continuous variables with the discrete ones fixed (gradients

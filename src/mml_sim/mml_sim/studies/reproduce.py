@@ -87,7 +87,7 @@ def transient_prose() -> str:
             f"periods (4 up to 12 Hz, 5 above) after a start-up transient of "
             f"{TRANSIENT_RELAXATIONS} slowest relaxation times (the body's alignment with the "
             f"mean field: {t}), at least 2 periods; speed = steady displacement per cycle x "
-            "frequency (science.md).")
+            "frequency (docs/science.md).")
 
 
 def joint_harmonic_spread(psi: np.ndarray) -> tuple[float, int, int]:
@@ -225,7 +225,7 @@ def figs_2_9_10(out: Path, freqs, rtol: float, jobs, log):
     # test the two explanations against every number
     twopi = [(k, l, rd / (2 * math.pi), rv / (2 * math.pi)) for k, l, rd, rv in ratios]
     rep += ["### Which explanation holds", "",
-            "*Candidate A (science.md): the paper's magnitudes are 2 pi times the steady values.* "
+            "*Candidate A (docs/science.md): the paper's magnitudes are 2 pi times the steady values.* "
             "Ratio paper / (2 pi x ours), 1.00 = exact:", ""]
     for k, l, a, b in twopi:
         rep.append(f"- {k}, {l}: displacement {a:.3f}, speed {b:.3f}")

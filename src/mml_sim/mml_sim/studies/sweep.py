@@ -16,7 +16,7 @@ with ``--hydro stokeslet``.
 
 Runs in parallel over cores (one process per frequency), shows progress on
 stderr, prints a table (um, um/s) or JSON (SI).  Steady values use the last
-periods after the start-up transient (science.md; see default_periods).
+periods after the start-up transient (docs/science.md; see default_periods).
 """
 
 from __future__ import annotations

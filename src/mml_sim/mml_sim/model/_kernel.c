@@ -10,14 +10,14 @@
  * One iteration (RadauCore._newton), for s stages, nb bodies, ns = nb + 2
  * state components and k decoupled shifted systems:
  *   r_i   = R(Q_i) K_i - f(Q_i, B_i)        the collocation residual, eq. 8
- *                                            (ChainModel._residual)
+ *                                            (ChainModel.residual_c)
  *   z_j   = -(T^-1 r)_j                      eigen-split of A (Tinv negated)
  *   dz_j  = (A0 + h lambda_j C0)^-1 z_j      banded LU of LAPACK's zgbtrf
  *                                            (ChainModel.solve_shifted)
  *   dK    = T dz  (a complex pair counts as 2 Re)
  *   K += dK,  Q += (h A) dK,  returns the scaled RMS of (h A) dK.
  *
- * Planar vectors are complex numbers x + i y, as in ChainModel._residual:
+ * Planar vectors are complex numbers x + i y, as in ChainModel.residual_c:
  * e_b = exp(i theta_b) is body b's axis, n_b = i e_b its normal.
  *
  * Arguments (all C-contiguous buffers, float64 unless said; sizes checked):
@@ -44,7 +44,7 @@
 typedef double complex cplx;
 
 /* R(Q) K - f(Q, B) for one stage (with_field), or R(Q) K alone (drag).
- * q, kv: (ns,); out: (ns,).  The compiled twin of ChainModel._residual for
+ * q, kv: (ns,); out: (ns,).  The compiled twin of ChainModel.residual_c for
  * the three terms of the paper (mml_sim.model.forces): a drag given by each
  * body's constant body-frame resistance (its constants al, bec, dw, dww are
  * ChainModel._drag_constants of the drag law's quadrature, eqs. 3-5), the

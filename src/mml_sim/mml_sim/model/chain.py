@@ -9,7 +9,7 @@ balance plus torque balance of every tail subsystem k..N about x_k: each of
 those is a sum of the per-body balances) but couples only neighbours, so a
 solve costs O(N) (LAPACK gbsv with bandwidth 5).
 
-``LiteralEq10`` assembles the paper's own form, eq. 10: 3N unknowns
+``LiteralEq10`` (:mod:`.literal`) assembles the paper's own form, eq. 10: 3N unknowns
 (x_i', y_i', theta_i'), 2 force rows, N subsystem torque rows and the
 2(N-1) differentiated constraints (eq. 9), dense.  It is written from the
 main text, not from Appendix A, whose typos it corrects:
@@ -36,14 +36,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv, dgbtrf, dgbtrs, zgbsv, zgbtrf, zgbtrs
+from scipy.linalg.lapack import dgbsv, zgbsv
 
+from .bands import KL, KU
+from .chain_implicit import ImplicitForms
+from .chain_spatial import SpatialForms
+from .chain_w import WForms
 from .forces import RFT, Drag, Forcing, body_resistance, magnetic_torque, spring_torques
 from .params import SwimmerParams
 
-__all__ = ["ChainModel", "LiteralEq10", "Units"]
-
-KL = KU = 5  # half bandwidths of the Newton-Euler system (see _pattern)
+__all__ = ["ChainModel", "Units"]
 
 
 @dataclass(frozen=True)
@@ -63,8 +65,13 @@ def _units(p: SwimmerParams) -> Units:
     return Units(L=float(p.lengths.max()), Z=float(max(p.xi.max(), p.eta.max())))
 
 
-class ChainModel:
+class ChainModel(ImplicitForms, WForms, SpatialForms):
     """Reduced-coordinate model of a head + magnetic tail chain.
+
+    This module holds the units, the drag, the banded Newton-Euler assembly
+    and solve, the velocity and the geometry; the implicit forms for Radau
+    IIA, the W-method's and the spatial forces are in the mixins of
+    :mod:`.chain_implicit`, :mod:`.chain_w` and :mod:`.chain_spatial`.
 
     Parameters
     ----------
@@ -388,31 +395,6 @@ class ChainModel:
         out[..., 2:] /= u.torque
         return out
 
-    def torques_rate(self, yi: np.ndarray, dB, cs=None) -> np.ndarray:
-        """d(torques)/dt at fixed shape, for a field changing at dB/dt (T/s):
-        the magnetic torque is linear in B, so it is that torque of dB."""
-        th = yi[2:]
-        c, s = (np.cos(th), np.sin(th)) if cs is None else cs
-        return magnetic_torque(self.mag, c, s, dB[0], dB[1])
-
-    def jf_apply(self, jac, v: np.ndarray) -> np.ndarray:
-        """J_f v for the tridiagonal torque Jacobian ``jac = (diag, low, up)``."""
-        jd, jl, ju = jac
-        out = jd * v
-        if v.size > 1:
-            out[:-1] += ju * v[1:]
-            out[1:] += jl * v[:-1]
-        return out
-
-    def torque_jacobian(self, yi: np.ndarray, B, cs=None):
-        """d(torques)/d(theta): diagonal, sub- and super-diagonal.  The
-        magnetic torque on body b depends on theta_b only, so one complex
-        step of all angles gives its diagonal; the springs' entries are
-        their matrix's."""
-        thc = np.asarray(yi[2:], dtype=float) + 1j * self.H_CS
-        diag = magnetic_torque(self.mag, np.cos(thc), np.sin(thc), B[0], B[1]).imag / self.H_CS
-        diag += self._kmat_diag
-        return diag, self.kap, self.kap
 
     def _gbsv(self, ab, applied_force, applied_torque):
         """Solve the banded Newton-Euler system ``ab`` (overwritten) for a
@@ -440,73 +422,6 @@ class ChainModel:
         return self._gbsv(self._assemble(theta, cs=cs, drag=drag), applied_force,
                           applied_torque)[self._q_index]
 
-    def newton_setup(self, yi: np.ndarray, B):
-        """(velocity, A0, C0) at yi: the velocity and the banded pair with
-        R(q) + z C(q) = the reduced form of A0 + z C0, from one assembly.
-
-        A0 is the Newton-Euler matrix at yi; C0 is the exact derivative of
-        the residual R(q) v - f(q) with respect to q at (yi, v), v the velocity
-        there: the shape derivative of the drag, d(A(theta) u)/d theta with u
-        the whole Newton-Euler solution (joint forces included), plus minus
-        the torque Jacobian.  Both carry the sparsity of A, so any
-        A0 + z C0 (z real or complex) factors in O(N).  Exactness: A(th) U*(th, v)
-        equals the generalised drag R(th) v placed in the force/torque rows for
-        every th, and U* keeps its velocity part v, so eliminating the joint
-        forces turns d(A U)/d th into d(R v)/d q.
-
-        A drag that depends on position enters with its body-frame matrices
-        frozen at yi (C0 then holds their rotation only: an approximate
-        Newton matrix, which changes the iteration's rate, not its result).
-        """
-        th = yi[2:]
-        c, s = np.cos(th), np.sin(th)
-        drag = self.drag_at(yi) if self.position_dependent else None
-        A0 = self._assemble(th, cs=(c, s), drag=drag)
-        u = self._gbsv(A0.copy(order="F"), *self._loads(yi, B, (c, s)))
-        return u[self._q_index], A0, self._shape_jacobian(yi, B, u, c, s, A0, drag)
-
-    def _shape_jacobian(self, yi, B, u, c, s, A0, drag=None):
-        """C0 of :meth:`newton_setup` (banded, gbtrf layout like A0): the
-        derivative of the assembly's own entries by one complex step of
-        every angle (each row's entries depend on its body's angle only)."""
-        coef = self._coef if drag is None else self._full_coef(drag[0])
-        dtable = self._table(np.asarray(yi[2:], dtype=float) + 1j * self.H_CS, coef)
-        dvals = dtable.reshape(-1)[self._sel].imag / self.H_CS
-        g = np.bincount(self._rows_vary, dvals * u[self._cols_vary], minlength=self._n)
-        C0 = np.zeros_like(A0, order="F")
-        flat = C0.reshape(-1, order="F")
-        flat[self._flat_dcol] = g
-        jd, jl, ju = self.torque_jacobian(yi, B, (c, s))
-        flat[self._flat_diag] -= jd[self._body_diag]
-        flat[self._flat_low] -= jl
-        flat[self._flat_up] -= ju
-        return C0
-
-    def factor_shifted(self, A0: np.ndarray, C0: np.ndarray, shifts):
-        """LU factors of diag(A0 + z_k C0) for the shifts z_k, as one banded
-        complex matrix (the blocks do not couple, so one LAPACK call factors
-        them all and one call later solves them all)."""
-        n = self._n
-        shifts = np.asarray(shifts, dtype=complex)
-        k = shifts.size
-        ab = np.empty((A0.shape[0], k * n), dtype=complex, order="F")
-        blocks = ab.reshape((A0.shape[0], n, k), order="F")    # a view: block i = [..., i]
-        np.multiply(C0[:, :, None], shifts, out=blocks)
-        blocks += A0[:, :, None]
-        lu, piv, info = zgbtrf(ab, KL, KU, overwrite_ab=1)
-        self.nlu += 1
-        if info != 0:
-            raise np.linalg.LinAlgError(f"Newton matrix is singular (gbtrf info={info})")
-        return lu, piv, k
-
-    def solve_shifted(self, fac, r: np.ndarray) -> np.ndarray:
-        """Solve (A0 + z_k C0) x_k = r_k for generalised forces r (k, n): (k, n)."""
-        lu, piv, k = fac
-        rhs = np.zeros((k, self._n), dtype=complex)
-        rhs[:, 0:2] = r[:, 0:2]
-        rhs[:, self._w_index] = r[:, 2:]
-        u, info = zgbtrs(lu, KL, KU, rhs.reshape(-1), piv, overwrite_b=1)
-        return u.reshape(k, self._n)[:, self._q_index]
 
     def velocity_internal(self, yi: np.ndarray, B) -> np.ndarray:
         """dy/dt in internal units for the internal state ``yi`` and field B."""
@@ -514,148 +429,6 @@ class ChainModel:
         cs = (np.cos(th), np.sin(th))
         return self._solve(th, *self._loads(yi, B, cs), cs, yi)
 
-    # ------------------------------------------------ fields varying in space
-    def _spatial_setup(self) -> None:
-        """Constants of :meth:`spatial_forces`: each segment's lever on each
-        body angle, c[i, k] = d(midpoint of segment i) / d(theta_k) along
-        n_k (SI m): the lengths of body k's segments before i, plus half of
-        segment i when it belongs to body k."""
-        p = self.params
-        n, nb = p.n_segments, self.n_bodies
-        c = np.zeros((n, nb))
-        for i in range(n):
-            for j in range(i):
-                c[i, self.body_of_segment[j]] += p.lengths[j]
-            c[i, self.body_of_segment[i]] += p.lengths[i] / 2
-        self._lever = c
-        self._m_seg = p.magnetization * p.lengths          # A m^2 per segment
-
-    def spatial_forces(self, yi: np.ndarray, field, t: float):
-        """Generalised forces (internal units) of a field that varies in space
-        (a :class:`mml_sim.fields.SpatialField`): each magnetic segment i,
-        moment m_i = M_i l_i e_i, feels the field B_i at its midpoint p_i --
-        the torque m_i x B_i (eqs. 6-7, with B_i for B) on its body -- and the
-        force F_i = grad(m_i . B) = G_i^T m_i at p_i, whose generalised force
-        is F_i on (x_1, y_1) and F_i . dp_i/dtheta_k on each body angle
-        (virtual work; the Newton-Euler system takes generalised forces, its
-        mobility matrix is symmetric).  Returns (force (2,), torques (B,))."""
-        if not hasattr(self, "_lever"):
-            self._spatial_setup()
-        u = self.units
-        th = yi[2:]
-        ths = th[self.body_of_segment]
-        e = np.stack([np.cos(ths), np.sin(ths)], 1)          # (N, 2)
-        L = self.params.lengths
-        x1 = yi[:2] * u.L
-        starts = x1 + np.vstack([np.zeros((1, 2)), np.cumsum(L[:-1, None] * e[:-1], 0)])
-        mid = starts + 0.5 * L[:, None] * e
-        B, G = field.at(t, mid)
-        m = self._m_seg[:, None] * e                          # (N, 2)
-        tq_seg = m[:, 0] * B[:, 1] - m[:, 1] * B[:, 0]        # e_z . (m x B)
-        F = np.einsum("kij,ki->kj", G, m)                    # grad(m . B) = G^T m
-        eb = np.stack([np.cos(th), np.sin(th)], 1)
-        nb_ = np.stack([-eb[:, 1], eb[:, 0]], 1)              # n_k
-        lever = self._lever.T @ F                             # (B, 2): sum_i c_ik F_i
-        tq = np.bincount(self.body_of_segment, tq_seg, self.n_bodies) + \
-            np.einsum("kj,kj->k", lever, nb_)
-        return F.sum(0) / (u.Z * u.L ** 2), tq / u.torque
-
-    def velocity_spatial(self, yi: np.ndarray, field, t: float) -> np.ndarray:
-        """dy/dt (internal) in a field that varies in space: its generalised
-        forces (:meth:`spatial_forces`) plus the springs of eq. 2."""
-        force, tq = self.spatial_forces(yi, field, t)
-        th = yi[2:]
-        cs = (np.cos(th), np.sin(th))
-        g = self.applied(yi)
-        return self._solve(th, force + g[:2], tq + self._kmat @ th + g[2:], cs, yi)
-
-    def resistance_apply(self, yi: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """R(q) v: minus the generalised drag force of generalised velocity v.
-
-        Virtual work: a change of theta_b turns body b about x_b and carries
-        the bodies after it along by L_b n_b.  ``yi`` and ``v`` (internal
-        units) may be (n,) or a batch (s, n); O(N) per state.
-        """
-        v = np.asarray(v, dtype=float)
-        Q = np.asarray(yi, dtype=float).reshape(-1, self.n_state)
-        out = self._residual(Q, v.reshape(-1, self.n_state), None)
-        return out.reshape(v.shape)
-
-    def residual(self, Q: np.ndarray, K: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """R(Q) K - f(Q, B): how far K is from the velocity at state Q (eq. 8).
-
-        Batched: ``Q``, ``K`` of shape (s, n), ``B`` of shape (s, 2), internal
-        units.  Zero exactly when K = dQ/dt.  The rows are the generalised
-        forces: the total force on the chain (2) and the torque on each
-        body's angle, i.e. :meth:`resistance_apply` minus the magnetic
-        (eqs. 6-7) and spring (eq. 2) torques.  O(N) per row, never a solve.
-        """
-        B = np.asarray(B, dtype=float)
-        return self._residual(Q, K, (B[:, 0] + 1j * B[:, 1])[:, None])
-
-    def _residual(self, Q, K, Bc):
-        """:meth:`residual` with the field as complex numbers Bx + i By (s, 1);
-        with ``Bc=None``, the drag part R(Q) K alone (:meth:`resistance_apply`).
-
-        Planar vectors are complex numbers here (e_b = exp(i theta_b),
-        n_b = i e_b), which about halves the number of array operations: at
-        small N that is what a Radau step costs.
-        """
-        th = Q[:, 2:]
-        w = K[:, 2:]
-        e = np.exp(1j * th)
-        ec = e.conj()
-        a = self._iL * w * e                    # L_b w_b n_b
-        v = np.cumsum(a, axis=1)                # first-end velocities (eq. 1)
-        v -= a
-        v += (K[:, 0] + 1j * K[:, 1])[:, None]
-        vl = v * ec                             # body frame: (v.e) + i (v.n)
-        # the drag from the body-frame resistances (see _drag_constants):
-        # minus the force al vl + bec conj(vl) + dw w, minus the torque about
-        # x_b Re(conj(dw) vl) + Dww w
-        _, dww, al, bec, dw = self.drag_at(Q)
-        C = np.cumsum((al * vl + bec * vl.conj() + dw * w) * e, axis=1)
-        out = np.empty_like(K)
-        tot = C[:, -1]
-        out[:, 0] = tot.real                    # total force on the chain
-        out[:, 1] = tot.imag
-        # plus the moment about x_b of the drag on the bodies after b
-        moment = self.Lb[:-1] * ((tot[:, None] - C[:, :-1]) * ec[:, :-1]).imag
-        tq = (dw.conj() * vl).real + dww * w
-        tq[:, :-1] += moment
-        if Bc is not None:
-            # minus the applied torques: magnetic (eqs. 6-7) and springs (eq. 2)
-            tq -= magnetic_torque(self.mag, e.real, e.imag, Bc.real, Bc.imag)
-            tq -= spring_torques(self.kap, th)
-        out[:, 2:] = tq
-        if Bc is not None and self.forcing:
-            out -= self.applied(Q)              # any further loads
-        return out
-
-    def factor_w(self, yi: np.ndarray, B, hgamma: float, cs=None, jac=None):
-        """LU factors of W = R(q) - h gamma J_f(q) (banded)."""
-        jd, jl, ju = self.torque_jacobian(yi, B, cs) if jac is None else jac
-        drag = self.drag_at(yi) if self.position_dependent else None
-        ab = self._assemble(yi[2:], hgamma * jd, hgamma * jl, hgamma * ju, cs=cs, drag=drag)
-        lu, piv, info = dgbtrf(ab, KL, KU, overwrite_ab=1)
-        self.nlu += 1
-        if info != 0:
-            raise np.linalg.LinAlgError(f"W matrix is singular (gbtrf info={info})")
-        return lu, piv
-
-    def solve_w(self, fac, torque: np.ndarray, force=None) -> np.ndarray:
-        """Solve W k = (force, torque) for a generalised force (internal units).
-
-        ``force`` (2,) acts at x_1 (the generalised force on x_1, y_1); the
-        default is a pure torque.
-        """
-        lu, piv = fac
-        rhs = np.zeros(self._n)
-        rhs[self._w_index] = torque
-        if force is not None:
-            rhs[0:2] = force
-        u, info = dgbtrs(lu, KL, KU, rhs, piv, overwrite_b=1)
-        return u[self._q_index]
 
     # ------------------------------------------------------------ public SI
     def fun(self, t: float, y: np.ndarray, field) -> np.ndarray:
@@ -705,112 +478,3 @@ class ChainModel:
         return np.stack([y[..., 0] + l0 * np.cos(th), y[..., 1] + l0 * np.sin(th)], -1)
 
 
-class LiteralEq10:
-    """The paper's eq. 10, A(X) X' = F0 + F1 Bx + F2 By, with 3N unknowns.
-
-    State (SI): ``Y = (x_1..x_N, y_1..y_N, theta_1..theta_N)``.  Every
-    segment is a straight piece with uniform drag (eq. 4-5); rigid joints
-    are not representable here (use ``ChainModel``).  Dense: a solve costs
-    O(N^3).  Used as an independent cross-check and as the benchmark
-    baseline.
-    """
-
-    def __init__(self, params: SwimmerParams, drag: Drag | None = None):
-        if np.any(params.rigid_joints):
-            raise ValueError("params: LiteralEq10 has no rigid joints (kappa=inf)")
-        self.params = params
-        self.units = u = _units(params)
-        self.N = params.n_segments
-        self.l = params.lengths / u.L
-        # each segment's resistance about its first end from the same drag
-        # law (forces.body_resistance; every segment is its own body here):
-        # eq. 4-5's l xi, l eta, l^2/2 eta, l^3/3 eta for RFT
-        chain = ChainModel(params, drag)
-        if chain.position_dependent:
-            raise ValueError("drag: the literal eq. 10 has constant coefficients; this drag "
-                             "depends on position")
-        D = chain.D
-        if np.any(D[:, 0, 1]) or np.any(D[:, 0, 2]):
-            raise ValueError("drag: eq. 10's form needs a drag without tangential-normal "
-                             "coupling (K = xi e e^T + eta n n^T)")
-        self.d_par, self.d_perp = D[:, 0, 0], D[:, 1, 1]
-        self.d_1, self.d_2 = D[:, 1, 2], D[:, 2, 2]
-        self.ml = params.magnetization * params.lengths / u.torque
-        self.kap = params.kappa / u.torque
-        self.nfev = 0
-
-    def from_reduced(self, y: np.ndarray) -> np.ndarray:
-        """Full SI state from a reduced one (x_1, y_1, theta_1..theta_N) via eq. 1."""
-        y = np.asarray(y, dtype=float)
-        th = y[2:]
-        l = self.params.lengths
-        x = y[0] + np.r_[0.0, np.cumsum(l * np.cos(th))[:-1]]
-        yy = y[1] + np.r_[0.0, np.cumsum(l * np.sin(th))[:-1]]
-        return np.r_[x, yy, th]
-
-    def system(self, Yi: np.ndarray):
-        """A, F0, F1, F2 of eq. 10 in internal units for internal state Yi."""
-        N = self.N
-        x, y, th = Yi[:N], Yi[N:2 * N], Yi[2 * N:]
-        c, s = np.cos(th), np.sin(th)
-        l = self.l
-        lxi, leta, d1, d2 = self.d_par, self.d_perp, self.d_1, self.d_2
-        A = np.zeros((3 * N, 3 * N))
-        ix, iy, it = np.arange(N), N + np.arange(N), 2 * N + np.arange(N)
-        # eq. 4: F_i = a_xx x' + a_xy y' + a_xt th'  (x comp.) etc., with
-        # lxi = l xi, leta = l eta, d1 = l^2/2 eta, d2 = l^3/3 eta
-        fxx = -(lxi * c * c + leta * s * s)
-        fxy = -(lxi - leta) * s * c
-        fxt = d1 * s
-        fyx = fxy
-        fyy = -(lxi * s * s + leta * c * c)
-        fyt = -d1 * c
-        # eq. 8, first line: total force = 0
-        A[0, ix], A[0, iy], A[0, it] = fxx, fxy, fxt
-        A[1, ix], A[1, iy], A[1, it] = fyx, fyy, fyt
-        # eq. 5: torque of segment i about x_i, plus the moment of F_i about x_k
-        tx = d1 * s                       # -l^2/2 eta (x'.e_perp), x' part
-        ty = -d1 * c
-        tt = -d2
-        up = np.triu(np.ones((N, N)))     # up[k, i] = 1 for i >= k
-        dx = (x[None, :] - x[:, None]) * up   # x_i - x_k
-        dy = (y[None, :] - y[:, None]) * up
-        # (x_i - x_k) x F_i = dx F_iy - dy F_ix
-        A[2:2 + N, ix] = up * tx + dx * fyx - dy * fxx
-        A[2:2 + N, iy] = up * ty + dx * fyy - dy * fxy
-        A[2:2 + N, it] = up * tt + dx * fyt - dy * fxt
-        # eq. 9, corrected signs
-        r0 = 2 + N
-        k = np.arange(N - 1)
-        A[r0 + k, k] = -1.0
-        A[r0 + k, k + 1] = 1.0
-        A[r0 + k, 2 * N + k] = l[:-1] * s[:-1]
-        r1 = r0 + N - 1
-        A[r1 + k, N + k] = -1.0
-        A[r1 + k, N + k + 1] = 1.0
-        A[r1 + k, 2 * N + k] = -l[:-1] * c[:-1]
-        F0 = np.zeros(3 * N)
-        F1 = np.zeros(3 * N)
-        F2 = np.zeros(3 * N)
-        # subsystem k: sum(T^h + T^m) = kappa (th_k - th_{k-1});  T^m_i = M l_i (c By - s Bx)
-        F0[3:2 + N] = self.kap * (th[1:] - th[:-1])
-        F1[2:2 + N] = np.cumsum((self.ml * s)[::-1])[::-1]
-        F2[2:2 + N] = -np.cumsum((self.ml * c)[::-1])[::-1]
-        return A, F0, F1, F2
-
-    def to_internal(self, Y):
-        Y = np.array(Y, dtype=float, copy=True)
-        Y[:2 * self.N] /= self.units.L
-        return Y
-
-    def fun_internal(self, t, Yi, field):
-        A, F0, F1, F2 = self.system(Yi)
-        Bx, By = field(t)
-        self.nfev += 1
-        return np.linalg.solve(A, F0 + F1 * Bx + F2 * By)
-
-    def fun(self, t, Y, field):
-        """dY/dt (SI)."""
-        d = self.fun_internal(t, self.to_internal(Y), field)
-        d[:2 * self.N] *= self.units.L
-        return d

@@ -53,7 +53,8 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import Polynomial
 
-from .chain import KL, KU, ChainModel
+from .bands import KL, KU
+from .chain import ChainModel
 from .stepping import (SolverError, check_tolerances, error_scale, first_step, out_of_budget,
                        scaled_rms)
 
@@ -404,7 +405,7 @@ class RadauCore:
         """One Newton iteration: K += dK, Q += hA dK in place; the scaled
         RMS of hA dK.  The reference for the compiled ``_kernel``."""
         m, M = self.m, self.M
-        r = m._residual(Q, K, Bc)
+        r = m.residual_c(Q, K, Bc)
         # transformed corrections: one per real eigenvalue and complex pair
         # (real matrix products only: a complex BLAS product here was
         # measured to slow the next LAPACK call five-fold)
@@ -426,9 +427,10 @@ def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
     """The integer and float constants of the compiled iteration (the layout
     is documented at the top of _kernel.c)."""
     nb, s, k = m.n_bodies, M.s, len(M.shifts)
-    ictx = np.r_[nb, s, k, m._n, 2 * KL + KU + 1, KL, KU, m._w_index].astype(np.int32)
-    bec = np.broadcast_to(np.asarray(m._be, dtype=complex), (nb,))
-    ctx = np.concatenate([m.Lb, m._al, bec.real, bec.imag, m._dw.real, m._dw.imag, m.m2n,
+    n, w_index, be, al, dw = m.kernel_constants()
+    ictx = np.r_[nb, s, k, n, 2 * KL + KU + 1, KL, KU, w_index].astype(np.int32)
+    bec = np.broadcast_to(np.asarray(be, dtype=complex), (nb,))
+    ctx = np.concatenate([m.Lb, al, bec.real, bec.imag, dw.real, dw.imag, m.m2n,
                           m.mag, m.kap,
                           M.Tinv_re.ravel(), M.Tinv_im.ravel(),
                           M.T_re.ravel(), M.T_im.ravel(), sc]).astype(float)

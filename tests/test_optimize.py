@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from mml_sim.model import ChainModel, load_params
-from mml_sim.model.analysis import cycle_stats
+from mml_sim.model.analysis import cycle_stats, relaxation_time
 from mml_sim.model.params import central_joint, multilayer, table1
 from mml_sim.fields import Oscillating
-from mml_sim.studies import optimize as opt
+from mml_sim.studies import optimize as opt, waveform_study
 
 
 def _same(a, b):
@@ -32,17 +32,17 @@ def test_the_layers_give_the_papers_designs():
     _same(opt.build_layers([50e-9] * 10, 25e-9), multilayer())
     _same(opt.build_layers([50e-9] * 10, 25e-9, [5]), central_joint())
     sp = opt.Space()
-    _same(opt.decode(opt._vector_of(sp, [1.0] * 5, 0.0), sp).params, table1())
-    _same(opt.decode(opt._vector_of(sp, [0.5] * 5, 0.5), sp).params, multilayer())
-    d = opt.decode(opt._vector_of(sp, [0.5] * 5, 0.5, 1, [0.5]), sp)
+    _same(opt.decode(opt.vector_of(sp, [1.0] * 5, 0.0), sp).params, table1())
+    _same(opt.decode(opt.vector_of(sp, [0.5] * 5, 0.5), sp).params, multilayer())
+    d = opt.decode(opt.vector_of(sp, [0.5] * 5, 0.5, 1, [0.5]), sp)
     assert d.uncoated == [5] and d.violation == 0.0
     _same(d.params, central_joint())
 
 
 def test_thickness_constraint_is_measured():
     sp = opt.Space()
-    ok = opt.decode(opt._vector_of(sp, [0.5] * 5, 0.0), sp)       # 50 nm bare: at the bound
-    thin = opt.decode(opt._vector_of(sp, [0.3] * 5, 0.0), sp)     # 30 nm bare: 20 nm short
+    ok = opt.decode(opt.vector_of(sp, [0.5] * 5, 0.0), sp)       # 50 nm bare: at the bound
+    thin = opt.decode(opt.vector_of(sp, [0.3] * 5, 0.0), sp)     # 30 nm bare: 20 nm short
     assert ok.violation == 0.0
     assert thin.violation == pytest.approx(10 * 20e-9 / 50e-9)
 
@@ -50,8 +50,8 @@ def test_thickness_constraint_is_measured():
 def test_relaxation_times_are_the_alignment_modes():
     """The slowest mode is the body's alignment with the mean field:
     26.7 ms for Table 1 and 53.3 ms for the multilayer (issue 14's figures)."""
-    assert opt.relaxation_s(ChainModel(table1()), 0.01) == pytest.approx(26.7e-3, rel=3e-3)
-    assert opt.relaxation_s(ChainModel(multilayer()), 0.01) == pytest.approx(53.3e-3, rel=3e-3)
+    assert relaxation_time(ChainModel(table1()), 0.01) == pytest.approx(26.7e-3, rel=3e-3)
+    assert relaxation_time(ChainModel(multilayer()), 0.01) == pytest.approx(53.3e-3, rel=3e-3)
 
 
 def test_evaluation_is_the_cores_cycle_measurement():
@@ -99,7 +99,7 @@ def test_results_are_reproducible_from_the_seed():
 
 
 def test_direction_waveform():
-    w = opt.DirectionWaveform(0.014, 10.0, [0.3, -0.1], [0.2, 0.05])
+    w = waveform_study.DirectionWaveform(0.014, 10.0, [0.3, -0.1], [0.2, 0.05])
     assert np.allclose(w(0.0), [0.014, 0.0])                   # phi(0) = 0
     for t in (0.013, 0.051, 0.087):
         assert np.hypot(*w(t)) == pytest.approx(0.014)          # constant |B|
@@ -107,7 +107,7 @@ def test_direction_waveform():
         np.testing.assert_allclose(w.rate(t), (w(t + h) - w(t - h)) / (2 * h), rtol=1e-6)
     assert w.max_swing() <= 0.3 + 0.1 + 0.2 * 2 + 0.05 * 2 + 1e-12
     # no swing: a constant field, the straight swimmer only aligns and does not swim
-    r = opt.evaluate(table1(), 10.0, wave=opt.DirectionWaveform(0.014, 10.0, [0.0], [0.0]))
+    r = opt.evaluate(table1(), 10.0, wave=waveform_study.DirectionWaveform(0.014, 10.0, [0.0], [0.0]))
     assert r["drift_m"] < 1e-12
 
 
@@ -151,7 +151,7 @@ def test_the_command_line_study(tmp_path):
 def test_the_node_reads_the_optimum(ros, tmp_path):
     from rclpy.parameter import Parameter
     from mml_sim.swimmer_node import SwimmerNode
-    d = opt.decode(opt._vector_of(opt.Space(), [0.7, 0.6, 0.5, 0.6, 0.9], 0.2), opt.Space())
+    d = opt.decode(opt.vector_of(opt.Space(), [0.7, 0.6, 0.5, 0.6, 0.9], 0.2), opt.Space())
     f = tmp_path / "best.json"
     f.write_text(json.dumps(d.params.to_dict()))
     sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=[

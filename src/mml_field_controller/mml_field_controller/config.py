@@ -11,7 +11,7 @@ from mml_msgs_py.clock import period_ns, seconds_to_ns
 from mml_msgs_py.config import param, specs_of
 
 from .coil import MODES
-from .coilsys import PRESETS as COIL_PRESETS, load_coilset
+from .coilset import PRESETS as COIL_PRESETS, load_coilset
 from .guidance import LAWS
 from .policy import check_law
 

@@ -82,6 +82,22 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"{name} exited early with code {p.returncode}")
 
 
+def _drain_recorder(node, recorded: dict, expect_odometry: int) -> None:
+    """The swimmer has paused at the target: let the recorder take what is
+    still on its way before it is stopped (its counts stop growing and
+    match what the swimmer's diagnostics say it published)."""
+    import rclpy
+    key = "/mml/head/odom written"
+    t_wait, last_n, still = time.monotonic(), -1, time.monotonic()
+    while time.monotonic() - t_wait < 30.0:
+        rclpy.spin_once(node, timeout_sec=0.1)
+        n = int(recorded.get(key, -1))
+        if n != last_n:
+            last_n, still = n, time.monotonic()
+        if last_n >= expect_odometry or time.monotonic() - still > 3.0:
+            break
+
+
 def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
                   odometry_readers: int = 1, waypoints=None,
                   expect_odometry: int = 0) -> tuple[float, float]:
@@ -145,18 +161,7 @@ def wait_sim_time(target_s: float, timeout_s: float, procs, subscribed=(),
                       f"{f['waypoint_index'] + 1}/{f['waypoints']}, "
                       f"{f['distance_m'] * 1e6:.1f} um to go", flush=True)
         print(f"  controller: {nav.result()} ({nav.feedback()['reached']} reached)", flush=True)
-        # the swimmer has paused at the target: let the recorder take what is
-        # still on its way before it is stopped (its counts stop growing and
-        # match what the swimmer's diagnostics say it published)
-        key = "/mml/head/odom written"
-        t_wait, last_n, still = time.monotonic(), -1, time.monotonic()
-        while time.monotonic() - t_wait < 30.0:
-            rclpy.spin_once(node, timeout_sec=0.1)
-            n = int(recorded.get(key, -1))
-            if n != last_n:
-                last_n, still = n, time.monotonic()
-            if last_n >= expect_odometry or time.monotonic() - still > 3.0:
-                break
+        _drain_recorder(node, recorded, expect_odometry)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -212,7 +217,7 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
             "mean_speed_um_s": round(dist / max(sim_s, 1e-9) * 1e6, 2)}
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mml-demo", description="the whole rig, closed loop")
     ap.add_argument("--sim-time", type=float, default=90.0, help="simulated seconds")
     ap.add_argument("--lockstep", action="store_true",
@@ -231,10 +236,11 @@ def main(argv=None):
     ap.add_argument("--wait-for", action="append", default=[], metavar="NODE",
                     help="also wait until NODE subscribes to /mml/head/odom before the swimmer "
                          "starts (e.g. a viewer); repeatable")
-    a = ap.parse_args(argv)
-    wp_um = a.waypoints if a.waypoints else SQUARE_UM
-    if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
-        ap.error("--waypoints needs finite x y pairs")
+    return ap
+
+
+def _check_args(a) -> str | None:
+    """The reason the arguments or the installation cannot run, or None."""
     from mml_msgs_py.files import check_range, writable_dir
     try:
         check_range("--sim-time", a.sim_time, 0.1, 1e5)
@@ -246,78 +252,55 @@ def main(argv=None):
                          ("mml_field_controller", "controller")):
             executable(pkg, exe)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"mml-demo: {exc}", file=sys.stderr)
-        return 2
-    waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, 2))
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    stamp = time.strftime("%Y%m%d_%H%M%S")
-    bag_path = out / f"demo_{stamp}.mcap"
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    mode = "lockstep" if a.lockstep else "wall"
-    rtf = a.rtf if a.rtf is not None else (1000.0 if a.lockstep else 3.0)
-    # wall: the generator and controller follow the swimmer's /clock; in
-    # lockstep the generator answers the swimmer's frames instead
+        return str(exc)
+    return None
+
+
+def _start_rig(a, mode: str, rtf: float, bag_path: Path, out: Path, env: dict,
+               procs: dict) -> None:
+    """The four processes into ``procs`` as they start (the caller stops
+    what started if one fails), the swimmer last and paused: the recording
+    and the loop start with it."""
     sim = {"use_sim_time": True}
-    print(f"mml demo ({mode}): {len(waypoints)} waypoints, {a.sim_time:.0f} s simulated at "
-          f"real-time factor {'<= ' if a.lockstep else ''}{rtf:g} "
-          f"(ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')})", flush=True)
-    procs = {}
-    t0 = time.monotonic()
-    run_wall = None
-    try:
-        # (lockstep: the frames and the stamped heading repeat what /clock,
-        # /mml/head/odom and /mml/heading hold; left out, they save the
-        # recorder a third of its work)
-        pattern = r"^/mml/(?!frame$|heading/stamped$).*|^/clock$|^/diagnostics$" if a.lockstep \
-            else r"^/mml/.*|^/clock$|^/diagnostics$"
-        # (log time from /clock: the file's timeline is the rig's simulated time)
-        procs["recorder"] = start("mml_sim", "recorder", {
-            "output": str(bag_path), "pattern": pattern, "use_sim_time": True},
-            out / "recorder.log", env)
-        # (lockstep: a delayed DDS message must not trip the controller's
-        # wall-clock safety mid-run; a stopped swimmer stops the loop anyway)
-        # (no waypoints yet: the demo sends them with the scripting client)
-        procs["controller"] = start("mml_field_controller", "controller", {
-            "law": a.law, **(LOCKSTEP_CONTROLLER if a.lockstep else sim)},
-            out / "controller.log", env)
-        procs["field_generator"] = start("mml_field_controller", "field_generator", {
-            "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
-            out / "field_generator.log", env)
-        # paused until everyone has subscribed: the recording starts with the
-        # swimmer, and so does the loop
-        procs["swimmer"] = start("mml_sim", "swimmer", {
-            "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
-            "initial_x_m": START_UM[0] * 1e-6, "initial_y_m": START_UM[1] * 1e-6,
-            "run_until_s": a.sim_time, **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
-            out / "swimmer.log", env)
-        need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
-                ("/clock", "recorder"), ("/mml/waypoints", "recorder")]
-        need += [("/mml/head/odom", who) for who in a.wait_for]
-        if not a.lockstep:
-            need += [("/mml/heading", "field_generator")]
-        sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
-                                        procs=procs, subscribed=need,
-                                        # the recorder, the controller, any --wait-for
-                                        odometry_readers=2 + len(a.wait_for),
-                                        waypoints=waypoints,
-                                        expect_odometry=int(round(a.sim_time * (
-                                            LOCKSTEP_SWIMMER["publish_rate_hz"] if a.lockstep
-                                            else 50.0))) + 1)
-    finally:
-        for name in ("swimmer", "field_generator", "controller", "recorder"):
-            p = procs.get(name)
-            if p is not None and p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-    wall = time.monotonic() - t0
-    s = summarise(bag_path, waypoints, out / "demo_path.png", wall, sim_s, run_wall, mode)
-    (out / "demo_summary.json").write_text(json.dumps(s, indent=2))
+    # (lockstep: the frames and the stamped heading repeat what /clock,
+    # /mml/head/odom and /mml/heading hold; left out, they save the
+    # recorder a third of its work; its log time is /clock's: the file's
+    # timeline is the rig's simulated time)
+    pattern = r"^/mml/(?!frame$|heading/stamped$).*|^/clock$|^/diagnostics$" if a.lockstep \
+        else r"^/mml/.*|^/clock$|^/diagnostics$"
+    procs["recorder"] = start("mml_sim", "recorder", {
+        "output": str(bag_path), "pattern": pattern, "use_sim_time": True},
+        out / "recorder.log", env)
+    # (lockstep: a delayed DDS message must not trip the controller's
+    # wall-clock safety mid-run; a stopped swimmer stops the loop anyway;
+    # no waypoints yet: the demo sends them with the scripting client)
+    procs["controller"] = start("mml_field_controller", "controller", {
+        "law": a.law, **(LOCKSTEP_CONTROLLER if a.lockstep else sim)},
+        out / "controller.log", env)
+    procs["field_generator"] = start("mml_field_controller", "field_generator", {
+        "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
+        out / "field_generator.log", env)
+    procs["swimmer"] = start("mml_sim", "swimmer", {
+        "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
+        "initial_x_m": START_UM[0] * 1e-6, "initial_y_m": START_UM[1] * 1e-6,
+        "run_until_s": a.sim_time,
+        **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
+        out / "swimmer.log", env)
+
+
+def _stop_rig(procs: dict) -> None:
+    for name in ("swimmer", "field_generator", "controller", "recorder"):
+        p = procs.get(name)
+        if p is not None and p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    for p in procs.values():
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+
+
+def _print_summary(s: dict) -> None:
     print("\nsummary")
     for k, v in s.items():
         print(f"  {k:22s} {v}")
@@ -326,6 +309,52 @@ def main(argv=None):
           f"{'yes' if tr['reached_in_order'] else 'no'}; cross-track RMS "
           f"{tr['cross_track_rms_um']} um, max {tr['cross_track_max_um']} um; "
           f"final error {tr['final_error_um']} um")
+
+
+def main(argv=None):
+    ap = _parser()
+    a = ap.parse_args(argv)
+    wp_um = a.waypoints if a.waypoints else SQUARE_UM
+    if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
+        ap.error("--waypoints needs finite x y pairs")
+    why = _check_args(a)
+    if why is not None:
+        print(f"mml-demo: {why}", file=sys.stderr)
+        return 2
+    waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, 2))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bag_path = out / f"demo_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    mode = "lockstep" if a.lockstep else "wall"
+    rtf = a.rtf if a.rtf is not None else (1000.0 if a.lockstep else 3.0)
+    print(f"mml demo ({mode}): {len(waypoints)} waypoints, {a.sim_time:.0f} s simulated at "
+          f"real-time factor {'<= ' if a.lockstep else ''}{rtf:g} "
+          f"(ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')})", flush=True)
+    procs = {}
+    t0 = time.monotonic()
+    run_wall = None
+    try:
+        _start_rig(a, mode, rtf, bag_path, out, env, procs)
+        need = [("/mml/head/odom", "recorder"), ("/mml/segments", "recorder"),
+                ("/clock", "recorder"), ("/mml/waypoints", "recorder")]
+        need += [("/mml/head/odom", who) for who in a.wait_for]
+        if not a.lockstep:
+            need += [("/mml/heading", "field_generator")]
+        rate = LOCKSTEP_SWIMMER["publish_rate_hz"] if a.lockstep else 50.0
+        sim_s, run_wall = wait_sim_time(a.sim_time, timeout_s=90 + 5 * a.sim_time / min(rtf, 10.0),
+                                        procs=procs, subscribed=need,
+                                        # the recorder, the controller, any --wait-for
+                                        odometry_readers=2 + len(a.wait_for),
+                                        waypoints=waypoints,
+                                        expect_odometry=int(round(a.sim_time * rate)) + 1)
+    finally:
+        _stop_rig(procs)
+    wall = time.monotonic() - t0
+    s = summarise(bag_path, waypoints, out / "demo_path.png", wall, sim_s, run_wall, mode)
+    (out / "demo_summary.json").write_text(json.dumps(s, indent=2))
+    _print_summary(s)
     return 0
 
 

@@ -154,6 +154,41 @@ class StartupError(Exception):
     """A start-up value that cannot work: reported in one line, exit 2."""
 
 
+class _OrderlyStop:
+    """run_node's signal handling: the first SIGINT / SIGTERM runs the node's
+    ``before_shutdown()`` in the executor (a guard condition) and then shuts
+    the context down; a second one interrupts whatever runs."""
+
+    def __init__(self):
+        self.asked = 0
+        self.gc = None
+
+    def on_signal(self, signum, frame):
+        import rclpy
+        self.asked += 1
+        if self.asked > 1:
+            raise KeyboardInterrupt        # a second signal: stop whatever runs
+        if self.gc is not None:
+            self.gc.trigger()              # the orderly stop, in the executor
+        else:
+            rclpy.try_shutdown()
+
+    def arm(self, node) -> None:
+        import rclpy
+
+        def stop():
+            try:
+                hook = getattr(node, "before_shutdown", None)
+                if hook is not None:
+                    hook()
+            finally:
+                rclpy.try_shutdown()
+
+        self.gc = node.create_guard_condition(stop)
+        if self.asked:                     # a signal came while the node was made
+            self.gc.trigger()
+
+
 def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
              prog: str | None = None, about: str = "") -> int:
     """The one ``main`` of every mml node (the pattern of ros2/demos' talker).
@@ -189,19 +224,9 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args
         print(f"{prog}: bad arguments: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    state = {"asked": 0, "gc": None}
-
-    def on_signal(signum, frame):
-        state["asked"] += 1
-        if state["asked"] > 1:
-            raise KeyboardInterrupt        # a second signal: stop whatever runs
-        if state["gc"] is not None:
-            state["gc"].trigger()          # the orderly stop, in the executor
-        else:
-            rclpy.try_shutdown()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stopper = _OrderlyStop()
+    signal.signal(signal.SIGINT, stopper.on_signal)
+    signal.signal(signal.SIGTERM, stopper.on_signal)
     node = None
     code = 0
     try:
@@ -211,18 +236,7 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
             print(f"{prog}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
                   file=sys.stderr)
             return 2
-
-        def stop():
-            try:
-                hook = getattr(node, "before_shutdown", None)
-                if hook is not None:
-                    hook()
-            finally:
-                rclpy.try_shutdown()
-
-        state["gc"] = node.create_guard_condition(stop)
-        if state["asked"]:
-            state["gc"].trigger()
+        stopper.arm(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

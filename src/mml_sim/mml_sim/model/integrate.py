@@ -111,26 +111,12 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     -------
     Solution
     """
-    dense_model = bool(getattr(model, "dense", False))
-    if not (isinstance(model, ChainModel) or dense_model):
-        raise ValueError("model: expected a ChainModel (or a dense model of .hydro)")
-    try:
-        t0, t1 = (float(v) for v in t_span)
-    except (TypeError, ValueError):
-        raise ValueError(f"t_span: expected (t0, t1), got {t_span!r}") from None
-    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
-        raise ValueError(f"t_span: need finite t1 > t0, got {t_span!r}")
-    if not callable(field):
-        raise ValueError("field: must be callable field(t) -> (Bx, By)")
-    spatial = getattr(field, "at", None) is not None
-    core = make_core(model, method, rtol, atol, max_step, spatial=spatial, stages=stages,
+    t0, t1 = _check_span(model, field, t_span)
+    core = make_core(model, method, rtol, atol, max_step,
+                     spatial=getattr(field, "at", None) is not None, stages=stages,
                      fixed_step=fixed_step, kernel=kernel)
     y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
-    te = None
-    if t_eval is not None:
-        te = np.asarray(t_eval, dtype=float)
-        if te.ndim != 1 or np.any(np.diff(te) < 0) or (te.size and (te[0] < t0 or te[-1] > t1)):
-            raise ValueError("t_eval: must be sorted and within t_span")
+    te = _check_t_eval(t_eval, t0, t1)
     # breakpoints closer than rounding to an end would make empty intervals
     tiny = 1e-12 * max(1.0, abs(t0), abs(t1))
     bps = sorted(b for b in {float(b) for b in breakpoints if t0 < b < t1} |
@@ -161,6 +147,30 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     Bs = np.array([np.asarray(field(tt), dtype=float) for tt in T]).reshape(-1, 2)
     return Solution(T, Y, Bs, core.nsteps, core.nrejected, model.nfev - nfev0,
                     model.nlu - nlu0, model)
+
+
+def _check_span(model, field, t_span) -> tuple[float, float]:
+    """integrate()'s checks of the model, the field and the span: (t0, t1)."""
+    if not (isinstance(model, ChainModel) or getattr(model, "dense", False)):
+        raise ValueError("model: expected a ChainModel (or a dense model of .hydro)")
+    try:
+        t0, t1 = (float(v) for v in t_span)
+    except (TypeError, ValueError):
+        raise ValueError(f"t_span: expected (t0, t1), got {t_span!r}") from None
+    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+        raise ValueError(f"t_span: need finite t1 > t0, got {t_span!r}")
+    if not callable(field):
+        raise ValueError("field: must be callable field(t) -> (Bx, By)")
+    return t0, t1
+
+
+def _check_t_eval(t_eval, t0: float, t1: float):
+    if t_eval is None:
+        return None
+    te = np.asarray(t_eval, dtype=float)
+    if te.ndim != 1 or np.any(np.diff(te) < 0) or (te.size and (te[0] < t0 or te[-1] > t1)):
+        raise ValueError("t_eval: must be sorted and within t_span")
+    return te
 
 
 def _dense_eval(steps, te, y0):

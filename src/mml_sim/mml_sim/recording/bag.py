@@ -245,40 +245,20 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
     if own:
         rclpy.init()
     node = Node("mml_bag_play", context=context)
+    spin = executor_spin or time.sleep
     n = 0
     try:
-        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-        made = {}
-
-        def publisher(type_name, ch):
-            """The topic's publisher, offering its recorded QoS (and the overrides)."""
-            if ch.topic not in made:
-                prof = recorded_qos(ch.metadata.get("offered_qos_profiles", ""))
-                if reliability:
-                    prof.reliability = ReliabilityPolicy.RELIABLE if reliability == "reliable" \
-                        else ReliabilityPolicy.BEST_EFFORT
-                if durability:
-                    prof.durability = DurabilityPolicy.TRANSIENT_LOCAL \
-                        if durability == "transient_local" else DurabilityPolicy.VOLATILE
-                made[ch.topic] = node.create_publisher(bagfile.get_message_class(type_name),
-                                                       ch.topic, prof)
-            return made[ch.topic]
-
-        with open(path, "rb") as f:
-            try:
-                channels = bagfile.make_reader(f).get_summary().channels.values()
-            except Exception:  # noqa: BLE001 - torn: learn the channels while streaming
-                channels = []
+        pubs = _Publishers(node, reliability, durability)
         clock_pub = node.create_publisher(Clock, "/clock", qos.CLOCK) if clock else None
         # the publishers first, then let subscribers match (bounded, no fixed sleep)
-        for ch in channels:
+        for ch in _summary_channels(path):
             if ch.topic in wanted:
-                publisher(bi.topics[ch.topic]["type"], ch)
+                pubs.of(bi.topics[ch.topic]["type"], ch)
+        waiting = list(pubs.made.values()) + ([clock_pub] if clock_pub is not None else [])
         deadline = time.monotonic() + wait_s
-        waiting = list(made.values()) + ([clock_pub] if clock_pub is not None else [])
         while time.monotonic() < deadline and any(p.get_subscription_count() == 0
                                                    for p in waiting):
-            (executor_spin or time.sleep)(0.01)
+            spin(0.01)
         start = bi.start_ns + int(start_offset_s * 1e9)
         t0 = None
         shown = time.monotonic()
@@ -287,19 +267,11 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
                 continue
             if t0 is None:
                 t0 = time.monotonic() - (m.log_time - start) * 1e-9 / rate
-            due = t0 + (m.log_time - start) * 1e-9 / rate
-            while True:
-                dt = due - time.monotonic()
-                if dt <= 0:
-                    break
-                if not node.context.ok():
-                    return n            # stopped (SIGINT / SIGTERM) while waiting
-                (executor_spin or time.sleep)(min(dt, 0.01))
-            if not node.context.ok():
-                return n
+            if not _sleep_until(node, t0 + (m.log_time - start) * 1e-9 / rate, spin):
+                return n                # stopped (SIGINT / SIGTERM) while waiting
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=ns_to_time(m.log_time)))
-            publisher(sch.name, ch).publish(m.data)     # serialized CDR, as recorded
+            pubs.of(sch.name, ch).publish(m.data)     # serialized CDR, as recorded
             n += 1
             if progress is not None and time.monotonic() - shown >= 0.5:
                 shown = time.monotonic()
@@ -311,6 +283,51 @@ def play(path, rate: float = 1.0, clock: bool = False, topics=None, context=None
         node.destroy_node()
         if own:
             rclpy.try_shutdown()
+
+
+class _Publishers:
+    """play's publishers, one per topic, each offering the QoS its
+    publishers offered when recorded (and the overrides for all)."""
+
+    def __init__(self, node, reliability: str | None, durability: str | None):
+        self.node, self.reliability, self.durability = node, reliability, durability
+        self.made: dict = {}
+
+    def of(self, type_name: str, ch):
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+        if ch.topic not in self.made:
+            prof = recorded_qos(ch.metadata.get("offered_qos_profiles", ""))
+            if self.reliability:
+                prof.reliability = ReliabilityPolicy.RELIABLE \
+                    if self.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+            if self.durability:
+                prof.durability = DurabilityPolicy.TRANSIENT_LOCAL \
+                    if self.durability == "transient_local" else DurabilityPolicy.VOLATILE
+            self.made[ch.topic] = self.node.create_publisher(
+                bagfile.get_message_class(type_name), ch.topic, prof)
+        return self.made[ch.topic]
+
+
+def _summary_channels(path):
+    """The channels of the file's summary (none for a torn file: play then
+    learns them while streaming)."""
+    with open(path, "rb") as f:
+        try:
+            return list(bagfile.make_reader(f).get_summary().channels.values())
+        except Exception:  # noqa: BLE001 - torn: learn the channels while streaming
+            return []
+
+
+def _sleep_until(node, due: float, spin) -> bool:
+    """Wait (spinning) until time.monotonic() reaches ``due``; False if the
+    node's context stopped meanwhile."""
+    while True:
+        dt = due - time.monotonic()
+        if dt <= 0:
+            return node.context.ok()
+        if not node.context.ok():
+            return False
+        spin(min(dt, 0.01))
 
 
 def print_info(path) -> None:
@@ -336,7 +353,7 @@ def print_info(path) -> None:
               "Serialization Format: cdr")
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mml-bag", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("info", help="topics, types, counts, duration, distro")
@@ -367,7 +384,41 @@ def main(argv=None):
     p.add_argument("file")
     p.add_argument("-o", "--output")
     p.add_argument("--force", action="store_true", help="replace an existing output")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _run(a, path: Path) -> None:
+    """One subcommand on an MCAP file (checked)."""
+    if a.cmd == "info":
+        print_info(path)
+    elif a.cmd == "export":
+        out = a.output or f"{path.stem}{a.topic.replace('/', '_')}.csv"
+        n = export_csv(path, a.topic, out, force=a.force)
+        print(f"{n} messages of {a.topic} -> {out}")
+    elif a.cmd == "plot":
+        print(plot(path, a.output or path.with_suffix(".png"), force=a.force))
+    elif a.cmd == "play":
+        def show(t, dur, k):
+            print(f"\r[playing] {t:8.2f} / {dur:.2f} s  x{a.rate:g}  {k} messages",
+                  end="", file=sys.stderr, flush=True)
+        n = play(path, a.rate, a.clock, a.topics, start_offset_s=a.start_offset,
+                 progress=show, reliability=a.qos_reliability,
+                 durability=a.qos_durability)
+        print(f"\nplayed {n} messages", file=sys.stderr)
+    elif a.cmd == "recover":
+        r = bagfile.recover(path, a.output, force=a.force)
+        print(f"recovered {r.messages} messages -> {r.path}")
+        if r.corrupt_chunks:
+            print(f"  {r.corrupt_chunks} chunks ({r.corrupt_bytes} bytes) failed their CRC "
+                  "or would not decompress: left out, not rewritten")
+        for t, k in r.lost_channels.items():
+            print(f"  {t}: {k} messages skipped (its channel or schema record was lost)")
+        for t in r.rebuilt_schemas:
+            print(f"  {t}: schema record lost, rebuilt from the installed .msg files")
+
+
+def main(argv=None):
+    a = _parser().parse_args(argv)
     path = Path(a.file)
     if not path.is_file():
         print(f"mml-bag: no such file: {path}", file=sys.stderr)
@@ -381,32 +432,7 @@ def main(argv=None):
         print(f"mml-bag: --rate must be > 0, got {a.rate}", file=sys.stderr)
         return 2
     try:
-        if a.cmd == "info":
-            print_info(path)
-        elif a.cmd == "export":
-            out = a.output or f"{path.stem}{a.topic.replace('/', '_')}.csv"
-            n = export_csv(path, a.topic, out, force=a.force)
-            print(f"{n} messages of {a.topic} -> {out}")
-        elif a.cmd == "plot":
-            print(plot(path, a.output or path.with_suffix(".png"), force=a.force))
-        elif a.cmd == "play":
-            def show(t, dur, k):
-                print(f"\r[playing] {t:8.2f} / {dur:.2f} s  x{a.rate:g}  {k} messages",
-                      end="", file=sys.stderr, flush=True)
-            n = play(path, a.rate, a.clock, a.topics, start_offset_s=a.start_offset,
-                     progress=show, reliability=a.qos_reliability,
-                     durability=a.qos_durability)
-            print(f"\nplayed {n} messages", file=sys.stderr)
-        elif a.cmd == "recover":
-            r = bagfile.recover(path, a.output, force=a.force)
-            print(f"recovered {r.messages} messages -> {r.path}")
-            if r.corrupt_chunks:
-                print(f"  {r.corrupt_chunks} chunks ({r.corrupt_bytes} bytes) failed their CRC "
-                      "or would not decompress: left out, not rewritten")
-            for t, k in r.lost_channels.items():
-                print(f"  {t}: {k} messages skipped (its channel or schema record was lost)")
-            for t in r.rebuilt_schemas:
-                print(f"  {t}: schema record lost, rebuilt from the installed .msg files")
+        _run(a, path)
     except (BagError, FileExistsError, bagfile.DecodeError, bagfile.NotMcapError,
             McapError) as exc:
         print(f"mml-bag: {exc}", file=sys.stderr)

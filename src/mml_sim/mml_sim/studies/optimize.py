@@ -49,7 +49,7 @@ Constraints, as penalties on the objective (each stated in result.json):
 
 The objective is one steady speed (or displacement per cycle) at one
 frequency: the swimmer from the straight start, 10 slowest relaxation times
-of transient (:func:`periods_for`), then 4 or 5 steady periods, measured at the
+of transient (:func:`~mml_sim.model.analysis.default_periods`), then 4 or 5 steady periods, measured at the
 head's free end as docs/science.md defines it.  The global stage is scipy's
 ``differential_evolution`` (seeded, ``workers`` = the cores, deferred
 updating, so the result depends on the seed only), then Powell's method
@@ -74,220 +74,14 @@ import numpy as np
 
 from mml_msgs_py.files import check_range, writable_dir, writable_file
 
-from ..fields import Oscillating, Waveform
-from ..model import ChainModel, SwimmerParams
-from ..model.analysis import default_periods, relaxation_time, run_periods
-from ..model.params import E2_AL, TABLE1, central_joint, multilayer, table1
+from ..model import SwimmerParams
+from ..model.params import central_joint, multilayer, table1
+from .design_space import Space, build_layers, decode, objective_unit, segment_profile, vector_of
+from .optimize_report import BEGIN, END, plots, report_section, table_md
 from .report import insert_section
+from .steady import MAX_TURN_PER_PERIOD, evaluate
+from .waveform_study import optimise_waveform
 
-B_LIMIT_T = math.hypot(TABLE1.Bx, TABLE1.By)      # the paper's field at its peak: 14.1 mT
-RATIO_PAPER = math.atan2(TABLE1.By, TABLE1.Bx)    # By/Bx = 1: 45 degrees
-# a steady (periodic) state: the body turns less than this per period
-MAX_TURN_PER_PERIOD = 1e-3
-# the waveform study: the field never points backwards
-MAX_SWING_RAD = math.pi / 2
-
-
-# ----------------------------------------------------------------- the space
-@dataclass(frozen=True)
-class Space:
-    """The design variables, their bounds and the constraints."""
-    profile_points: int = 5
-    t_max_m: float = 100e-9            # Permalloy thickness: 0 .. Table 1's t
-    coat_max_m: float = 50e-9          # Al coating on each face: 0 .. 50 nm
-    max_uncoated: int = 2              # uncoated joints: 0 .. this many
-    n_segments: tuple = (10, 10)       # tail segments (lo, hi); fixed when equal
-    tail_length_m: tuple = (100e-6, 100e-6)   # (lo, hi); fixed when equal
-    frequency_hz: tuple = (2.0, 80.0)  # (lo, hi); fixed when equal
-    ratio_rad: tuple = (RATIO_PAPER, RATIO_PAPER)   # atan(By/Bx) (lo, hi); fixed when equal
-    b_limit_t: float = B_LIMIT_T
-    min_thickness_m: float = 50e-9
-    max_joint_rad: float = 0.5
-    max_relaxation_s: float = 0.2
-    objective: str = "speed"           # or "displacement" (per cycle)
-
-    def __post_init__(self):
-        if self.objective not in ("speed", "displacement"):
-            raise ValueError(f"objective: speed or displacement, got {self.objective!r}")
-        if not (isinstance(self.profile_points, int) and 1 <= self.profile_points <= 20):
-            raise ValueError("profile_points: an integer 1..20")
-        for name in ("n_segments", "tail_length_m", "frequency_hz", "ratio_rad"):
-            lo, hi = getattr(self, name)
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-                raise ValueError(f"{name}: need 0 < lo <= hi, got {(lo, hi)!r}")
-        if self.ratio_rad[1] >= math.pi / 2:
-            raise ValueError("ratio_rad: must stay below pi/2 (Bx > 0)")
-
-    # the decision vector: the profile (K values in [0, 1] of t_max), then
-    # the coating (fraction of coat_max), the uncoated joints (a count and
-    # max_uncoated positions in [0, 1] along the tail) and the freed ones
-    # among n_segments, tail length, log frequency, field angle; a variable
-    # whose range is empty is left out
-    def slots(self) -> list[tuple[str, float, float, bool]]:
-        """(name, low, high, integer) of each entry of the decision vector."""
-        out = [(f"t{k}", 0.0, 1.0, False) for k in range(self.profile_points)]
-        if self.coat_max_m > 0:
-            out.append(("coat", 0.0, 1.0, False))
-        if self.max_uncoated > 0:
-            out.append(("n_uncoated", 0, self.max_uncoated, True))
-            out += [(f"uncoated{k}", 0.0, 1.0, False) for k in range(self.max_uncoated)]
-        for name in self.free():
-            lo, hi = getattr(self, name)
-            if name == "n_segments":
-                out.append((name, int(lo), int(hi), True))
-            elif name == "frequency_hz":
-                out.append(("log_frequency_hz", math.log(lo), math.log(hi), False))
-            else:
-                out.append((name, lo, hi, False))
-        return out
-
-    def free(self) -> list[str]:
-        out = []
-        for name in ("n_segments", "tail_length_m", "frequency_hz", "ratio_rad"):
-            lo, hi = getattr(self, name)
-            if hi > lo:
-                out.append(name)
-        return out
-
-    def bounds(self) -> tuple[list, list]:
-        """(bounds, integrality) of the decision vector."""
-        sl = self.slots()
-        return [(lo, hi) for _, lo, hi, _ in sl], [i for *_, i in sl]
-
-    def labels(self) -> list[str]:
-        return [n for n, *_ in self.slots()]
-
-    def continuous(self) -> np.ndarray:
-        """Mask of the continuous entries of the decision vector."""
-        return ~np.array([i for *_, i in self.slots()])
-
-
-@dataclass
-class Design:
-    """A decoded decision vector: the swimmer, the drive and the layers."""
-    params: SwimmerParams
-    frequency_hz: float
-    bx_t: float
-    by_t: float
-    thickness_m: np.ndarray            # Permalloy per tail segment
-    coat_m: float
-    uncoated: list                      # tail joint indices (1 = between tail segments 1, 2)
-    violation: float = 0.0              # thickness constraint, relative
-
-    def describe(self) -> dict:
-        return {"n_tail_segments": int(self.thickness_m.size),
-                "tail_length_m": float(self.params.lengths[1:].sum()),
-                "permalloy_thickness_m": [float(t) for t in self.thickness_m],
-                "al_coating_m": float(self.coat_m), "uncoated_joints": list(self.uncoated),
-                "frequency_hz": self.frequency_hz, "bx_t": self.bx_t, "by_t": self.by_t}
-
-
-def ej_layers(t: np.ndarray, coat: float, w: float = TABLE1.w_tail, E1: float = TABLE1.E,
-              E2: float = E2_AL) -> np.ndarray:
-    """(EJ)_eff of a Permalloy film t coated by Al ``coat`` on both faces
-    (the Discussion's tri-layer formula; c = 0 gives E t^3 w / 12)."""
-    t = np.asarray(t, dtype=float)
-    return w / 12.0 * (E1 * t ** 3 + 8.0 * E2 * ((t / 2 + coat) ** 3 - (t / 2) ** 3))
-
-
-def build_layers(thickness_m, coat_m: float, uncoated=(), tail_length_m: float = 100e-6,
-                 name: str = "design", notes: str = "") -> SwimmerParams:
-    """A head (Table 1) and a tail of len(thickness_m) equal segments with
-    these layers (see the module docstring for the mapping onto springs)."""
-    m = TABLE1
-    t = np.asarray(thickness_m, dtype=float)
-    n = t.size
-    l = tail_length_m / n
-    ej = ej_layers(t, coat_m)
-    ej_bare = ej_layers(t, 0.0)
-    kappa = np.empty(n)
-    kappa[0] = ej[0] / l                         # head joint: the first tail segment's EJ
-    for j in range(1, n):
-        a, b = (ej_bare[j - 1], ej_bare[j]) if j in uncoated else (ej[j - 1], ej[j])
-        kappa[j] = 1.0 / ((l / 2) / a + (l / 2) / b) if a > 0 and b > 0 else 0.0
-    lengths = np.r_[m.l_head, np.full(n, l)]
-    xi = np.r_[m.zeta_head, np.full(n, m.zeta_par)]
-    eta = np.r_[m.zeta_head, np.full(n, m.zeta_perp)]
-    mag = np.r_[0.0, m.Ms * t * m.w_tail]        # the head is not magnetic (eqs. 6-7)
-    return SwimmerParams(lengths, xi, eta, mag, np.maximum(kappa, 1e-30), name=name, notes=notes)
-
-
-def segment_profile(points, n: int) -> np.ndarray:
-    """The thickness of each of n tail segments (at its midpoint) from the
-    profile's control points, spread evenly from the head end to the free end."""
-    points = np.asarray(points, dtype=float)
-    if points.size == 1:
-        return np.full(n, points[0])
-    return np.interp((np.arange(n) + 0.5) / n, np.linspace(0.0, 1.0, points.size), points)
-
-
-def decode(x, space: Space) -> Design:
-    v = dict(zip(space.labels(), np.asarray(x, dtype=float)))
-    K = space.profile_points
-    prof = np.clip([v[f"t{k}"] for k in range(K)], 0.0, 1.0) * space.t_max_m
-    coat = float(np.clip(v.get("coat", 0.0), 0.0, 1.0)) * space.coat_max_m
-    n_unc = int(round(v.get("n_uncoated", 0)))
-    pos = [v[f"uncoated{k}"] for k in range(space.max_uncoated)]
-    n = int(round(v.get("n_segments", space.n_segments[0])))
-    L = v.get("tail_length_m", space.tail_length_m[0])
-    f = math.exp(v["log_frequency_hz"]) if "log_frequency_hz" in v else space.frequency_hz[0]
-    ratio = v.get("ratio_rad", space.ratio_rad[0])
-    t = segment_profile(prof, n)
-    unc = sorted({int(min(n - 1, max(1, round(1 + p * (n - 2))))) for p in pos[:n_unc]}) \
-        if n > 1 else []
-    total = t + 2 * coat
-    need = space.min_thickness_m
-    viol = float(np.sum(np.maximum(0.0, need - total)) / need)
-    for j in unc:                                 # the bare film at an uncoated joint
-        viol += float(max(0.0, need - t[j - 1]) + max(0.0, need - t[j])) / need
-    p = build_layers(np.maximum(t, 0.0), coat, unc, L, name="optimum",
-                     notes="mml-optimize: Permalloy profile + Al coating, see result.json")
-    return Design(p, f, space.b_limit_t * math.cos(ratio), space.b_limit_t * math.sin(ratio),
-                  t, coat, unc, viol)
-
-
-# ---------------------------------------------------------------- evaluation
-def relaxation_s(model: ChainModel, bx_t: float) -> float:
-    """The slowest relaxation time (s): :func:`.model.analysis.relaxation_time`."""
-    return relaxation_time(model, bx_t)
-
-
-def periods_for(tau_s: float, frequency_hz: float) -> tuple[int, int]:
-    """(total, steady) periods: the core's rule (:func:`default_periods`,
-    10 relaxation times of transient), the same mml-sweep uses."""
-    return default_periods(frequency_hz, tau_s)
-
-
-def evaluate(params: SwimmerParams, frequency_hz: float, bx_t: float = TABLE1.Bx,
-             by_t: float = TABLE1.By, rtol: float = 1e-5, wave: Waveform | None = None,
-             max_relaxation_s: float = math.inf) -> dict:
-    """Steady speed, displacement per cycle, largest joint angle and the
-    relaxation time of one design at one frequency (eq. 11, or ``wave``)."""
-    t0 = time.perf_counter()
-    model = ChainModel(params)
-    tau = relaxation_s(model, bx_t if wave is None else float(np.hypot(*wave(0.0))))
-    out = {"frequency_hz": float(frequency_hz), "relaxation_s": tau}
-    if not math.isfinite(tau) or tau > max_relaxation_s:
-        out.update(speed_m_s=0.0, steady_m=0.0, max_joint_rad=0.0, periods=[0, 0],
-                   wall_s=time.perf_counter() - t0, evaluated=False)
-        return out
-    wave = Oscillating(bx_t, by_t, frequency_hz) if wave is None else wave
-    total, steady = periods_for(tau, frequency_hz)
-    spp = 16
-    sol = run_periods(model, wave, total, spp, rtol=rtol, atol=rtol * 1e-2)
-    y = sol.y[::spp]
-    k0 = total - steady
-    d = (y[-1, 0] - y[k0, 0]) / steady
-    dy = (y[-1, 1] - y[k0, 1]) / steady
-    # a periodic state does not turn: the head's angle per steady period
-    turn = float(y[-1, 2] - y[k0, 2]) / steady
-    th = model.segment_angles(sol.y[k0 * spp:])
-    joint = float(np.abs(np.diff(th, axis=1)).max()) if th.shape[1] > 1 else 0.0
-    out.update(speed_m_s=float(abs(d) * frequency_hz), steady_m=float(d), steady_y_m=float(dy),
-               drift_m=float(math.hypot(d, dy)), turn_per_period_rad=turn,
-               max_joint_rad=joint, periods=[total, steady], wall_s=time.perf_counter() - t0,
-               evaluated=True)
-    return out
 
 
 def objective(x, space: Space, rtol: float = 1e-5) -> float:
@@ -451,104 +245,6 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
     return out
 
 
-# ------------------------------------------------------------- the waveform
-class DirectionWaveform(Waveform):
-    """A field of constant magnitude |B| = b whose direction swings about x
-    as a Fourier series: phi(t) = sum_k a_k sin(k w t) + b_k cos(k w t) -
-    sum_k b_k (so phi(0) = 0, the straight start's alignment).  Eq. 11 at By/Bx = 1 swings |phi| to 45
-    degrees with |B| from 10 to 14.1 mT; this uses the whole limit always."""
-
-    def __init__(self, b_t: float, frequency_hz: float, sin_coeffs, cos_coeffs=()):
-        self.b = float(b_t)
-        self.f = float(frequency_hz)
-        self.omega = 2 * math.pi * self.f
-        self.a = np.asarray(sin_coeffs, dtype=float)
-        self.c = np.asarray(cos_coeffs, dtype=float) if len(cos_coeffs) else np.zeros_like(self.a)
-        self.k = np.arange(1, self.a.size + 1)
-
-    @property
-    def period(self) -> float:
-        return 1.0 / self.f
-
-    def max_swing(self, samples: int = 256) -> float:
-        """max |phi| over a period (rad)."""
-        return max(abs(self._phi(t)) for t in np.arange(samples) / (samples * self.f))
-
-    def _phi(self, t):
-        ph = self.k * self.omega * t
-        return float(self.a @ np.sin(ph) + self.c @ np.cos(ph) - self.c.sum())
-
-    def value(self, t):
-        p = self._phi(t)
-        return np.array([self.b * math.cos(p), self.b * math.sin(p)])
-
-    def rate(self, t):
-        ph = self.k * self.omega * t
-        dp = float((self.a * self.k * self.omega) @ np.cos(ph)
-                   - (self.c * self.k * self.omega) @ np.sin(ph))
-        p = self._phi(t)
-        return np.array([-self.b * math.sin(p) * dp, self.b * math.cos(p) * dp])
-
-
-def _feasible_wave(z, f: float, b: float) -> "DirectionWaveform":
-    """The waveform of coefficients ``z`` (sines, then cosines), scaled down
-    as a whole where it would swing past MAX_SWING_RAD (so every candidate
-    keeps the field from pointing backwards)."""
-    n = len(z) // 2
-    w = DirectionWaveform(b, f, z[:n], z[n:])
-    m = w.max_swing()
-    if m > MAX_SWING_RAD:
-        k = MAX_SWING_RAD / m * (1 - 1e-9)
-        w = DirectionWaveform(b, f, np.asarray(z[:n]) * k, np.asarray(z[n:]) * k)
-    return w
-
-
-def _wave_obj(z, params, f, b, rtol):
-    """Minus the drift speed (um/s, its magnitude: an asymmetric swing may
-    swim at an angle to x), penalised when the swimmer does not settle into
-    a periodic state."""
-    w = _feasible_wave(z, f, b)
-    r = evaluate(params, f, rtol=rtol, wave=w)
-    if not r["evaluated"]:
-        return 50.0
-    pen = 100.0 * max(0.0, abs(r["turn_per_period_rad"]) - MAX_TURN_PER_PERIOD)
-    return -r["drift_m"] * f * 1e6 + pen
-
-
-def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
-                      budget: int = 400, seed: int = 1, jobs: int | None = None,
-                      b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> dict:
-    """The best direction history (``harmonics`` sine and cosine
-    coefficients, |phi(t)| <= MAX_SWING_RAD by scaling, see _feasible_wave)
-    at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)."""
-    from scipy.optimize import differential_evolution
-    nd = 2 * harmonics
-    popsize = max(5, min(15, budget // (nd * 10)))
-    maxiter = max(1, budget // (popsize * nd) - 1)
-    jobs = jobs or os.cpu_count() or 1
-    de = differential_evolution(_wave_obj, [(-math.pi / 2, math.pi / 2)] * nd,
-                                args=(params, frequency_hz, b_t, rtol), seed=seed,
-                                maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
-                                init="latinhypercube", updating="deferred",
-                                workers=jobs if jobs > 1 else 1)
-    w = _feasible_wave(de.x, frequency_hz, b_t)
-    best = evaluate(params, frequency_hz, rtol=rtol, wave=w)
-    eq11 = evaluate(params, frequency_hz, b_t / math.sqrt(2), b_t / math.sqrt(2), rtol)
-    speed = best["drift_m"] * frequency_hz
-    return {"frequency_hz": frequency_hz, "b_t": b_t, "harmonics": harmonics,
-            "sin_coeffs_rad": [float(v) for v in w.a],
-            "cos_coeffs_rad": [float(v) for v in w.c],
-            "max_swing_rad": w.max_swing(), "feasible": bool(w.max_swing() <= MAX_SWING_RAD),
-            "turn_per_period_rad": best["turn_per_period_rad"],
-            "direction_rad": math.atan2(best["steady_y_m"], best["steady_m"]),
-            "speed_m_s": speed, "steady_m": best["drift_m"],
-            "max_joint_rad": best["max_joint_rad"],
-            "eq11_speed_m_s": eq11["speed_m_s"], "eq11_steady_m": eq11["steady_m"],
-            "gain": speed / eq11["speed_m_s"] if eq11["speed_m_s"] else math.nan,
-            "nfev": int(de.nfev)}
-
-
-# ----------------------------------------------------------------- checking
 def reevaluate_with_sweep(best_json: Path, frequency_hz: float, bx_t: float, by_t: float,
                           periods: tuple[int, int], rtol: float = 1e-7) -> dict:
     """The optimum's speed from its JSON by ``mml-sweep`` in a separate
@@ -565,147 +261,6 @@ def reevaluate_with_sweep(best_json: Path, frequency_hz: float, bx_t: float, by_
             "steady_m": row["steady_m"]}
 
 
-# ------------------------------------------------------------------ outputs
-def _plots(out: Path, result: dict, curves: dict) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    files = []
-
-    def save(fig, name: str) -> str:
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
-        return name
-
-    opt = result["optimum"]["design"]
-    t = np.array(opt["permalloy_thickness_m"]) * 1e9
-    n = t.size
-    L = opt["tail_length_m"] * 1e6
-    s = (np.arange(n) + 0.5) * L / n
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    ax.step(np.r_[0, s + L / n / 2], np.r_[t[0], t], where="pre", color="C0",
-            label="Permalloy (optimum)")
-    ax.axhline(100, color="C1", ls="--", lw=1, label="Table 1: 100 nm Permalloy")
-    ax.axhline(50, color="C2", ls=":", lw=1, label="multilayer core: 50 nm")
-    c = opt["al_coating_m"] * 1e9
-    if c > 0:
-        ax.fill_between(np.r_[0, s + L / n / 2], 0, 2 * c, step="pre", color="0.85",
-                        label=f"Al coating, 2 x {c:.0f} nm", zorder=0)
-    for j in opt["uncoated_joints"]:
-        ax.axvline(j * L / n, color="C3", lw=1)
-    ax.set(xlabel="arc length along the tail (um)", ylabel="thickness (nm)",
-           title="the optimum's layers (red: uncoated joints)", ylim=(0, 110))
-    ax.legend(fontsize=7, loc="lower left")
-    files.append(save(fig, "thickness_profile.png"))
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for i, (label, rows) in enumerate(curves.items()):
-        f = [r["frequency_hz"] for r in rows]
-        v = [r["speed_m_s"] * 1e6 for r in rows]
-        ax.plot(f, v, "o-", ms=3, color=f"C{i}", label=label)
-    ax.set(xscale="log", xlabel="frequency (Hz)", ylabel="steady speed (um/s)",
-           title="speed against frequency (eq. 11 at the optimum's field)")
-    ax.legend(fontsize=8)
-    files.append(save(fig, "speed_vs_frequency.png"))
-    h = -np.array(result["search"]["history"])
-    fig, ax = plt.subplots(figsize=(6.5, 3.4))
-    ax.plot(np.arange(1, h.size + 1), h, "-", color="C0", label="differential evolution")
-    ax.axhline(result["optimum"]["value"], color="C3", ls="--", lw=1, label="after polish")
-    best_paper = max(r["value"] for r in result["paper"].values())
-    ax.axhline(best_paper, color="k", ls=":", lw=1, label="best paper design")
-    ax.set(xlabel="generation", ylabel=f"best {result['space']['objective']}",
-           title="convergence")
-    ax.legend(fontsize=8)
-    files.append(save(fig, "convergence.png"))
-    return files
-
-
-def _unit(space: Space) -> tuple[str, float, str]:
-    return ("speed_m_s", 1e6, "um/s") if space.objective == "speed" else ("steady_m", 1e6, "um")
-
-
-def table_md(result: dict) -> str:
-    rows = ["| design | speed (um/s) | displacement per cycle (um) | best frequency (Hz) | "
-            "largest joint angle (rad) | gain |", "|---|---|---|---|---|---|"]
-    ref = max(r["value"] for r in result["paper"].values())
-    for name, r in list(result["paper"].items()) + [("optimum", result["optimum"])]:
-        rows.append(f"| {name} | {r['speed_m_s'] * 1e6:.2f} | {abs(r['steady_m']) * 1e6:.3f} | "
-                    f"{r['frequency_hz']:.2f} | {r['max_joint_rad']:.3f} | "
-                    f"x{r['value'] / ref:.2f} |")
-    return "\n".join(rows)
-
-
-FREE_NAMES = {"frequency_hz": "the driving frequency", "ratio_rad": "the field ratio By/Bx",
-              "n_segments": "the number of segments", "tail_length_m": "the tail length"}
-BEGIN = "<!-- mml-optimize: begin (generated; do not edit) -->"
-END = "<!-- mml-optimize: end -->"
-
-
-def report_section(result: dict, rel: str) -> str:
-    """The report's section, from the computed values only."""
-    sp = result["space"]
-    opt = result["optimum"]
-    d = opt["design"]
-    bestp = max(result["paper"].items(), key=lambda kv: kv[1]["value"])
-    gain = opt["value"] / bestp[1]["value"]
-    t = np.array(d["permalloy_thickness_m"]) * 1e9
-    wf = result.get("waveform")
-    lines = [BEGIN, "", "## Can multilayers propel sperm-like swimmers? The optimum", "",
-             f"`mml-optimize --seed {result['seed']} --budget {result['budget']}` searched "
-             f"{result['search']['nfev_de'] + result['search']['nfev_polish']} designs in "
-             f"{result['search']['wall_s'] / 60:.1f} min on {result['jobs']} cores "
-             f"(one evaluation of Table 1's tail: {result['evaluation_s']['median'] * 1e3:.0f} "
-             f"ms; over the search, {result['evaluation_s']['search_mean'] * 1e3:.0f} ms of a "
-             f"core on average).  Variables: the Permalloy "
-             f"thickness along the tail ({sp['profile_points']} control points, 0 to "
-             f"{sp['t_max_m'] * 1e9:.0f} nm), an Al coating on both faces (0 to "
-             f"{sp['coat_max_m'] * 1e9:.0f} nm), up to {sp['max_uncoated']} uncoated joints"
-             + "".join(f", {FREE_NAMES[n]}" for n in result["free"]) +
-             f".  Constraints: the head of Table 1, |B| <= {sp['b_limit_t'] * 1e3:.1f} mT (the "
-             f"paper's field at its peak), every segment at least "
-             f"{sp['min_thickness_m'] * 1e9:.0f} nm thick, joint angles <= "
-             f"{sp['max_joint_rad']} rad over the cycle, the slowest relaxation <= "
-             f"{sp['max_relaxation_s']} s.", "",
-             table_md(result), "",
-             f"The optimum is **{gain:.2f}x** the best of the paper's designs under the same "
-             f"constraints and field ({bestp[0]}, {bestp[1]['speed_m_s'] * 1e6:.2f} um/s at "
-             f"{bestp[1]['frequency_hz']:.1f} Hz): {opt['speed_m_s'] * 1e6:.2f} um/s at "
-             f"{opt['frequency_hz']:.1f} Hz with "
-             f"{'By/Bx = %.2f' % (d['by_t'] / d['bx_t'])}.  Its tail: "
-             f"{d['n_tail_segments']} segments over {d['tail_length_m'] * 1e6:.0f} um, Permalloy "
-             f"from {t.min():.0f} to {t.max():.0f} nm (head end {t[0]:.0f} nm, free end "
-             f"{t[-1]:.0f} nm), Al coating {d['al_coating_m'] * 1e9:.1f} nm, uncoated joints "
-             f"{d['uncoated_joints'] or 'none'}; largest joint angle "
-             f"{opt['max_joint_rad']:.3f} rad.  Re-evaluated from `best.json` by `mml-sweep` in "
-             f"a separate process (rtol 1e-7): {result['reevaluated']['speed_m_s'] * 1e6:.3f} "
-             f"um/s, {100 * result['reevaluated']['relative_difference']:+.3f} % from the "
-             "optimiser's value.", "",
-             f"![thickness profile]({rel}/thickness_profile.png)", "",
-             f"![speed against frequency]({rel}/speed_vs_frequency.png)", "",
-             f"![convergence]({rel}/convergence.png)", "",
-             "Sensitivity: the speed when each quantity of the optimum is 10 % off, as a "
-             "fabrication error would make it (°: outside the design's bounds -- thinner "
-             "than the handling minimum or thicker than t_max -- computed all the same):", "",
-             "| quantity | -10 % | +10 % |", "|---|---|---|"]
-    for r in result["sensitivity"]:
-        def fmt(key):
-            return f"{100 * r[key]:+.1f} %" + (" °" if r.get(key + "_outside") else "")
-        lines.append(f"| {r['variable']} | {fmt('minus_10pct')} | {fmt('plus_10pct')} |")
-    if wf:
-        lines += ["", f"Beyond eq. 11: for the optimum at {wf['frequency_hz']:.1f} Hz, a field of "
-                  f"constant magnitude {wf['b_t'] * 1e3:.1f} mT whose direction swings as "
-                  f"{wf['harmonics']} harmonics (optimised, {wf['nfev']} evaluations) gives "
-                  f"{wf['speed_m_s'] * 1e6:.2f} um/s against {wf['eq11_speed_m_s'] * 1e6:.2f} "
-                  f"um/s for eq. 11 at the same peak |B| (x{wf['gain']:.2f}), swimming "
-                  f"{math.degrees(wf['direction_rad']):.1f} deg from x; the swing stays within "
-                  f"{math.degrees(wf['max_swing_rad']):.0f} deg (bound 90), the largest joint "
-                  f"angle {wf['max_joint_rad']:.3f} rad.  Coefficients (rad): sin "
-                  f"{[round(v, 3) for v in wf['sin_coeffs_rad']]}, cos "
-                  f"{[round(v, 3) for v in wf['cos_coeffs_rad']]}."]
-    lines += ["", END]
-    return "\n".join(lines)
-
-
 def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | None = None,
         rtol: float = 1e-5, waveform_budget: int = 400, report: Path | None = None,
         log=sys.stderr) -> dict:
@@ -714,7 +269,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
     jobs = jobs or os.cpu_count() or 1
     t_all = time.perf_counter()
     # the cost of one evaluation, measured on Table 1's tail in the space
-    x_t1 = _vector_of(space, np.ones(space.profile_points), 0.0)
+    x_t1 = vector_of(space, np.ones(space.profile_points), 0.0)
     ev = []
     for _ in range(5):
         t0 = time.perf_counter()
@@ -722,7 +277,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
         ev.append(time.perf_counter() - t0)
     search = optimise(space, seed, budget, jobs, rtol, log)
     d = decode(search["x"], space)
-    key, scale, unit = _unit(space)
+    key, scale, unit = objective_unit(space)
     opt = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, rtol)
     opt["value"] = abs(opt[key]) * scale
     opt["design"] = d.describe()
@@ -761,7 +316,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
               "waveform": wf, "wall_s": time.perf_counter() - t_all,
               "units": "SI (m, s, T, rad); value: " + unit}
     result["search"]["history"] = [float(v) for v in search["history"]]
-    result["files"] = _plots(out, result, curves)
+    result["files"] = plots(out, result, curves)
     (out / "result.json").write_text(json.dumps(result, indent=1, default=_json_default))
     section = report_section(result, os.path.relpath(out, report.parent) if report else ".")
     (out / "report_section.md").write_text(section + "\n")
@@ -780,16 +335,7 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _vector_of(space: Space, profile01, coat01, n_unc: int = 0, pos=()) -> np.ndarray:
-    """The decision vector of a design given by its profile and coating (the
-    free variables at the middle of their bounds)."""
-    given = {f"t{k}": float(p) for k, p in enumerate(profile01)}
-    given.update(coat=float(coat01), n_uncoated=float(n_unc))
-    given.update({f"uncoated{k}": float(p) for k, p in enumerate(pos)})
-    return np.array([given.get(n, 0.5 * (lo + hi)) for n, lo, hi, _ in space.slots()])
-
-
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mml-optimize", description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--budget", type=int, default=3000, help="objective evaluations")
@@ -807,6 +353,11 @@ def main(argv=None) -> int:
     ap.add_argument("--waveform-budget", type=int, default=400,
                     help="evaluations for the waveform study (0: skip)")
     ap.add_argument("--report", default=None, help="a Markdown report to put the section in")
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = _parser()
     a = ap.parse_args(argv)
     try:
         writable_dir(a.out)

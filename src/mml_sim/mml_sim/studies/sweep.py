@@ -162,7 +162,7 @@ def check_study_args(a) -> None:
             check_range("--" + name.replace("_", "-"), v, -1.0, 1.0)
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mml-sweep", description="frequency sweep (eq. 11)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--preset", default="table1", help="table1 | multilayer | central_joint | two_link")
@@ -192,6 +192,11 @@ def main(argv=None):
                          "along y); coupled with --hydro stokeslet")
     ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
+    return ap
+
+
+def main(argv=None):
+    ap = _parser()
     a = ap.parse_args(argv)
     try:
         check_study_args(a)

@@ -1,0 +1,115 @@
+"""Beyond eq. 11: a field of constant magnitude whose direction swings as
+a few optimised harmonics (mml-optimize's waveform study)."""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from ..fields import Waveform
+from ..model import SwimmerParams
+from .design_space import B_LIMIT_T
+from .steady import MAX_TURN_PER_PERIOD, evaluate
+
+# the field never points backwards
+MAX_SWING_RAD = math.pi / 2
+
+
+class DirectionWaveform(Waveform):
+    """A field of constant magnitude |B| = b whose direction swings about x
+    as a Fourier series: phi(t) = sum_k a_k sin(k w t) + b_k cos(k w t) -
+    sum_k b_k (so phi(0) = 0, the straight start's alignment).  Eq. 11 at By/Bx = 1 swings |phi| to 45
+    degrees with |B| from 10 to 14.1 mT; this uses the whole limit always."""
+
+    def __init__(self, b_t: float, frequency_hz: float, sin_coeffs, cos_coeffs=()):
+        self.b = float(b_t)
+        self.f = float(frequency_hz)
+        self.omega = 2 * math.pi * self.f
+        self.a = np.asarray(sin_coeffs, dtype=float)
+        self.c = np.asarray(cos_coeffs, dtype=float) if len(cos_coeffs) else np.zeros_like(self.a)
+        self.k = np.arange(1, self.a.size + 1)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.f
+
+    def max_swing(self, samples: int = 256) -> float:
+        """max |phi| over a period (rad)."""
+        return max(abs(self._phi(t)) for t in np.arange(samples) / (samples * self.f))
+
+    def _phi(self, t):
+        ph = self.k * self.omega * t
+        return float(self.a @ np.sin(ph) + self.c @ np.cos(ph) - self.c.sum())
+
+    def value(self, t):
+        p = self._phi(t)
+        return np.array([self.b * math.cos(p), self.b * math.sin(p)])
+
+    def rate(self, t):
+        ph = self.k * self.omega * t
+        dp = float((self.a * self.k * self.omega) @ np.cos(ph)
+                   - (self.c * self.k * self.omega) @ np.sin(ph))
+        p = self._phi(t)
+        return np.array([-self.b * math.sin(p) * dp, self.b * math.cos(p) * dp])
+
+
+def _feasible_wave(z, f: float, b: float) -> "DirectionWaveform":
+    """The waveform of coefficients ``z`` (sines, then cosines), scaled down
+    as a whole where it would swing past MAX_SWING_RAD (so every candidate
+    keeps the field from pointing backwards)."""
+    n = len(z) // 2
+    w = DirectionWaveform(b, f, z[:n], z[n:])
+    m = w.max_swing()
+    if m > MAX_SWING_RAD:
+        k = MAX_SWING_RAD / m * (1 - 1e-9)
+        w = DirectionWaveform(b, f, np.asarray(z[:n]) * k, np.asarray(z[n:]) * k)
+    return w
+
+
+def _wave_obj(z, params, f, b, rtol):
+    """Minus the drift speed (um/s, its magnitude: an asymmetric swing may
+    swim at an angle to x), penalised when the swimmer does not settle into
+    a periodic state."""
+    w = _feasible_wave(z, f, b)
+    r = evaluate(params, f, rtol=rtol, wave=w)
+    if not r["evaluated"]:
+        return 50.0
+    pen = 100.0 * max(0.0, abs(r["turn_per_period_rad"]) - MAX_TURN_PER_PERIOD)
+    return -r["drift_m"] * f * 1e6 + pen
+
+
+def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
+                      budget: int = 400, seed: int = 1, jobs: int | None = None,
+                      b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> dict:
+    """The best direction history (``harmonics`` sine and cosine
+    coefficients, |phi(t)| <= MAX_SWING_RAD by scaling, see _feasible_wave)
+    at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)."""
+    from scipy.optimize import differential_evolution
+    nd = 2 * harmonics
+    popsize = max(5, min(15, budget // (nd * 10)))
+    maxiter = max(1, budget // (popsize * nd) - 1)
+    jobs = jobs or os.cpu_count() or 1
+    de = differential_evolution(_wave_obj, [(-math.pi / 2, math.pi / 2)] * nd,
+                                args=(params, frequency_hz, b_t, rtol), seed=seed,
+                                maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
+                                init="latinhypercube", updating="deferred",
+                                workers=jobs if jobs > 1 else 1)
+    w = _feasible_wave(de.x, frequency_hz, b_t)
+    best = evaluate(params, frequency_hz, rtol=rtol, wave=w)
+    eq11 = evaluate(params, frequency_hz, b_t / math.sqrt(2), b_t / math.sqrt(2), rtol)
+    speed = best["drift_m"] * frequency_hz
+    return {"frequency_hz": frequency_hz, "b_t": b_t, "harmonics": harmonics,
+            "sin_coeffs_rad": [float(v) for v in w.a],
+            "cos_coeffs_rad": [float(v) for v in w.c],
+            "max_swing_rad": w.max_swing(), "feasible": bool(w.max_swing() <= MAX_SWING_RAD),
+            "turn_per_period_rad": best["turn_per_period_rad"],
+            "direction_rad": math.atan2(best["steady_y_m"], best["steady_m"]),
+            "speed_m_s": speed, "steady_m": best["drift_m"],
+            "max_joint_rad": best["max_joint_rad"],
+            "eq11_speed_m_s": eq11["speed_m_s"], "eq11_steady_m": eq11["steady_m"],
+            "gain": speed / eq11["speed_m_s"] if eq11["speed_m_s"] else math.nan,
+            "nfev": int(de.nfev)}
+
+
+# ----------------------------------------------------------------- checking

@@ -31,12 +31,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from mml_sim.model.averages import trailing_mean
+from mml_sim.model.params import table1
 from mml_sim.model.rigid import pivot_offset
 
 from .paths import corner_path
 
 
 LAWS = ("lookahead", "corner", "mpc")
+
+
+# the default swimmer's (Table 1's) pivot: 39.2 um ahead of the head's centre
+TABLE1_PIVOT_M = pivot_offset(table1())
 
 
 @dataclass(frozen=True)
@@ -46,7 +51,7 @@ class GuidanceSettings:
     turn_rate_rad_s: float = 0.5
     average_s: float = 0.125          # one field period at 8 Hz
     waypoint_timeout_s: float = 120.0
-    pivot_offset_m: float = 39e-6     # Table 1: m1/m0 - l_head/2 (see pivot_offset)
+    pivot_offset_m: float = TABLE1_PIVOT_M   # the default swimmer's (see pivot_offset)
     law: str = "corner"               # "corner" (the pivot rounds each corner so the head
     #                                   stays on the path), "lookahead" (line of sight per leg)
     #                                   or "mpc" (model-predictive, see .mpc; needs a planner)

@@ -51,7 +51,7 @@ def _run(capsys, *args):
 
 def test_sweep_cli_walls_and_swimmers(capsys):
     """--side-wall changes the drift (Table 1 along a channel side 45 um
-    away swims ~3 % faster); --swimmers reports one row per swimmer and
+    away swims ~25 % faster: the whole 100 um tail feels the wall); --swimmers reports one row per swimmer and
     frequency; a bad combination exits 2 with the reason."""
     common = ("--freqs", "8", "--jobs", "1", "--periods", "4", "--steady", "2", "--json")
     rc, out, _ = _run(capsys, *common)
@@ -59,7 +59,7 @@ def test_sweep_cli_walls_and_swimmers(capsys):
     rc, out, _ = _run(capsys, *common, "--side-wall=-45e-6")
     d = json.loads(out)
     assert rc == 0 and d["hydro"]["hydro"] == "wall"
-    assert 1.01 < d["results"][0]["steady_m"] / free < 1.10
+    assert 1.15 < d["results"][0]["steady_m"] / free < 1.35
     rc, out, _ = _run(capsys, *common, "--swimmers", "table1", "multilayer@0,60")
     rows = json.loads(out)["results"]
     assert rc == 0 and [r["swimmer"] for r in rows] == ["table1", "multilayer"]

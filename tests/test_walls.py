@@ -13,15 +13,15 @@ from mml_sim.model.analysis import cycle_stats
 from mml_sim.model.params import multilayer, table1
 from mml_sim.model.walls import faxen_parallel, near_wall, slender_factor
 
-A, L = 0.5e-6, 10e-6                # Table 1's tail: half-width, segment
+A, L = 0.5e-6, 100e-6               # Table 1's tail: half-width, length
 
 
 def test_slender_factor_is_katz_near_the_wall_and_one_far_from_it():
     """Near the wall C = 4 pi mu / ln(2h/a): the factor scales as
-    1 / ln(2h/a); it is 1 beyond h* = (a/2) e^(ln(l/a) + 1/2) and
-    continuous there."""
+    1 / ln(2h/a); it is 1 beyond h* = (a/2) e^(ln(L/a) + 1/2) and
+    continuous there (L the whole tail's length)."""
     h_star = A / 2 * math.exp(math.log(L / A) + 0.5)
-    assert h_star == pytest.approx(8.24e-6, rel=1e-2)
+    assert h_star == pytest.approx(82.4e-6, rel=1e-2)
     assert slender_factor(L, A, h_star * 1.0001) == 1.0
     assert slender_factor(L, A, h_star * 0.9999) == pytest.approx(1.0, abs=1e-4)
     f1, f2 = slender_factor(L, A, 2e-6), slender_factor(L, A, 4e-6)
@@ -69,8 +69,8 @@ def test_far_from_the_wall_is_the_papers_rft(preset):
 
 def test_a_close_wall_slows_every_design_and_keeps_their_ranking():
     """At 6 um (the head just clears the wall) the drift per cycle falls
-    (Table 1 by ~10 %, the multilayer by ~23 %); the ranking of the
-    designs holds."""
+    (Table 1 by ~21 %, the multilayer and the central joint by ~40 %); the
+    ranking of the designs holds."""
     w8 = Oscillating(0.01, 0.01, 8.0)
     from mml_sim.model.params import central_joint
     d = {}
@@ -80,3 +80,21 @@ def test_a_close_wall_slows_every_design_and_keeps_their_ranking():
     for name, (near, free) in d.items():
         assert near < 0.95 * free
     assert d["t1"][0] > d["cj"][0] > d["ml"][0]
+
+
+@pytest.mark.parametrize("preset", [table1, multilayer])
+def test_the_wall_does_not_depend_on_the_mesh(preset):
+    """The tail's wall factor is the filament's, not a segment's: at 6 um
+    the relative drop of the drift is the same for 5, 10, 20 and 40
+    segments of the same tail (measured within 0.02 % of each other; with
+    the segment's length in the log it went from -9 % to -21 %)."""
+    w8 = Oscillating(0.01, 0.01, 8.0)
+    drops = []
+    for n in (5, 10, 20, 40):
+        p = preset(n_tail=n)
+        assert near_wall(p, 6e-6).eta[1] / p.eta[1] == pytest.approx(
+            slender_factor(L, A, 6e-6), rel=1e-12)
+        free = cycle_stats(ChainModel(p), w8, rtol=1e-8).steady
+        drops.append(cycle_stats(ChainModel(near_wall(p, 6e-6)), w8, rtol=1e-8).steady / free)
+    assert max(drops) - min(drops) < 1e-3, drops
+    assert 0.55 < min(drops) < 0.85

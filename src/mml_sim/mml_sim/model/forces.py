@@ -125,7 +125,8 @@ class SideWall(Drag):
       normal and towards the wall 4 pi mu / (ln(2d/a) - 1).  As for the
       parallel wall (``walls``), the paper's free coefficients are kept and
       scaled by the ratio of the logarithms to free slender-body theory's
-      ln(l/a) + 1/2, where the wall's is the smaller: factors
+      ln(L/a) + 1/2 for the whole tail's length L, where the wall's is the
+      smaller: factors
       f_t = max(1, L / ln(2d/a)), f_w = max(1, L / (ln(2d/a) - 1)).  The
       segment's normal n is split into its parts along the wall (f_t) and
       towards it (f_w): K = f_t xi e e^T + eta (f_t n_par^2 + f_w n_wall^2)
@@ -138,7 +139,7 @@ class SideWall(Drag):
       as K = zeta (f_par t t^T + f_norm w w^T), t along the wall, w its normal.
 
     Far from the wall every factor is 1 exactly for the tail (beyond
-    (a/2) e^(L + 1), 22 um for Table 1) and 1 + O(a/d) for the head.
+    (a/2) e^(ln(L/a) + 3/2), 224 um for Table 1) and 1 + O(a/d) for the head.
     """
 
     position_dependent = True
@@ -159,7 +160,10 @@ class SideWall(Drag):
         self.head = np.zeros(n, dtype=bool)
         self.head[0] = n > 1 and (params.xi[0] != params.xi[1] or params.eta[0] != params.eta[1])
         self.head_radius = (params.lengths[0] / 2 if head_radius_m is None else head_radius_m)
-        self.log_free = np.log(params.lengths / self.a) + 0.5
+        # free slender-body theory's log, of the whole tail (not of one
+        # segment: the wall's reach must not depend on the discretisation)
+        tail = params.lengths[1:].sum() if self.head[0] else params.lengths.sum()
+        self.log_free = np.full(n, np.log(tail / self.a) + 0.5)
 
     def distance(self, X):
         """Signed distance of points X from the wall, positive in the fluid."""

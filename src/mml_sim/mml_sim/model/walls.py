@@ -6,18 +6,23 @@ measured to the centre line).  Its motion stays parallel to the wall, so
 the wall only changes the resistance coefficients, the same along the body
 for a given h -- the chain model takes them as they are:
 
-* tail segments (slender, radius a = half the tail's width): near a wall,
-  for a << h << l, Katz, Blake & Paveri-Fontana (1975) give
+* the tail (slender, radius a = half its width, length L): near a wall,
+  for a << h << L, Katz, Blake & Paveri-Fontana (1975) give
   C_perp = 4 pi mu / ln(2h/a), C_par = 2 pi mu / ln(2h/a) (Brennen & Winet
   1977): ratio 2, the paper's free-space ratio too.  Far from walls
-  slender-body theory for a rod segment gives C_perp = 4 pi mu /
-  (ln(l/a) + 1/2).  We keep the paper's free-space coefficients (Table 1)
+  slender-body theory for the filament gives C_perp = 4 pi mu /
+  (ln(L/a) + 1/2).  We keep the paper's free-space coefficients (Table 1)
   and multiply both by the ratio of the two logarithms where the wall's is
-  the smaller, f(h) = max(1, (ln(l/a) + 1/2) / ln(2h/a)): continuous, 1
-  beyond h* = (a/2) e^(ln(l/a) + 1/2) (8.3 um for Table 1's 10 um segments
-  1 um wide), the ratio stays 2 as Katz et al.  (The paper's ratio is not
-  slender-body theory's free (ln(l/a) + 1/2) / (ln(l/a) - 1/2) x 2, so one
-  factor for both keeps the model consistent with both limits.)
+  the smaller, f(h) = max(1, (ln(L/a) + 1/2) / ln(2h/a)): continuous, 1
+  beyond h* = (a/2) e^(ln(L/a) + 1/2) (82 um for Table 1's 100 um tail
+  1 um wide), the ratio stays 2 as Katz et al.  L is the physical
+  filament's length -- the whole tail, not one of its segments: the
+  segments are the model's discretisation, and with the segment length
+  in the log the wall's reach and strength would change with N (the
+  factor at 6 um was 1.32 / 1.10 / 1.00 for 5 / 10 / 20 segments).  (The
+  paper's ratio is not slender-body theory's free (ln(L/a) + 1/2) /
+  (ln(L/a) - 1/2) x 2, so one factor for both keeps the model consistent
+  with both limits.)
 * the head (a sphere of radius l_head / 2): Faxen's wall correction for a
   sphere translating parallel to a wall, 1 / (1 - 9/16 s + 1/8 s^3 -
   45/256 s^4 - 1/16 s^5), s = a / h, applied to both of its coefficients
@@ -50,13 +55,22 @@ def faxen_parallel(radius_m: float, height_m: float) -> float:
     return 1.0 / (1 - 9 / 16 * s + s ** 3 / 8 - 45 / 256 * s ** 4 - s ** 5 / 16)
 
 
-def slender_factor(segment_m: float, radius_m: float, height_m: float) -> float:
-    """A slender segment's resistance near the wall over its free-space
-    value, both directions (see the module docstring)."""
+def slender_factor(filament_m: float, radius_m: float, height_m: float) -> float:
+    """A slender filament's resistance per length near the wall over its
+    free-space value, both directions (see the module docstring):
+    ``filament_m`` is the whole filament's length (the tail's)."""
     if not (height_m > radius_m > 0):
         raise ValueError(f"wall: height {height_m:g} m must exceed the tail's radius "
                          f"{radius_m:g} m")
-    return max(1.0, (math.log(segment_m / radius_m) + 0.5) / math.log(2 * height_m / radius_m))
+    return max(1.0, (math.log(filament_m / radius_m) + 0.5) / math.log(2 * height_m / radius_m))
+
+
+def tail_length(params: SwimmerParams) -> float:
+    """The slender filament's length: the tail's (every segment after a
+    head whose drag differs from the tail's; the whole chain without one)."""
+    has_head = params.n_segments > 1 and (params.xi[0] != params.xi[1] or
+                                          params.eta[0] != params.eta[1])
+    return float(params.lengths[1:].sum() if has_head else params.lengths.sum())
 
 
 def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5e-6,
@@ -70,10 +84,9 @@ def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5
     xi, eta = params.xi.copy(), params.eta.copy()
     has_head = params.n_segments > 1 and (xi[0] != xi[1] or eta[0] != eta[1])
     start = 1 if has_head else 0
-    for i in range(start, params.n_segments):
-        f = slender_factor(params.lengths[i], tail_radius_m, height_m)
-        eta[i] *= f
-        xi[i] *= f
+    f = slender_factor(tail_length(params), tail_radius_m, height_m)
+    eta[start:] *= f
+    xi[start:] *= f
     if has_head:
         a = params.lengths[0] / 2 if head_radius_m is None else head_radius_m
         k = faxen_parallel(a, height_m)

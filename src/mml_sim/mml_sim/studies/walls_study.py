@@ -5,12 +5,15 @@ walls' physics is :mod:`mml_sim.model.walls` and :class:`mml_sim.model.forces.Si
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..fields import Oscillating
 from ..model.analysis import cycle_stats
 from ..model.chain import ChainModel
 from ..model.forces import SideWall
 from ..model.params import central_joint, multilayer, table1
 from ..model.walls import near_wall
+from .report import insert_section
 from .sweep import sweep
 
 
@@ -61,6 +64,76 @@ def side_wall_study(distances_um=(40, 45, 50, 60, 80, 120, 200), frequency_hz=8.
     return out
 
 
+def mesh_study(height_um: float = 6.0, n_tails=(5, 10, 20, 40), frequency_hz: float = 8.0,
+               designs=("table1", "multilayer", "central_joint")) -> dict:
+    """The coverslip's effect against the discretisation: the drift at
+    ``height_um`` over the free drift, for each number of tail segments
+    (the same 100 um tail).  The wall's law takes the whole filament's
+    length, so this must not move with N beyond the core's own change."""
+    from ..model.params import preset
+    w = Oscillating(0.01, 0.01, frequency_hz)
+    out = {}
+    for name in designs:
+        rows = []
+        for n in n_tails:
+            p = preset(name, n_tail=n)
+            free = cycle_stats(ChainModel(p), w, rtol=1e-8).steady
+            near = cycle_stats(ChainModel(near_wall(p, height_um * 1e-6)), w, rtol=1e-8).steady
+            rows.append({"n_tail": n, "steady_m": near, "free_m": free, "ratio": near / free})
+        out[name] = rows
+    return out
+
+
+BEGIN = "<!-- mml-walls: begin (generated; do not edit) -->"
+END = "<!-- mml-walls: end -->"
+
+
+def report(cover: dict, mesh: dict, side: dict, frequency_hz: float) -> str:
+    """The report's section on walls, from the values."""
+    hs = [r["height_um"] for r in next(iter(cover.values()))["rows"]]
+    lines = [BEGIN, "", "## Beyond free space: walls", "",
+             "`python -m mml_sim.studies.walls_study --report reproduce/report.md`.  A "
+             "coverslip at height h under the swimmer's plane (`model.walls.near_wall`: Katz, "
+             "Blake & Paveri-Fontana's slender-body factor on the tail, taken for the whole "
+             "100 um filament; Faxen's sphere correction on the head, a sphere of radius "
+             "l_head / 2, valid while the gap is not much below a radius).  Steady "
+             f"displacement per cycle at {frequency_hz:g} Hz (um):", "",
+             "| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |",
+             "|---" * (len(hs) + 2) + "|"]
+    for name, d in cover.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"])
+                     + f" | {d['free']['steady_m'] * 1e6:.4f} |")
+    ns = [r["n_tail"] for r in next(iter(mesh.values()))]
+    h0 = 6
+    lines += ["", f"The wall does not depend on the mesh: drift at h = {h0} um over the free "
+              "drift, for N tail segments of the same tail (the spread is the core's own "
+              "change with N):", "",
+              "| design | " + " | ".join(f"N = {n}" for n in ns) + " | spread |",
+              "|---" * (len(ns) + 2) + "|"]
+    for name, rows in mesh.items():
+        rs = [r["ratio"] for r in rows]
+        lines.append(f"| {name} | " + " | ".join(f"{x:.4f}" for x in rs) +
+                     f" | {max(rs) - min(rs):.1e} |")
+    ds = [r["distance_um"] for r in next(iter(side.values()))["rows"]]
+    lines += ["", "A channel side, the wall y = -d perpendicular to the plane "
+              "(`forces.SideWall`: the same filament factor, resolved along and towards the "
+              "wall at each quadrature point; Faxen and Lorentz on the head).  Steady "
+              "displacement per cycle along the wall [and across it, + away from it] (um); "
+              "- where the stroke reaches the wall:", "",
+              "| design | " + " | ".join(f"d = {d:g}" for d in ds) + " | free |",
+              "|---" * (len(ds) + 2) + "|"]
+    for name, r in side.items():
+        cells = [("-" if x["steady_m"] is None else
+                  f"{x['steady_m'] * 1e6:.3f} [{x['steady_y_m'] * 1e6:+.3f}]") for x in r["rows"]]
+        lines.append(f"| {name} | " + " | ".join(cells) +
+                     f" | {r['free']['steady_m'] * 1e6:.3f} |")
+    lines += ["", "Left out: the head near contact (at h = 6 um its gap is 0.2 head radii, "
+              "outside the range of Faxen's reflection series: a lubrication form joined to "
+              "it is needed there) and the tail's inclination to the coverslip (the model is "
+              "planar).", "", END]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     """python -m mml_sim.studies.walls_study [--frequency 8] [--side]: drift against
     the height of a wall under the swimmer, or (--side) against the distance
@@ -69,7 +142,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("--frequency", type=float, default=8.0)
     ap.add_argument("--side", action="store_true", help="a channel side, not a coverslip")
+    ap.add_argument("--report", default=None,
+                    help="write every wall study as a section of this Markdown report")
     a = ap.parse_args(argv)
+    if a.report:
+        sec = report(wall_study(frequency_hz=a.frequency), mesh_study(frequency_hz=a.frequency),
+                     side_wall_study(frequency_hz=a.frequency), a.frequency)
+        insert_section(Path(a.report), sec, BEGIN, END)
+        print(sec)
+        return 0
     if a.side:
         res = side_wall_study(frequency_hz=a.frequency)
         ds = [r["distance_um"] for r in next(iter(res.values()))["rows"]]

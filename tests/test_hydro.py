@@ -148,3 +148,12 @@ def test_a_deadline_does_not_change_the_dense_steps():
         cut.advance_to(0.01, B, jump=False, deadline=0.0)
         calls += 1
     assert calls > 2 and np.array_equal(one.y, cut.y)
+
+
+def test_an_isolated_segments_anisotropy_is_what_the_docs_say():
+    """docs/guide.md and the report: zeta_perp / zeta_par of one 10 um
+    segment is 1.36 at the study's 8 points and 1.40 converged (not ~1.5)."""
+    from mml_sim.studies.hydro_study import _ratio
+    assert _ratio(8) == pytest.approx(1.36, abs=0.005)
+    assert _ratio(32) == pytest.approx(1.40, abs=0.005)
+    assert abs(_ratio(32) - _ratio(16)) < 2e-3

@@ -22,8 +22,13 @@ physical radius (Table 1's tail is 1 um wide: a = 0.5 um, eps = a / 0.65,
 the blob's equivalent slender-body radius, measured), with mu set so that
 one isolated tail segment has the paper's zeta_perp; the head is a sphere
 with the paper's head drag, 6 pi mu R = zeta_head l_head.  An isolated
-10 um segment then has zeta_perp / zeta_par ~ 1.5 (slender-body theory's
-log correction at l / a = 20), not the paper's 2: :func:`compare` reports
+10 um segment then has zeta_perp / zeta_par = 1.36 at 8 points (1.40 as
+the spacing shrinks: slender-body theory's log correction at l / a = 20),
+not the paper's 2.  mu and R are recalibrated for each discretisation,
+and the sphere (7.9 um at 8 points) reaches into the first tail segment:
+the full-interaction drifts move with the points per segment
+(:func:`mml_sim.studies.hydro_study.convergence` measures by how much).
+:func:`~mml_sim.studies.hydro_study.compare` reports
 the designs' speeds under RFT, under "local" hydrodynamics (each segment
 and the head alone: the coefficients' own change) and with the full
 interactions, so the two effects are told apart.

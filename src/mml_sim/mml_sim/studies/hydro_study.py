@@ -35,6 +35,14 @@ BEGIN = "<!-- mml-hydro: begin (generated; do not edit) -->"
 END = "<!-- mml-hydro: end -->"
 
 
+def _ratio(points_per_segment: int) -> float:
+    """zeta_perp / zeta_par of an isolated 10 um tail segment of Table 1's
+    blobs at this many points."""
+    from ..model.hydro import BLOB_RADIUS, rod_drag
+    zl, zp = rod_drag(10e-6, 0.5e-6 / BLOB_RADIUS, 1.0, 10e-6 / points_per_segment)
+    return zp / zl
+
+
 def report(res: dict, frequency_hz: float, out_png, rel: str) -> str:
     """The report's section on RFT against hydrodynamics, from the values."""
     import matplotlib
@@ -63,7 +71,8 @@ def report(res: dict, frequency_hz: float, out_png, rel: str) -> str:
              "segment has the paper's zeta_perp, the head a sphere of radius "
              f"{r0['head_radius_m'] * 1e6:.1f} um with the paper's head drag.  'Local' drops "
              "the coupling between the pieces: it shows what the segments' own coefficients "
-             "do (an isolated short segment has zeta_perp / zeta_par ~ 1.5, not the paper's 2); "
+             f"do (an isolated 10 um segment has zeta_perp / zeta_par = {_ratio(8):.2f} at 8 "
+             f"points, {_ratio(32):.2f} converged, not the paper's 2); "
              "'full' adds every interaction.", "",
              "| design | RFT (um/cycle) | local | full | full / RFT |", "|---|---|---|---|---|"]
     for n in names:
@@ -71,14 +80,79 @@ def report(res: dict, frequency_hz: float, out_png, rel: str) -> str:
         lines.append(f"| {n} | {r['rft_m'] * 1e6:.3f} | {r['local_m'] * 1e6:.3f} | "
                      f"{r['full_m'] * 1e6:.3f} | {r['full_m'] / r['rft_m']:.2f} |")
     same = rank("rft_m") == rank("full_m")
-    lines += ["", f"Ranking under RFT: {', '.join(rank('rft_m'))}; with the interactions: "
-              f"{', '.join(rank('full_m'))} -- " + ("the same." if same else
-              "it changes.") + "  The interactions give back much of what the segments' "
+    lines += ["", f"Ranking under RFT: {', '.join(rank('rft_m'))}; with the interactions at "
+              f"this discretisation: {', '.join(rank('full_m'))} -- " + (
+                  "the same." if same else "it changes here, but these values are not "
+                  "converged (next section): whether it holds is not established.") +
+              "  The interactions give back much of what the segments' "
               "smaller anisotropy takes (a whole tail is a longer, more anisotropic rod than "
               "one segment).  Cost: dense O(M^3) per evaluation, "
               f"{np.mean([res[n]['wall_s'] for n in names]) / 2 / 6:.0f} s per simulated period "
               f"with M = {r0['points']} points (RFT: ~3 ms).", "",
               f"![RFT against hydrodynamics]({rel})", "", END]
+    return "\n".join(lines)
+
+
+CONV_BEGIN = "<!-- mml-hydro-convergence: begin (generated; do not edit) -->"
+CONV_END = "<!-- mml-hydro-convergence: end -->"
+
+
+def convergence(frequency_hz: float = 8.0, levels=(4, 8, 16),
+                designs=("table1", "multilayer", "central_joint"), log=print) -> dict:
+    """The full-interaction drift of each design against the tail's
+    discretisation (points per segment; the calibration of mu and the head
+    radius follows each level, as the model does)."""
+    import time
+    w = Oscillating(0.01, 0.01, frequency_hz)
+    out = {}
+    for name in designs:
+        p = preset(name)
+        rft = steady_drift(ChainModel(p), w)
+        rows = []
+        for n in levels:
+            t0 = time.time()
+            sw = StokesletSwimmer(p, points_per_segment=n)
+            d = steady_drift(sw, w)
+            rows.append({"points_per_segment": n, "points": len(sw.seg), "full_m": d,
+                         "ratio_to_rft": d / rft, "mu_pa_s": sw.mu,
+                         "head_radius_m": sw.head_radius, "wall_s": time.time() - t0})
+            log(f"{name} {n} points/segment: {d * 1e6:.4f} um ({d / rft:.3f} x RFT), "
+                f"{time.time() - t0:.0f} s")
+        out[name] = {"rft_m": rft, "rows": rows}
+    return out
+
+
+def convergence_report(res: dict) -> str:
+    """The report's section on the discretisation of the interactions."""
+    levels = [r["points_per_segment"] for r in next(iter(res.values()))["rows"]]
+    lines = [CONV_BEGIN, "", "### How far the interactions are converged", "",
+             "`python -m mml_sim.studies.hydro_study --convergence --report "
+             "reproduce/report.md`: the full-interaction drift per cycle at 8 Hz (um, and over "
+             "RFT) against the points per tail segment (the head: 96 points); mu and the head "
+             "sphere are recalibrated at each level (an isolated segment keeps the paper's "
+             "zeta_perp).", "",
+             "| design | RFT | " + " | ".join(f"{n} points/segment" for n in levels) +
+             " | change, last level |", "|---" * (len(levels) + 3) + "|"]
+    ranks = {}
+    for name, r in res.items():
+        cells = [f"{x['full_m'] * 1e6:.4f} ({x['ratio_to_rft']:.3f})" for x in r["rows"]]
+        last, prev = r["rows"][-1]["full_m"], r["rows"][-2]["full_m"]
+        lines.append(f"| {name} | {r['rft_m'] * 1e6:.4f} | " + " | ".join(cells) +
+                     f" | {abs(last - prev) / abs(last):.1%} |")
+        ranks[name] = (last, abs(last - prev))
+    order = sorted(ranks, key=lambda n: -ranks[n][0])
+    sep = all(ranks[a][0] - ranks[b][0] > ranks[a][1] + ranks[b][1]
+              for a, b in zip(order, order[1:]))
+    mu = [x["mu_pa_s"] * 1e3 for x in next(iter(res.values()))["rows"]]
+    lines += ["", "The values still move between the last two levels by the amounts in the "
+              "last column, so the section above (8 points per segment) is not a converged "
+              "result: read it as +- that much at least.  The calibration moves with the "
+              f"discretisation too (mu {', '.join(f'{m:.2f}' for m in mu)} mPa s), and the "
+              "head sphere (radius from the paper's head drag) overlaps the first tail "
+              "segment.  At the finest level the order is " + ", ".join(order) + ": " +
+              ("separated by more than the last change." if sep else
+               "not separated by more than the last change -- no ranking is claimed."),
+              "", CONV_END]
     return "\n".join(lines)
 
 
@@ -94,9 +168,22 @@ def main(argv=None) -> int:
     ap.add_argument("--frequency", type=float, default=8.0)
     ap.add_argument("--report", default=None)
     ap.add_argument("--out", default="reproduce")
+    ap.add_argument("--from-json", default=None, metavar="FILE",
+                    help="rewrite the section from an earlier run's hydro.json")
+    ap.add_argument("--convergence", action="store_true",
+                    help="the full interactions against the tail's discretisation")
     a = ap.parse_args(argv)
-    res = {}
-    for name in ("table1", "multilayer", "central_joint"):
+    if a.convergence:
+        res = convergence(a.frequency)
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        (Path(a.out) / "hydro_convergence.json").write_text(json.dumps(res, indent=1))
+        sec = convergence_report(res)
+        if a.report:
+            insert_section(Path(a.report), sec, CONV_BEGIN, CONV_END)
+        print(sec)
+        return 0
+    res = json.loads(Path(a.from_json).read_text()) if a.from_json else {}
+    for name in ([] if a.from_json else ("table1", "multilayer", "central_joint")):
         t0 = time.time()
         res.update(compare(a.frequency, {name: preset(name)}))
         res[name]["wall_s"] = time.time() - t0

@@ -141,11 +141,15 @@ def test_the_command_line_study(tmp_path):
     assert o["value"] >= max(r["value"] for r in res["paper"].values())
     wf = res["waveform"]
     assert len(res["sensitivity"]) >= 6 and wf["feasible"] and wf["max_swing_rad"] <= math.pi / 2
+    # the waveform search starts from the plain swings and never reports less
+    assert [b["swing_deg"] for b in wf["baselines"]] == [45, 60, 75, 90]
+    assert wf["speed_m_s"] >= max(b["speed_m_s"] for b in wf["baselines"]) * (1 - 1e-9)
     for f in ("thickness_profile.png", "speed_vs_frequency.png", "convergence.png"):
         assert (out / f).stat().st_size > 1000
     text = report.read_text()
     assert text.startswith("# report\n\ntext before\n") and text.count(opt.BEGIN) == 1
     assert "The optimum is" in text and "Sensitivity" in text
+    assert "plain sinusoidal swings" in text
 
 
 def test_the_node_reads_the_optimum(ros, tmp_path):

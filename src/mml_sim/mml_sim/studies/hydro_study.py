@@ -97,29 +97,36 @@ CONV_BEGIN = "<!-- mml-hydro-convergence: begin (generated; do not edit) -->"
 CONV_END = "<!-- mml-hydro-convergence: end -->"
 
 
-def convergence(frequency_hz: float = 8.0, levels=(4, 8, 16),
-                designs=("table1", "multilayer", "central_joint"), log=print) -> dict:
-    """The full-interaction drift of each design against the tail's
-    discretisation (points per segment; the calibration of mu and the head
-    radius follows each level, as the model does)."""
+def _converge_one(name: str, frequency_hz: float, levels) -> dict:
     import time
     w = Oscillating(0.01, 0.01, frequency_hz)
-    out = {}
-    for name in designs:
-        p = preset(name)
-        rft = steady_drift(ChainModel(p), w)
-        rows = []
-        for n in levels:
-            t0 = time.time()
-            sw = StokesletSwimmer(p, points_per_segment=n)
-            d = steady_drift(sw, w)
-            rows.append({"points_per_segment": n, "points": len(sw.seg), "full_m": d,
-                         "ratio_to_rft": d / rft, "mu_pa_s": sw.mu,
-                         "head_radius_m": sw.head_radius, "wall_s": time.time() - t0})
-            log(f"{name} {n} points/segment: {d * 1e6:.4f} um ({d / rft:.3f} x RFT), "
-                f"{time.time() - t0:.0f} s")
-        out[name] = {"rft_m": rft, "rows": rows}
-    return out
+    p = preset(name)
+    rft = steady_drift(ChainModel(p), w)
+    rows = []
+    for n in levels:
+        t0 = time.time()
+        sw = StokesletSwimmer(p, points_per_segment=n)
+        d = steady_drift(sw, w)
+        rows.append({"points_per_segment": n, "points": len(sw.seg), "full_m": d,
+                     "ratio_to_rft": d / rft, "mu_pa_s": sw.mu,
+                     "head_radius_m": sw.head_radius, "wall_s": time.time() - t0})
+        print(f"{name} {n} points/segment: {d * 1e6:.4f} um ({d / rft:.3f} x RFT), "
+              f"{time.time() - t0:.0f} s", flush=True)
+    return {"rft_m": rft, "rows": rows}
+
+
+def convergence(frequency_hz: float = 8.0, levels=(4, 8, 16),
+                designs=("table1", "multilayer", "central_joint"), jobs: int | None = None) -> dict:
+    """The full-interaction drift of each design against the tail's
+    discretisation (points per segment; the calibration of mu and the head
+    radius follows each level, as the model does); the designs in parallel
+    processes (``jobs``, default the cores)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    jobs = jobs or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=min(jobs, len(designs))) as ex:
+        futs = {n: ex.submit(_converge_one, n, frequency_hz, tuple(levels)) for n in designs}
+        return {n: f.result() for n, f in futs.items()}
 
 
 def convergence_report(res: dict) -> str:

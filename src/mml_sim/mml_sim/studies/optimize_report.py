@@ -140,5 +140,16 @@ def report_section(result: dict, rel: str) -> str:
                   f"angle {wf['max_joint_rad']:.3f} rad.  Coefficients (rad): sin "
                   f"{[round(v, 3) for v in wf['sin_coeffs_rad']]}, cos "
                   f"{[round(v, 3) for v in wf['cos_coeffs_rad']]}."]
+        if wf.get("baselines"):
+            best = max(wf["baselines"], key=lambda r: r["speed_m_s"])
+            lines += ["", "The plain sinusoidal swings phi = A sin(w t) of the same field, "
+                      "where the search starts: " + ", ".join(
+                          f"{r['swing_deg']} deg {r['speed_m_s'] * 1e6:.2f} um/s"
+                          for r in wf["baselines"]) + ".  " + (
+                          f"The search beats the best of them ({best['swing_deg']} deg) by "
+                          f"{(wf['speed_m_s'] / best['speed_m_s'] - 1):.1%}."
+                          if wf["speed_m_s"] > best["speed_m_s"] * (1 + 1e-6) else
+                          f"The search found nothing faster than the {best['swing_deg']} deg "
+                          "swing, which is reported.")]
     lines += ["", END]
     return "\n".join(lines)

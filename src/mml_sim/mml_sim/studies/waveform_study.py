@@ -79,23 +79,58 @@ def _wave_obj(z, params, f, b, rtol):
     return -r["drift_m"] * f * 1e6 + pen
 
 
+BASELINE_SWINGS_DEG = (45, 60, 75, 90)
+
+
+def baselines(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
+              b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> list[dict]:
+    """The plainest members of the space: a pure sinusoidal swing
+    phi(t) = A sin(w t) for A in BASELINE_SWINGS_DEG, each as (coefficients,
+    speed).  The search starts from the best of them and must match it."""
+    out = []
+    for deg in BASELINE_SWINGS_DEG:
+        z = np.zeros(2 * harmonics)
+        z[0] = math.radians(deg) * (1 - 1e-9)
+        out.append({"swing_deg": deg, "z": z, "objective": _wave_obj(z, params, frequency_hz,
+                                                                     b_t, rtol)})
+        out[-1]["speed_m_s"] = -out[-1]["objective"] * 1e-6
+    return out
+
+
 def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
                       budget: int = 400, seed: int = 1, jobs: int | None = None,
                       b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> dict:
     """The best direction history (``harmonics`` sine and cosine
     coefficients, |phi(t)| <= MAX_SWING_RAD by scaling, see _feasible_wave)
-    at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)."""
-    from scipy.optimize import differential_evolution
+    at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)
+    and against the pure sinusoidal swings (:func:`baselines`): differential
+    evolution seeded with the best swing, then a bounded Powell polish of
+    its best (a fifth of the budget); the result is never below the best
+    swing."""
+    from scipy.optimize import differential_evolution, minimize
     nd = 2 * harmonics
-    popsize = max(5, min(15, budget // (nd * 10)))
-    maxiter = max(1, budget // (popsize * nd) - 1)
+    base = baselines(params, frequency_hz, harmonics, b_t, rtol)
+    best_base = min(base, key=lambda r: r["objective"])
+    search = max(nd * 5, budget - len(base) - budget // 5)
+    popsize = max(5, min(15, search // (nd * 10)))
+    maxiter = max(1, search // (popsize * nd) - 1)
     jobs = jobs or os.cpu_count() or 1
-    de = differential_evolution(_wave_obj, [(-math.pi / 2, math.pi / 2)] * nd,
-                                args=(params, frequency_hz, b_t, rtol), seed=seed,
+    bounds = [(-math.pi / 2, math.pi / 2)] * nd
+    args = (params, frequency_hz, b_t, rtol)
+    de = differential_evolution(_wave_obj, bounds, args=args, seed=seed, x0=best_base["z"],
                                 maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
                                 init="latinhypercube", updating="deferred",
                                 workers=jobs if jobs > 1 else 1)
-    w = _feasible_wave(de.x, frequency_hz, b_t)
+    x, fx, nfev = de.x, de.fun, int(de.nfev)
+    if budget // 5 > 0:
+        pol = minimize(_wave_obj, x, args=args, method="Powell", bounds=bounds,
+                       options={"maxfev": budget // 5, "xtol": 1e-3, "ftol": 1e-6})
+        nfev += int(pol.nfev)
+        if pol.fun < fx:
+            x, fx = pol.x, pol.fun
+    if best_base["objective"] < fx:          # the search never reports less than a swing
+        x, fx = best_base["z"], best_base["objective"]
+    w = _feasible_wave(x, frequency_hz, b_t)
     best = evaluate(params, frequency_hz, rtol=rtol, wave=w)
     eq11 = evaluate(params, frequency_hz, b_t / math.sqrt(2), b_t / math.sqrt(2), rtol)
     speed = best["drift_m"] * frequency_hz
@@ -109,7 +144,9 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
             "max_joint_rad": best["max_joint_rad"],
             "eq11_speed_m_s": eq11["speed_m_s"], "eq11_steady_m": eq11["steady_m"],
             "gain": speed / eq11["speed_m_s"] if eq11["speed_m_s"] else math.nan,
-            "nfev": int(de.nfev)}
+            "baselines": [{"swing_deg": r["swing_deg"], "speed_m_s": r["speed_m_s"]}
+                          for r in base],
+            "nfev": nfev + len(base)}
 
 
 # ----------------------------------------------------------------- checking

@@ -83,7 +83,8 @@ def report(res: dict, frequency_hz: float, out_png, rel: str) -> str:
     lines += ["", f"Ranking under RFT: {', '.join(rank('rft_m'))}; with the interactions at "
               f"this discretisation: {', '.join(rank('full_m'))} -- " + (
                   "the same." if same else "it changes here, but these values are not "
-                  "converged (next section): whether it holds is not established.") +
+                  "converged (see 'How far the interactions are converged'): whether it "
+                  "holds is not established.") +
               "  The interactions give back much of what the segments' "
               "smaller anisotropy takes (a whole tail is a longer, more anisotropic rod than "
               "one segment).  Cost: dense O(M^3) per evaluation, "
@@ -152,8 +153,8 @@ def convergence_report(res: dict) -> str:
               for a, b in zip(order, order[1:]))
     mu = [x["mu_pa_s"] * 1e3 for x in next(iter(res.values()))["rows"]]
     lines += ["", "The values still move between the last two levels by the amounts in the "
-              "last column, so the section above (8 points per segment) is not a converged "
-              "result: read it as +- that much at least.  The calibration moves with the "
+              "last column, so the hydrodynamics section's values (8 points per segment) are "
+              "not converged: read them as +- that much at least.  The calibration moves with the "
               f"discretisation too (mu {', '.join(f'{m:.2f}' for m in mu)} mPa s), and the "
               "head sphere (radius from the paper's head drag) overlaps the first tail "
               "segment.  At the finest level the order is " + ", ".join(order) + ": " +
@@ -181,7 +182,8 @@ def main(argv=None) -> int:
                     help="the full interactions against the tail's discretisation")
     a = ap.parse_args(argv)
     if a.convergence:
-        res = convergence(a.frequency)
+        res = json.loads(Path(a.from_json).read_text()) if a.from_json else \
+            convergence(a.frequency)
         Path(a.out).mkdir(parents=True, exist_ok=True)
         (Path(a.out) / "hydro_convergence.json").write_text(json.dumps(res, indent=1))
         sec = convergence_report(res)

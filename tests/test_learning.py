@@ -33,6 +33,34 @@ def nan_law(obs):
 
 def test_gymnasiums_own_checker_passes():
     check_env(SwimmerTrackEnv(), skip_render_check=True)
+    check_env(SwimmerTrackEnv(render_mode="rgb_array"))
+
+
+def test_registered_rendered_and_strict_about_actions():
+    """gymnasium.make finds it by id; rgb_array draws the path and the
+    swimmer; reset's info has step's keys; a bad action is a clear error
+    and changes nothing."""
+    import gymnasium as gym
+    env = gym.make("mml_field_controller.learning:mml/SwimmerTrack-v0", render_mode="rgb_array")
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (6,) and set(info) == {"t_s", "waypoint_index", "reached"}
+    _, _, _, _, info2 = env.step(np.array([0.0], dtype=np.float32))
+    assert set(info2) == set(info) and info2["t_s"] > info["t_s"]
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    assert img.std() > 5                              # something is drawn
+    raw = env.unwrapped
+    before = raw._last[0]
+    for bad, what in ((np.array([math.nan]), "finite"), (np.zeros(2), "shape"),
+                      (np.zeros((1, 1, 1)), "shape")):
+        with pytest.raises(ValueError, match=what):
+            raw.step(bad)
+    assert raw._last[0] == before                     # nothing advanced
+    with pytest.raises(ValueError, match="render_mode"):
+        SwimmerTrackEnv(render_mode="human")
+    with pytest.raises(RuntimeError, match="reset"):
+        SwimmerTrackEnv().step(np.zeros(1))
+    env.close()
 
 
 def test_deterministic_under_a_seed_with_camera_noise():

@@ -17,6 +17,11 @@ controller node's observation and action semantics (no rclpy).
 
 Deterministic under a seed (the camera noise is drawn from the env's
 generator); ``make_vector_env`` gives synchronous vectorised copies.
+Registered as ``mml/SwimmerTrack-v0``:
+``gymnasium.make("mml_field_controller.learning:mml/SwimmerTrack-v0")``
+imports this module and makes one (or ``import mml_field_controller.learning``
+first, then ``gymnasium.make("mml/SwimmerTrack-v0")``).  ``render_mode``
+"rgb_array": ``render()`` draws the path, the head's track and the swimmer.
 """
 
 from __future__ import annotations
@@ -39,12 +44,17 @@ SQUARE = np.array([[105, 0], [105, 100], [5, 100], [5, 0]], dtype=float) * 1e-6
 
 
 class SwimmerTrackEnv(gym.Env):
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, waypoints=SQUARE, swimmer: str = "table1", start_um=(-20.0, 0.0),
                  feedback_rate_hz: float = 25.0, camera: tuple | None = None,
                  max_time_s: float = 120.0, cross_track_weight: float = 0.1,
-                 generator: GeneratorConfig | None = None):
+                 generator: GeneratorConfig | None = None, render_mode: str | None = None):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode: {render_mode!r} is not one of "
+                             f"{self.metadata['render_modes']} (or None)")
+        self.render_mode = render_mode
+        self._track: list = []
         self.waypoints = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.model = ChainModel(preset(swimmer))
         self.start = (float(start_um[0]) * 1e-6, float(start_um[1]) * 1e-6)
@@ -78,7 +88,14 @@ class SwimmerTrackEnv(gym.Env):
         self._g.update(self._last[0] * 1e-9, self._last[1], self._last[2])
         self._poly = None
         self._progress = 0.0
-        return self._observe(), {}
+        self._track = [self._last[1]]
+        return self._observe(), self._info()
+
+    def _info(self) -> dict:
+        """What reset and step report: simulated time, the waypoint being
+        sought, how many were reached."""
+        return {"t_s": self._last[0] * 1e-9, "waypoint_index": self._g.index,
+                "reached": len(self._g.reached)}
 
     def _along(self, p) -> tuple[float, float]:
         """(arc length of p's projection on the current leg, counted from the
@@ -92,7 +109,13 @@ class SwimmerTrackEnv(gym.Env):
         return float(s[0]), float(d[0])
 
     def step(self, action):
-        theta = float(np.asarray(action, dtype=float).reshape(-1)[0])
+        if self._loop is None:
+            raise RuntimeError("step before reset: call reset() first")
+        a = np.asarray(action, dtype=float)
+        if a.size != 1 or a.ndim > 1:
+            raise ValueError(f"action: one heading (shape (1,) or a number), got shape "
+                             f"{a.shape}")
+        theta = float(a.reshape(-1)[0])
         if not math.isfinite(theta):
             raise ValueError(f"action: the heading must be finite, got {theta!r}")
         stamp, _, _ = self._last
@@ -111,11 +134,45 @@ class SwimmerTrackEnv(gym.Env):
             self._progress = max(self._progress, s)
         terminated = bool(self._g.done)
         truncated = t_ns * 1e-9 >= self.max_time_s
-        info = {"t_s": t_ns * 1e-9, "waypoint_index": self._g.index,
-                "reached": len(self._g.reached)}
-        return self._observe(), float(reward), terminated, bool(truncated and not terminated), info
+        self._track.append(xy)
+        return (self._observe(), float(reward), terminated, bool(truncated and not terminated),
+                self._info())
+
+    def render(self):
+        """rgb_array: the waypoints and the path through them, the head's
+        track so far and the swimmer now (an (H, W, 3) uint8 image); None
+        without a render mode."""
+        if self.render_mode != "rgb_array" or self._loop is None:
+            return None
+        import matplotlib
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=(4, 4), dpi=80)
+        canvas = FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        um = 1e6
+        tr = np.asarray(self._track) * um
+        wp = self.waypoints * um
+        ax.plot(np.r_[tr[0, 0], wp[:, 0]], np.r_[tr[0, 1], wp[:, 1]], "--", color="0.6")
+        ax.plot(wp[:, 0], wp[:, 1], "o", color="tab:orange")
+        ax.plot(tr[:, 0], tr[:, 1], color="tab:blue", lw=0.8)
+        _, xy, yaw = self._last
+        body = self.model.params.total_length * um
+        ax.plot([xy[0] * um, xy[0] * um + body * math.cos(yaw)],
+                [xy[1] * um, xy[1] * um + body * math.sin(yaw)], color="k", lw=2)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {self._last[0] * 1e-9:.1f} s, waypoint {self._g.index + 1}"
+                     f"/{len(self.waypoints)}", fontsize=9)
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def make_vector_env(n: int, **kwargs) -> gym.vector.SyncVectorEnv:
     """``n`` copies in one synchronous vector environment."""
     return gym.vector.SyncVectorEnv([lambda: SwimmerTrackEnv(**kwargs) for _ in range(n)])
+
+
+if "mml/SwimmerTrack-v0" not in gym.registry:
+    gym.register(id="mml/SwimmerTrack-v0",
+                 entry_point="mml_field_controller.learning:SwimmerTrackEnv")

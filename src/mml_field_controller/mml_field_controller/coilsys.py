@@ -1,21 +1,7 @@
 """The coil system: coil geometry, the field the coils make, currents for a
-wanted field (these three in :mod:`.coilset`, re-exported here), and the
-amplifiers that drive them (no rclpy).
+wanted field (these three in :mod:`.coilset`, described there and
+re-exported here), and the amplifiers that drive them (no rclpy).
 
-* :class:`Coil` -- a circular coil of N turns: centre, axis, radius; its
-  resistance (given, or from the wire) and inductance (given, or from the
-  geometry: L = mu0 N^2 a (ln(8a/b) - 2) for a winding of radius b).
-* :func:`loop_field` -- the exact field of a circular current loop off its
-  axis (Biot-Savart in closed form with the complete elliptic integrals K and
-  E, ``scipy.special.ellipk`` / ``ellipe``), and :meth:`CoilSet.gradient`.
-* :class:`CoilSet` -- coils with amplifier limits (current I_max, voltage
-  V_max), loaded from a JSON file or a preset (``helmholtz``: three nested
-  Helmholtz pairs for a 20 mm workspace; ``emns8``: eight coils aimed at the
-  centre in the style of OctoMag/Navion -- geometry from first principles,
-  not calibrated data).  :meth:`CoilSet.currents_for` is the backward model:
-  the currents within +-I_max that make a wanted field (and optionally a
-  gradient) at a point, by bounded least squares
-  (``scipy.optimize.lsq_linear``), the least power among equals.
 * :class:`CoilDriver` -- the amplifiers and coils in time: each coil obeys
   L di/dt = V - R i; a PI current loop (bandwidth ``bandwidth_hz``, the
   pole-zero cancelling gains Kp = w L, Ki = w R) sets V, clipped to

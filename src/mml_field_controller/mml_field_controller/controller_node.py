@@ -29,7 +29,7 @@ from mml_msgs_py import names, qos
 from mml_msgs_py.announcements import Design, Waveform
 from mml_msgs_py.codecs import heading_msg, time_to_ns
 from mml_msgs_py.convert import odometry_to_np
-from mml_msgs_py.node_utils import (Parameters, PeerWatch, RateLimited, StartupError,
+from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, StartupError,
                                     diagnostic, run_node, steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
 
@@ -39,20 +39,6 @@ from .policy import load_law
 
 # frames a Path may be given in ("" = world: there is no TF here)
 ACCEPTED_FRAMES = (names.WORLD_FRAME, "")
-
-
-class _Log:
-    def __init__(self, node):
-        self.node, self.rl = node, RateLimited(node.get_logger())
-
-    def info(self, text):
-        self.node.get_logger().info(text)
-
-    def warn(self, key, text):
-        self.rl.warn(key, text)
-
-    def error(self, text):
-        self.node.get_logger().error(text)
 
 
 def _context_checks(node, specs: dict) -> dict:
@@ -96,7 +82,7 @@ class ControllerNode(Node):
         except ValueError as exc:
             raise StartupError(f"parameter law: {exc}") from None
         self.swimmer = PeerWatch(self, names.SWIMMER_STATUS, self.cfg.feedback_timeout_s)
-        self.core = ControllerCore(self.cfg, _Log(self), self.swimmer, law)
+        self.core = ControllerCore(self.cfg, NodeLog(self), self.swimmer, law)
         self._last_stamp = None
         self._last_answer = None       # the newest stamped heading, repeated for late readers
         self._heading_readers = 0

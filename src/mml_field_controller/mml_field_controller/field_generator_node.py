@@ -35,7 +35,7 @@ from trajectory_msgs.msg import JointTrajectory
 from mml_msgs_py import names, qos
 from mml_msgs_py.announcements import Waveform
 from mml_msgs_py.codecs import frame_of, heading_of, ns_to_time, samples_msg, time_to_ns
-from mml_msgs_py.node_utils import (Parameters, PeerWatch, RateLimited, diagnostic, run_node,
+from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, diagnostic, run_node,
                                     steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
 
@@ -43,20 +43,6 @@ from .config import GENERATOR_SPECS as SPECS, GeneratorConfig
 from .generator import GeneratorCore
 
 WATCH_HZ = 20.0          # the safety check's rate (wall Hz)
-
-
-class _Log:
-    def __init__(self, node):
-        self.node, self.rl = node, RateLimited(node.get_logger())
-
-    def info(self, text):
-        self.node.get_logger().info(text)
-
-    def warn(self, key, text):
-        self.rl.warn(key, text)
-
-    def error(self, text):
-        self.node.get_logger().error(text)
 
 
 class FieldGeneratorNode(Node):
@@ -69,7 +55,7 @@ class FieldGeneratorNode(Node):
         swimmer = PeerWatch(self, names.SWIMMER_STATUS, self.cfg.clock_timeout_s)
         controller = PeerWatch(self, names.STATUS, self.cfg.heading_timeout_s)
         self.core = GeneratorCore(self.cfg, lambda: self.get_clock().now().nanoseconds,
-                                  sim_time, _Log(self), swimmer, controller)
+                                  sim_time, NodeLog(self), swimmer, controller)
         controller.on_new_instance = self.core.controller_restarted
         self.pub = self.create_publisher(Vector3, names.FIELD, qos.writer(names.FIELD))
         self.pub_samples = self.create_publisher(JointTrajectory, names.FIELD_SAMPLES, qos.writer(names.FIELD_SAMPLES))

@@ -130,6 +130,23 @@ class RateLimited:
             self._held[key] = self._held.get(key, 0) + 1
 
 
+class NodeLog:
+    """What a ROS-free core speaks through, in a node: info and error to the
+    node's logger, warnings rate-limited per key (:class:`RateLimited`)."""
+
+    def __init__(self, node):
+        self.node, self.rl = node, RateLimited(node.get_logger())
+
+    def info(self, text: str) -> None:
+        self.node.get_logger().info(text)
+
+    def warn(self, key: str, text: str) -> None:
+        self.rl.warn(key, text)
+
+    def error(self, text: str) -> None:
+        self.node.get_logger().error(text)
+
+
 def diagnostic(name: str, hardware_id: str, level: int, message: str, values: dict,
                stamp=None) -> DiagnosticArray:
     """A DiagnosticArray with one status."""

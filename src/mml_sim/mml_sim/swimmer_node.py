@@ -36,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 from mml_msgs_py import names, qos
 from mml_msgs_py.codecs import body_markers, frame_msg, ns_to_time, samples_of
 from mml_msgs_py.convert import make_odometry, posearray_cdr
-from mml_msgs_py.node_utils import (Parameters, PeerWatch, RateLimited, diagnostic, drain,
+from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, diagnostic, drain,
                                     run_node, steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance, read_status
 from mml_msgs_py.watch import SequenceGaps
@@ -49,20 +49,6 @@ from .rig.swimmer import SwimmerRig
 CLOCK_MIN_NS = 50_000_000
 
 
-class _Log:
-    def __init__(self, node):
-        self.node, self.rl = node, RateLimited(node.get_logger())
-
-    def info(self, text):
-        self.node.get_logger().info(text)
-
-    def warn(self, key, text):
-        self.rl.warn(key, text)
-
-    def error(self, text):
-        self.node.get_logger().error(text)
-
-
 class SwimmerNode(Node):
     """The swimmer: mml/field and mml/field/samples in; mml/segments,
     mml/head/odom, mml/markers, mml/frame, /clock, the status and
@@ -73,7 +59,7 @@ class SwimmerNode(Node):
         self._refuse_sim_time()
         self.params = Parameters(self, SPECS, self._on_change)
         self.cfg = SwimmerConfig(**self.params.values())
-        self.log = _Log(self)
+        self.log = NodeLog(self)
         notes: list = []
         self.rig = SwimmerRig(self.cfg, self.log, notes)
         for n in notes:

@@ -9,22 +9,9 @@ balance plus torque balance of every tail subsystem k..N about x_k: each of
 those is a sum of the per-body balances) but couples only neighbours, so a
 solve costs O(N) (LAPACK gbsv with bandwidth 5).
 
-``LiteralEq10`` (:mod:`.literal`) assembles the paper's own form, eq. 10: 3N unknowns
-(x_i', y_i', theta_i'), 2 force rows, N subsystem torque rows and the
-2(N-1) differentiated constraints (eq. 9), dense.  It is written from the
-main text, not from Appendix A, whose typos it corrects:
-
-* eq. 5 / App. A: the rotational drag term is ``-eta l^3/3 theta'`` (the drag
-  opposes rotation); App. A's T rows mix both signs.
-* eq. 8: the spring at joint k acts on the subsystem k..N with torque
-  ``-kappa (theta_k - theta_{k-1})``, so the balance reads
-  ``sum(T^h + T^m) - kappa (theta_k - theta_{k-1}) = 0``.
-* App. A's F_1, F_2 use ``Ms`` where ``M l_i`` belongs (eq. 7) and sum from
-  i = 1, taking in the non-magnetic head; here each sum runs over the
-  magnetic segments with their own ``M_i l_i``.
-* eq. 9's second line: d/dt (l sin theta) = l cos theta theta', so
-  ``y_{i+1}' - y_i' - l_i cos(theta_i) theta_i' = 0``.
-* App. A labels F_{x,y'} twice and T_{x'} twice (the second is T_{y'}).
+``LiteralEq10`` (:mod:`.literal`, the independent cross-check) assembles the
+paper's own form, eq. 10, dense, written from the main text; that module
+lists the typos of Appendix A it corrects.
 
 Both work in internal units (length unit = the longest segment, drag unit =
 the largest drag coefficient, time in seconds) so that the matrices are

@@ -158,12 +158,11 @@ class SideWall(Drag):
         self.eta = np.asarray(params.eta, dtype=float)
         n = params.n_segments
         self.head = np.zeros(n, dtype=bool)
-        self.head[0] = n > 1 and (params.xi[0] != params.xi[1] or params.eta[0] != params.eta[1])
+        self.head[0] = params.has_head
         self.head_radius = (params.lengths[0] / 2 if head_radius_m is None else head_radius_m)
         # free slender-body theory's log, of the whole tail (not of one
         # segment: the wall's reach must not depend on the discretisation)
-        tail = params.lengths[1:].sum() if self.head[0] else params.lengths.sum()
-        self.log_free = np.full(n, np.log(tail / self.a) + 0.5)
+        self.log_free = np.full(n, np.log(params.tail_length / self.a) + 0.5)
 
     def distance(self, X):
         """Signed distance of points X from the wall, positive in the fluid."""

@@ -118,7 +118,7 @@ class StokesletSwimmer:
         self.local = local
         p = params
         eps_t = tail_radius_m / BLOB_RADIUS
-        has_head = p.n_segments > 1 and (p.xi[0] != p.xi[1] or p.eta[0] != p.eta[1])
+        has_head = p.has_head
         if mu is None:
             # one isolated tail segment has the paper's zeta_perp
             i = 1 if has_head else 0

@@ -124,6 +124,19 @@ class SwimmerParams:
         return float(self.lengths.sum())
 
     @property
+    def has_head(self) -> bool:
+        """Segment 0 is a head: its drag differs from the first tail segment's
+        (a chain of equal segments, e.g. a headless rod, has none)."""
+        return bool(self.n_segments > 1 and (self.xi[0] != self.xi[1] or
+                                             self.eta[0] != self.eta[1]))
+
+    @property
+    def tail_length(self) -> float:
+        """The slender filament's length: every segment after the head (the
+        whole chain without one)."""
+        return float(self.lengths[1:].sum() if self.has_head else self.lengths.sum())
+
+    @property
     def rigid_joints(self) -> np.ndarray:
         return ~np.isfinite(self.kappa)
 

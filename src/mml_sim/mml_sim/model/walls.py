@@ -65,14 +65,6 @@ def slender_factor(filament_m: float, radius_m: float, height_m: float) -> float
     return max(1.0, (math.log(filament_m / radius_m) + 0.5) / math.log(2 * height_m / radius_m))
 
 
-def tail_length(params: SwimmerParams) -> float:
-    """The slender filament's length: the tail's (every segment after a
-    head whose drag differs from the tail's; the whole chain without one)."""
-    has_head = params.n_segments > 1 and (params.xi[0] != params.xi[1] or
-                                          params.eta[0] != params.eta[1])
-    return float(params.lengths[1:].sum() if has_head else params.lengths.sum())
-
-
 def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5e-6,
               head_radius_m: float | None = None) -> SwimmerParams:
     """The swimmer at height ``height_m`` above a parallel no-slip wall:
@@ -82,9 +74,9 @@ def near_wall(params: SwimmerParams, height_m: float, tail_radius_m: float = 0.5
     if not (math.isfinite(height_m) and height_m > 0):
         raise ValueError(f"wall height: must be finite and > 0, got {height_m!r}")
     xi, eta = params.xi.copy(), params.eta.copy()
-    has_head = params.n_segments > 1 and (xi[0] != xi[1] or eta[0] != eta[1])
+    has_head = params.has_head
     start = 1 if has_head else 0
-    f = slender_factor(tail_length(params), tail_radius_m, height_m)
+    f = slender_factor(params.tail_length, tail_radius_m, height_m)
     eta[start:] *= f
     xi[start:] *= f
     if has_head:

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mml_msgs_py.clock import seconds_to_ns
+
 from ..fields import Constant, LinearGradient, SampleTrack
 from ..model import ChainModel, Stepper
 from ..model.tracking import Camera
@@ -325,7 +327,7 @@ class SwimmerSim:
             if cam.expose_due(t):
                 cam.expose(t, self.body.head_center(y), float(y[2]))
             for m in cam.deliver(t):
-                stamp = int(round(m.t * 1e9))
+                stamp = seconds_to_ns(m.t)
                 self.odom_stamp_ns = max(self.odom_stamp_ns, stamp)
                 out.append(Odometry(ns, stamp, m.xy, m.yaw, m.v, m.yaw_rate))
         pub_due = force or ns >= self._next_pub_ns

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..fields import Oscillating, Waveform
 from ..model import ChainModel, SwimmerParams
-from ..model.analysis import default_periods, relaxation_time, run_periods
+from ..model.analysis import default_periods, relaxation_time, run_periods, stats_from_periods
 from ..model.params import TABLE1
 
 __all__ = ["MAX_TURN_PER_PERIOD", "evaluate"]
@@ -38,8 +38,8 @@ def evaluate(params: SwimmerParams, frequency_hz: float, bx_t: float = TABLE1.Bx
     sol = run_periods(model, wave, total, spp, rtol=rtol, atol=rtol * 1e-2)
     y = sol.y[::spp]
     k0 = total - steady
-    d = (y[-1, 0] - y[k0, 0]) / steady
-    dy = (y[-1, 1] - y[k0, 1]) / steady
+    cs = stats_from_periods(frequency_hz, y[:, 0], y[:, 1], steady)   # the drift, as sweeps take it
+    d, dy = cs.steady, cs.steady_y
     # a periodic state does not turn: the head's angle per steady period
     turn = float(y[-1, 2] - y[k0, 2]) / steady
     th = model.segment_angles(sol.y[k0 * spp:])

@@ -88,21 +88,44 @@ BEGIN = "<!-- mml-walls: begin (generated; do not edit) -->"
 END = "<!-- mml-walls: end -->"
 
 
+def cover_table(cover: dict) -> list[str]:
+    """The coverslip study as Markdown rows: drift per cycle (um) against h."""
+    hs = [r["height_um"] for r in next(iter(cover.values()))["rows"]]
+    lines = ["| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |",
+             "|---" * (len(hs) + 2) + "|"]
+    for name, d in cover.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"])
+                     + f" | {d['free']['steady_m'] * 1e6:.4f} |")
+    return lines
+
+
+def side_table(side: dict, digits: int = 3, free_y: bool = False) -> list[str]:
+    """The channel-side study as Markdown rows: drift along the wall [and
+    across it] (um) against d, ``digits`` decimals; ``free_y``: the free
+    swimmer's sideways drift too."""
+    ds = [r["distance_um"] for r in next(iter(side.values()))["rows"]]
+    lines = ["| design | " + " | ".join(f"d = {d:g}" for d in ds) + " | free |",
+             "|---" * (len(ds) + 2) + "|"]
+
+    def cell(x):
+        return f"{x['steady_m'] * 1e6:.{digits}f}" + (
+            f" [{x['steady_y_m'] * 1e6:+.{digits}f}]" if x["steady_y_m"] is not None else "")
+    for name, r in side.items():
+        cells = ["-" if x["steady_m"] is None else cell(x) for x in r["rows"]]
+        free = cell(r["free"]) if free_y else f"{r['free']['steady_m'] * 1e6:.{digits}f}"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {free} |")
+    return lines
+
+
 def report(cover: dict, mesh: dict, side: dict, frequency_hz: float) -> str:
     """The report's section on walls, from the values."""
-    hs = [r["height_um"] for r in next(iter(cover.values()))["rows"]]
     lines = [BEGIN, "", "## Beyond free space: walls", "",
              "`python -m mml_sim.studies.walls_study --report reproduce/report.md`.  A "
              "coverslip at height h under the swimmer's plane (`model.walls.near_wall`: Katz, "
              "Blake & Paveri-Fontana's slender-body factor on the tail, taken for the whole "
              "100 um filament; Faxen's sphere correction on the head, a sphere of radius "
              "l_head / 2, valid while the gap is not much below a radius).  Steady "
-             f"displacement per cycle at {frequency_hz:g} Hz (um):", "",
-             "| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |",
-             "|---" * (len(hs) + 2) + "|"]
-    for name, d in cover.items():
-        lines.append(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"])
-                     + f" | {d['free']['steady_m'] * 1e6:.4f} |")
+             f"displacement per cycle at {frequency_hz:g} Hz (um):", "", *cover_table(cover)]
     ns = [r["n_tail"] for r in next(iter(mesh.values()))]
     h0 = 6
     lines += ["", f"The wall does not depend on the mesh: drift at h = {h0} um over the free "
@@ -114,19 +137,11 @@ def report(cover: dict, mesh: dict, side: dict, frequency_hz: float) -> str:
         rs = [r["ratio"] for r in rows]
         lines.append(f"| {name} | " + " | ".join(f"{x:.4f}" for x in rs) +
                      f" | {max(rs) - min(rs):.1e} |")
-    ds = [r["distance_um"] for r in next(iter(side.values()))["rows"]]
     lines += ["", "A channel side, the wall y = -d perpendicular to the plane "
               "(`forces.SideWall`: the same filament factor, resolved along and towards the "
               "wall at each quadrature point; Faxen and Lorentz on the head).  Steady "
               "displacement per cycle along the wall [and across it, + away from it] (um); "
-              "- where the stroke reaches the wall:", "",
-              "| design | " + " | ".join(f"d = {d:g}" for d in ds) + " | free |",
-              "|---" * (len(ds) + 2) + "|"]
-    for name, r in side.items():
-        cells = [("-" if x["steady_m"] is None else
-                  f"{x['steady_m'] * 1e6:.3f} [{x['steady_y_m'] * 1e6:+.3f}]") for x in r["rows"]]
-        lines.append(f"| {name} | " + " | ".join(cells) +
-                     f" | {r['free']['steady_m'] * 1e6:.3f} |")
+              "- where the stroke reaches the wall:", "", *side_table(side)]
     lines += ["", "Left out: the head near contact (at h = 6 um its gap is 0.2 head radii, "
               "outside the range of Faxen's reflection series: a lubrication form joined to "
               "it is needed there) and the tail's inclination to the coverslip (the model is "
@@ -152,29 +167,14 @@ def main(argv=None) -> int:
         print(sec)
         return 0
     if a.side:
-        res = side_wall_study(frequency_hz=a.frequency)
-        ds = [r["distance_um"] for r in next(iter(res.values()))["rows"]]
         print(f"steady displacement per cycle along a side wall at {a.frequency:g} Hz (um) "
               "[and across it, + away], wall at distance d (um) from the start axis; "
               "- : the stroke reaches the wall")
-        print("| design | " + " | ".join(f"d = {d:g}" for d in ds) + " | free |")
-        print("|---" * (len(ds) + 2) + "|")
-        for name, r in res.items():
-            cells = [("-" if x["steady_m"] is None else
-                      f"{x['steady_m'] * 1e6:.4f} [{x['steady_y_m'] * 1e6:+.4f}]")
-                     for x in r["rows"]]
-            print(f"| {name} | " + " | ".join(cells) +
-                  f" | {r['free']['steady_m'] * 1e6:.4f} [{r['free']['steady_y_m'] * 1e6:+.4f}] |")
+        print("\n".join(side_table(side_wall_study(frequency_hz=a.frequency), 4, free_y=True)))
         return 0
-    res = wall_study(frequency_hz=a.frequency)
-    hs = [r["height_um"] for r in next(iter(res.values()))["rows"]]
     print(f"steady displacement per cycle at {a.frequency:g} Hz (um), wall at height h (um); "
           "free = no wall")
-    print("| design | " + " | ".join(f"h = {h:g}" for h in hs) + " | free |")
-    print("|---" * (len(hs) + 2) + "|")
-    for name, d in res.items():
-        print(f"| {name} | " + " | ".join(f"{r['steady_m'] * 1e6:.4f}" for r in d["rows"]) +
-              f" | {d['free']['steady_m'] * 1e6:.4f} |")
+    print("\n".join(cover_table(wall_study(frequency_hz=a.frequency))))
     return 0
 
 

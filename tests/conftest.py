@@ -66,12 +66,15 @@ def pytest_sessionstart(session):
 def pytest_sessionfinish(session, exitstatus):
     # a child process that a test stopped may still be exiting (on a loaded
     # machine for seconds): give its files time to go before calling them left
+    # Every context of this process is shut down by now, but Fast DDS keeps
+    # the port segments it opened to send to a peer mapped for the life of the
+    # process: a killed peer's port is still mapped here, by no owner.
     deadline = time.monotonic() + 15.0
-    remove_orphaned_shm(_KILLED_SHM)
+    remove_orphaned_shm(_KILLED_SHM, ignore_self=True)
     left = _all_shm() - _SHM_BEFORE
     while left and time.monotonic() < deadline:
         time.sleep(0.2)
-        remove_orphaned_shm(_KILLED_SHM)
+        remove_orphaned_shm(_KILLED_SHM, ignore_self=True)
         left = _all_shm() - _SHM_BEFORE
     # Fast DDS keeps port lock files while any participant of this process
     # lives; after every context is shut down none of ours may remain.
@@ -113,11 +116,16 @@ def killed_shm(pid: int | None = None, files=()) -> set[str]:
     return files
 
 
-def remove_orphaned_shm(candidates) -> list[str]:
+def remove_orphaned_shm(candidates, ignore_self: bool = False) -> list[str]:
     """Delete Fast DDS shared-memory files that no live process maps (what a
-    SIGKILLed participant leaves behind).  Returns what was removed."""
+    SIGKILLed participant leaves behind).  With ``ignore_self`` this process's
+    own mappings do not count (at the session's end, when none of its
+    participants is alive).  Returns what was removed."""
     mapped = set()
+    me = f"/proc/{os.getpid()}/maps"
     for maps in glob.glob("/proc/[0-9]*/maps"):
+        if ignore_self and maps == me:
+            continue
         try:
             with open(maps) as f:
                 for line in f:

@@ -15,6 +15,7 @@ LAUNCHERS = {
     "reproduce": "mml_sim.studies.reproduce",
     "bag": "mml_sim.recording.bag",
     "optimize": "mml_sim.studies.optimize",
+    "study": "mml_sim.studies.study_cli",
 }
 
 
@@ -48,6 +49,7 @@ setup(
             "mml-reproduce = mml_sim.studies.reproduce:main",
             "mml-bag = mml_sim.recording.bag:main",
             "mml-optimize = mml_sim.studies.optimize:main",
+            "mml-study = mml_sim.studies.study_cli:main",
         ],
     },
 )

@@ -22,6 +22,9 @@ alone, never by the caller's tick.
 
 from __future__ import annotations
 
+import threading
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field as dc_field
 from typing import Sequence
 
@@ -31,7 +34,8 @@ from .chain import ChainModel
 from .cores import METHODS, make_core
 from .stepping import SolverError, check_tolerances
 
-__all__ = ["Solution", "integrate", "Stepper", "SolverError", "METHODS"]
+__all__ = ["Solution", "integrate", "Stepper", "SolverError", "METHODS", "BudgetExceeded",
+           "time_budget"]
 
 
 def _field_breakpoints(field, t0: float, t1: float) -> list[float]:
@@ -126,6 +130,7 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     dense: list[tuple] = []
 
     def on_step(ta, tb, poly):
+        _check_budget()
         if te is None:
             ts.append(tb)
             ys.append(poly(1.0)[0])
@@ -147,6 +152,33 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     Bs = np.array([np.asarray(field(tt), dtype=float) for tt in T]).reshape(-1, 2)
     return Solution(T, Y, Bs, core.nsteps, core.nrejected, model.nfev - nfev0,
                     model.nlu - nlu0, model)
+
+
+class BudgetExceeded(SolverError):
+    """An integration ran past the wall-clock budget of :func:`time_budget`."""
+
+
+_BUDGET = threading.local()
+
+
+@contextmanager
+def time_budget(seconds: float):
+    """Within the block, integrate() in this thread raises BudgetExceeded at
+    the first accepted step after ``seconds`` of wall time (a study's time
+    limit per evaluation; the integration itself is unchanged)."""
+    prev = getattr(_BUDGET, "deadline", None)
+    _BUDGET.deadline = time.monotonic() + float(seconds)
+    _BUDGET.seconds = float(seconds)
+    try:
+        yield
+    finally:
+        _BUDGET.deadline = prev
+
+
+def _check_budget() -> None:
+    d = getattr(_BUDGET, "deadline", None)
+    if d is not None and time.monotonic() > d:
+        raise BudgetExceeded(f"past its time budget of {_BUDGET.seconds:g} s")
 
 
 def _check_span(model, field, t_span) -> tuple[float, float]:

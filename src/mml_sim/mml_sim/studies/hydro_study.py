@@ -4,6 +4,8 @@ under RFT, local hydrodynamics and full regularised-Stokeslet interactions
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from ..fields import Oscillating
@@ -11,6 +13,7 @@ from ..model.chain import ChainModel
 from ..model.hydro import StokesletSwimmer, steady_drift
 from ..model.params import central_joint, multilayer, preset, table1
 from .report import insert_section
+from .runner import add_study_args, check_study_args, study_from_args
 
 
 def compare(frequency_hz: float = 8.0, designs=None, **kw) -> dict:
@@ -98,36 +101,49 @@ CONV_BEGIN = "<!-- mml-hydro-convergence: begin (generated; do not edit) -->"
 CONV_END = "<!-- mml-hydro-convergence: end -->"
 
 
-def _converge_one(name: str, frequency_hz: float, levels) -> dict:
-    import time
+def converge_point(name: str, frequency_hz: float, n: int | None) -> dict:
+    """One level of the convergence study (a study evaluation): the full
+    interactions' drift with ``n`` points per tail segment, or RFT's (n None)."""
     w = Oscillating(0.01, 0.01, frequency_hz)
     p = preset(name)
-    rft = steady_drift(ChainModel(p), w)
-    rows = []
-    for n in levels:
-        t0 = time.time()
-        sw = StokesletSwimmer(p, points_per_segment=n)
-        d = steady_drift(sw, w)
-        rows.append({"points_per_segment": n, "points": len(sw.seg), "full_m": d,
-                     "ratio_to_rft": d / rft, "mu_pa_s": sw.mu,
-                     "head_radius_m": sw.head_radius, "wall_s": time.time() - t0})
-        print(f"{name} {n} points/segment: {d * 1e6:.4f} um ({d / rft:.3f} x RFT), "
-              f"{time.time() - t0:.0f} s", flush=True)
-    return {"rft_m": rft, "rows": rows}
+    if n is None:
+        return {"rft_m": steady_drift(ChainModel(p), w)}
+    sw = StokesletSwimmer(p, points_per_segment=n)
+    return {"points_per_segment": n, "points": len(sw.seg), "full_m": steady_drift(sw, w),
+            "mu_pa_s": sw.mu, "head_radius_m": sw.head_radius}
 
 
 def convergence(frequency_hz: float = 8.0, levels=(4, 8, 16),
-                designs=("table1", "multilayer", "central_joint"), jobs: int | None = None) -> dict:
+                designs=("table1", "multilayer", "central_joint"), jobs: int | None = None,
+                study=None) -> dict:
     """The full-interaction drift of each design against the tail's
     discretisation (points per segment; the calibration of mu and the head
-    radius follows each level, as the model does); the designs in parallel
-    processes (``jobs``, default the cores)."""
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-    jobs = jobs or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=min(jobs, len(designs))) as ex:
-        futs = {n: ex.submit(_converge_one, n, frequency_hz, tuple(levels)) for n in designs}
-        return {n: f.result() for n, f in futs.items()}
+    radius follows each level, as the model does); every (design, level) one
+    evaluation, run where ``study`` puts them (default a local pool of
+    ``jobs``)."""
+    from .runner import Study
+    work = [{"name": d, "frequency_hz": float(frequency_hz), "n": n}
+            for d in designs for n in (None, *levels)]
+    own = study is None
+    study = study or Study(jobs=jobs, quiet=True)
+    try:
+        recs = study.map("hydro.convergence", converge_point, work, desc="convergence")
+    finally:
+        if own:
+            study.close()
+    bad = [(w, r) for w, r in zip(work, recs) if not r.ok]
+    if bad:
+        raise RuntimeError("; ".join(f"{w['name']} at {w['n']} points/segment: {r.status}: "
+                                     f"{r.error}" for w, r in bad))
+    res = {}
+    for w, r in zip(work, recs):
+        d = res.setdefault(w["name"], {"rft_m": None, "rows": []})
+        if w["n"] is None:
+            d["rft_m"] = r.outputs["rft_m"]
+        else:
+            d["rows"].append(dict(r.outputs, ratio_to_rft=r.outputs["full_m"] / d["rft_m"],
+                                  wall_s=r.wall_s))
+    return res
 
 
 def convergence_report(res: dict) -> str:
@@ -179,11 +195,22 @@ def main(argv=None) -> int:
     ap.add_argument("--from-json", default=None, metavar="FILE",
                     help="rewrite the section from an earlier run's hydro.json")
     ap.add_argument("--convergence", action="store_true",
-                    help="the full interactions against the tail's discretisation")
+                    help="the full interactions against the tail's discretisation (kept in "
+                         "OUT/study.sqlite as it runs)")
+    add_study_args(ap)
     a = ap.parse_args(argv)
+    try:
+        check_study_args(a)
+    except ValueError as exc:
+        print(f"hydro_study: {exc}", file=sys.stderr)
+        return 2
     if a.convergence:
-        res = json.loads(Path(a.from_json).read_text()) if a.from_json else \
-            convergence(a.frequency)
+        if a.from_json:
+            res = json.loads(Path(a.from_json).read_text())
+        else:
+            with study_from_args(a, out=Path(a.out)) as st:
+                st.note(tool="hydro_study --convergence", argv=list(argv or sys.argv[1:]))
+                res = convergence(a.frequency, study=st)
         Path(a.out).mkdir(parents=True, exist_ok=True)
         (Path(a.out) / "hydro_convergence.json").write_text(json.dumps(res, indent=1))
         sec = convergence_report(res)
@@ -211,5 +238,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    import sys
     sys.exit(main())

@@ -67,7 +67,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -80,8 +80,54 @@ from .design_space import Space, build_layers, decode, objective_unit, segment_p
 from .optimize_report import BEGIN, END, plots, report_section, table_md
 from .report import insert_section
 from .steady import MAX_TURN_PER_PERIOD, evaluate
+from .runner import Study, add_study_args, check_study_args, progress_bar, study_from_args
 from .waveform_study import optimise_waveform
 
+
+
+# what a failed evaluation scores (worse than any infeasible design: those
+# score below 50 + penalties of order 100)
+FAILED_OBJECTIVE = 1.0e4
+
+
+def space_from(d: dict) -> Space:
+    """A Space from its asdict (tuples read back as lists from JSON)."""
+    return Space(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def objective_task(x, space: dict, rtol: float) -> float:
+    """objective() as a study evaluation (a pure function of JSON inputs)."""
+    return float(objective(np.array(x, dtype=float), space_from(space), rtol))
+
+
+def evaluate_task(params: dict, frequency_hz: float, bx_t: float, by_t: float,
+                  rtol: float) -> dict:
+    return evaluate(SwimmerParams.from_dict(params), frequency_hz, bx_t, by_t, rtol)
+
+
+def polish_task(x, f_start: float, space: dict, rtol: float, budget: int) -> dict:
+    """Powell on the continuous variables from ``x`` (whose objective is
+    ``f_start``), the discrete ones held (one local polish: a study
+    evaluation of its own)."""
+    from scipy.optimize import minimize
+    sp = space_from(space)
+    x = np.array(x, dtype=float)
+    bounds, _ = sp.bounds()
+    mask = sp.continuous()
+    lo = np.array([b[0] for b in bounds], dtype=float)[mask]
+    hi = np.array([b[1] for b in bounds], dtype=float)[mask]
+    n = [0]
+
+    def sub(z):
+        n[0] += 1
+        xx = x.copy()
+        xx[mask] = np.clip(z, lo, hi)
+        return objective(xx, sp, rtol)
+    res = minimize(sub, x[mask], method="Powell", bounds=list(zip(lo, hi)),
+                   options={"maxfev": budget, "xtol": 1e-4, "ftol": 1e-6})
+    if res.fun < f_start:
+        x[mask] = np.clip(res.x, lo, hi)
+    return {"x": [float(v) for v in x], "fun": float(min(res.fun, f_start)), "nfev": n[0]}
 
 
 def objective(x, space: Space, rtol: float = 1e-5) -> float:
@@ -106,99 +152,144 @@ def paper_designs() -> dict:
 
 
 def best_frequency(params: SwimmerParams, bx_t: float, by_t: float, lo: float, hi: float,
-                   objective_name: str = "speed", n_scan: int = 13, rtol: float = 1e-5) -> dict:
-    """A design's best frequency in [lo, hi]: a log scan, then a bounded
-    Brent refinement around the best scan point."""
-    from scipy.optimize import minimize_scalar
-
-    def val(r):
-        return r["speed_m_s"] if objective_name == "speed" else abs(r["steady_m"])
-    fs = np.geomspace(lo, hi, n_scan)
-    rows = [evaluate(params, f, bx_t, by_t, rtol) for f in fs]
-    k = int(np.argmax([val(r) for r in rows]))
-    a, b = math.log(fs[max(0, k - 1)]), math.log(fs[min(n_scan - 1, k + 1)])
-    res = minimize_scalar(lambda u: -val(evaluate(params, math.exp(u), bx_t, by_t, rtol)),
-                          bounds=(a, b), method="bounded", options={"xatol": 1e-3})
-    best = evaluate(params, math.exp(res.x), bx_t, by_t, rtol)
-    if val(rows[k]) > val(best):
+                   objective_name: str = "speed", n_scan: int = 13, rtol: float = 1e-5,
+                   study: Study | None = None) -> dict:
+    """A design's best frequency in [lo, hi]: a log scan (in parallel), then
+    a bounded Brent refinement around the best scan point (one evaluation
+    of the study)."""
+    own = study is None
+    study = study or Study(jobs=1, quiet=True)
+    pd = params.to_dict()
+    try:
+        fs = np.geomspace(lo, hi, n_scan)
+        rows = _evaluations(study, pd, [float(f) for f in fs], bx_t, by_t, rtol)
+        k = int(np.argmax([_val(r, objective_name) for r in rows]))
+        rec = study.call("optimize.best_frequency", refine_task, {
+            "params": pd, "bx_t": bx_t, "by_t": by_t, "lo": float(fs[max(0, k - 1)]),
+            "hi": float(fs[min(n_scan - 1, k + 1)]), "objective_name": objective_name,
+            "rtol": rtol})
+    finally:
+        if own:
+            study.close()
+    if not rec.ok:
+        raise RuntimeError(f"{params.name}: the best-frequency refinement {rec.status}: "
+                           f"{rec.error}")
+    best = rec.outputs
+    if _val(rows[k], objective_name) > _val(best, objective_name):
         best = rows[k]
     return {"best": best, "scan": rows}
 
 
+def _val(r: dict, objective_name: str) -> float:
+    return r["speed_m_s"] if objective_name == "speed" else abs(r["steady_m"])
+
+
+def refine_task(params: dict, bx_t: float, by_t: float, lo: float, hi: float,
+                objective_name: str, rtol: float) -> dict:
+    """Brent's bounded search of the best frequency in [lo, hi] (log scale)."""
+    from scipy.optimize import minimize_scalar
+    p = SwimmerParams.from_dict(params)
+    res = minimize_scalar(lambda u: -_val(evaluate(p, math.exp(u), bx_t, by_t, rtol),
+                                          objective_name),
+                          bounds=(math.log(lo), math.log(hi)), method="bounded",
+                          options={"xatol": 1e-3})
+    return evaluate(p, math.exp(res.x), bx_t, by_t, rtol)
+
+
+def _evaluations(study: Study, pd: dict, freqs, bx_t, by_t, rtol) -> list[dict]:
+    """evaluate() of one design at several frequencies, through the study."""
+    recs = study.map("optimize.evaluate", evaluate_task,
+                     [{"params": pd, "frequency_hz": f, "bx_t": bx_t, "by_t": by_t,
+                       "rtol": rtol} for f in freqs], bar=False)
+    bad = [r for r in recs if not r.ok]
+    if bad:
+        raise RuntimeError(f"{len(bad)} evaluations failed: {bad[0].status}: {bad[0].error}")
+    return [r.outputs for r in recs]
+
+
 # ---------------------------------------------------------------- the search
-@dataclass
-class Progress:
-    """Best objective per generation (the convergence plot) and a bar."""
-    total: int
-    out: object = sys.stderr
-    history: list = field(default_factory=list)
-    t0: float = field(default_factory=time.perf_counter)
-
-    def __call__(self, xk, convergence=None, f_best=None):
-        g = len(self.history) + 1
-        self.history.append(float(f_best) if f_best is not None else math.nan)
-        frac = min(1.0, g / max(1, self.total))
-        bar = "#" * int(30 * frac)
-        print(f"\r[{bar:<30s}] generation {g}/{self.total}  best {-self.history[-1]:.3f}  "
-              f"{time.perf_counter() - self.t0:.0f} s", end="", file=self.out, flush=True)
-        return False
-
-
 def _obj_vec(x, space, rtol):
     return objective(x, space, rtol)
 
 
 def optimise(space: Space, seed: int = 1, budget: int = 3000, jobs: int | None = None,
-             rtol: float = 1e-5, log=sys.stderr) -> dict:
+             rtol: float = 1e-5, log=sys.stderr, study: Study | None = None,
+             polish_starts: int = 1) -> dict:
     """Differential evolution (85 % of the budget), then Powell on the
-    continuous variables (the rest).  Returns x, value, history, counts."""
-    from scipy.optimize import differential_evolution, minimize
+    continuous variables (the rest), from the best ``polish_starts``
+    distinct members of the last population, in parallel.  The evaluations
+    run where ``study`` puts them (default a local pool of ``jobs``).
+    Returns x, value, history, counts."""
+    from scipy.optimize import differential_evolution
     bounds, integ = space.bounds()
     ndim = len(bounds)
     popsize = max(5, min(15, budget // (ndim * 20)))
     pop = popsize * ndim
     de_budget = int(0.85 * budget)
     maxiter = max(1, de_budget // pop - 1)
-    jobs = jobs or os.cpu_count() or 1
-    prog = Progress(maxiter + 1, log)
+    own = study is None
+    study = study or Study(jobs=jobs, quiet=True)
+    sd = asdict(space)
+    prog = progress_bar(maxiter + 1, "generations", study.quiet)
     best_per_gen: list = []
 
     def cb(intermediate_result):
         best_per_gen.append(float(intermediate_result.fun))
-        prog(intermediate_result.x, None, intermediate_result.fun)
+        prog.set_postfix_str(f"best {-best_per_gen[-1]:.3f}")
+        prog.update(1)
 
     t0 = time.perf_counter()
-    de = differential_evolution(_obj_vec, bounds, args=(space, rtol), seed=seed,
-                                maxiter=maxiter, popsize=popsize, tol=0.0, atol=0.0,
-                                integrality=integ, polish=False, init="latinhypercube",
-                                updating="deferred", workers=jobs if jobs > 1 else 1,
-                                callback=cb)
-    print(file=log)
-    de_nfev = int(de.nfev)
-    x = np.array(de.x, dtype=float)
-    f_de = float(de.fun)
-    # polish: the continuous variables, the discrete ones held
-    mask = space.continuous()
-    lo = np.array([b[0] for b in bounds], dtype=float)[mask]
-    hi = np.array([b[1] for b in bounds], dtype=float)[mask]
-    polish_budget = max(0, budget - de_nfev)
-    n_polish = 0
-    f_best = f_de
-    if polish_budget > 2 * mask.sum():
-        def sub(z):
-            nonlocal n_polish
-            n_polish += 1
-            xx = x.copy()
-            xx[mask] = np.clip(z, lo, hi)
-            return objective(xx, space, rtol)
-        res = minimize(sub, x[mask], method="Powell", bounds=list(zip(lo, hi)),
-                       options={"maxfev": polish_budget, "xtol": 1e-4, "ftol": 1e-6})
-        if res.fun < f_best:
-            x[mask] = np.clip(res.x, lo, hi)
-            f_best = float(res.fun)
+    study.note(planned={"optimize.objective": pop * (maxiter + 1)})
+    try:
+        workers = study.scipy_map("optimize.objective", objective_task,
+                                  lambda x: {"x": [float(v) for v in x], "space": sd,
+                                             "rtol": rtol}, FAILED_OBJECTIVE)
+        de = differential_evolution(_obj_vec, bounds, args=(space, rtol), seed=seed,
+                                    maxiter=maxiter, popsize=popsize, tol=0.0, atol=0.0,
+                                    integrality=integ, polish=False, init="latinhypercube",
+                                    updating="deferred", workers=workers, callback=cb)
+        prog.close()
+        de_nfev = int(de.nfev)
+        x = np.array(de.x, dtype=float)
+        f_de = float(de.fun)
+        # the polishes: the continuous variables, the discrete ones held
+        polish_budget = max(0, budget - de_nfev)
+        n_polish, f_best, polishes = 0, f_de, []
+        if polish_budget > 2 * space.continuous().sum():
+            starts = _polish_starts(de, polish_starts)
+            recs = study.map("optimize.polish", polish_task,
+                             [{"x": [float(v) for v in de.population[k]],
+                               "f_start": float(de.population_energies[k]), "space": sd,
+                               "rtol": rtol, "budget": polish_budget // len(starts)}
+                              for k in starts], desc="polish", bar=len(starts) > 1)
+            for rec in recs:
+                if not rec.ok:
+                    polishes.append({"status": rec.status, "error": rec.error})
+                    continue
+                polishes.append({"status": "ok", "fun": rec.outputs["fun"]})
+                n_polish += rec.outputs["nfev"]
+                if rec.outputs["fun"] < f_best:
+                    x, f_best = np.array(rec.outputs["x"]), rec.outputs["fun"]
+    finally:
+        prog.close()
+        if own:
+            study.close()
     return {"x": x, "fun": f_best, "fun_de": f_de, "history": best_per_gen,
             "nfev_de": de_nfev, "nfev_polish": n_polish, "wall_s": time.perf_counter() - t0,
-            "generations": len(best_per_gen), "popsize": popsize}
+            "generations": len(best_per_gen), "popsize": popsize, "polishes": polishes}
+
+
+def _polish_starts(de, n: int) -> list[int]:
+    """Indices of the best ``n`` distinct members of the last population
+    (the best first: with n = 1 the polish starts from de.x)."""
+    order = np.argsort(de.population_energies, kind="stable")
+    out: list[int] = []
+    for k in order:
+        if all(not np.array_equal(de.population[k], de.population[j]) for j in out):
+            out.append(int(k))
+        if len(out) == n:
+            break
+    return out
 
 
 def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[dict]:
@@ -263,10 +354,27 @@ def reevaluate_with_sweep(best_json: Path, frequency_hz: float, bx_t: float, by_
 
 def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | None = None,
         rtol: float = 1e-5, waveform_budget: int = 400, report: Path | None = None,
-        log=sys.stderr) -> dict:
-    """The whole study: search, paper designs, check, sensitivity, plots."""
+        log=sys.stderr, study: Study | None = None, polish_starts: int = 1) -> dict:
+    """The whole study: search, paper designs, check, sensitivity, plots.
+    The evaluations run where ``study`` puts them and are kept in its store
+    (default: a local pool of ``jobs``, the store in ``out``)."""
     out.mkdir(parents=True, exist_ok=True)
-    jobs = jobs or os.cpu_count() or 1
+    own = study is None
+    study = study or Study(jobs=jobs, out=out, quiet=True)
+    try:
+        return _run(space, out, seed, budget, rtol, waveform_budget, report, log, study,
+                    polish_starts)
+    finally:
+        if own:
+            study.close()
+
+
+def _run(space, out, seed, budget, rtol, waveform_budget, report, log, study, polish_starts):
+    jobs = study.workers
+    study.note(tool="mml-optimize", best=[["optimize.objective", None],
+                                          ["optimize.polish", "fun"]],
+               best_label="objective (minus the speed in um/s or the displacement per "
+                          "cycle in um, plus penalties)")
     t_all = time.perf_counter()
     # the cost of one evaluation, measured on Table 1's tail in the space
     x_t1 = vector_of(space, np.ones(space.profile_points), 0.0)
@@ -275,7 +383,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
         t0 = time.perf_counter()
         objective(x_t1, space, rtol)
         ev.append(time.perf_counter() - t0)
-    search = optimise(space, seed, budget, jobs, rtol, log)
+    search = optimise(space, seed, budget, None, rtol, log, study, polish_starts)
     d = decode(search["x"], space)
     key, scale, unit = objective_unit(space)
     opt = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, rtol)
@@ -287,16 +395,19 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
     paper, curves = {}, {}
     for name, p in paper_designs().items():
         if space.frequency_hz[1] > space.frequency_hz[0]:
-            bf = best_frequency(p, d.bx_t, d.by_t, flo, fhi, space.objective, rtol=rtol)
+            bf = best_frequency(p, d.bx_t, d.by_t, flo, fhi, space.objective, rtol=rtol,
+                                study=study)
             r, curves[name] = bf["best"], bf["scan"]
         else:
             r = evaluate(p, space.frequency_hz[0], d.bx_t, d.by_t, rtol)
-            curves[name] = [evaluate(p, f, d.bx_t, d.by_t, rtol)
-                            for f in np.geomspace(flo, fhi, 13)]
+            curves[name] = _evaluations(study, p.to_dict(),
+                                        [float(f) for f in np.geomspace(flo, fhi, 13)],
+                                        d.bx_t, d.by_t, rtol)
         r["value"] = abs(r[key]) * scale
         paper[name] = r
-    curves["optimum"] = [evaluate(d.params, f, d.bx_t, d.by_t, rtol)
-                         for f in np.geomspace(flo, fhi, 13)]
+    curves["optimum"] = _evaluations(study, d.params.to_dict(),
+                                     [float(f) for f in np.geomspace(flo, fhi, 13)],
+                                     d.bx_t, d.by_t, rtol)
     best_json = out / "best.json"
     best_json.write_text(json.dumps(d.params.to_dict(), indent=1))
     chk = reevaluate_with_sweep(best_json, d.frequency_hz, d.bx_t, d.by_t, tuple(opt["periods"]))
@@ -304,7 +415,7 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
     sens = sensitivity(search["x"], space, rtol)
     n_search = search["nfev_de"] + search["nfev_polish"]
     wf = optimise_waveform(d.params, d.frequency_hz, budget=waveform_budget, seed=seed,
-                           jobs=jobs, rtol=rtol) if waveform_budget > 0 else None
+                           jobs=jobs, rtol=rtol, study=study) if waveform_budget > 0 else None
     sp = asdict(space)
     result = {"seed": seed, "budget": budget, "jobs": jobs, "rtol": rtol,
               "space": sp, "free": space.free(), "labels": space.labels(),
@@ -316,7 +427,12 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
               "waveform": wf, "wall_s": time.perf_counter() - t_all,
               "units": "SI (m, s, T, rad); value: " + unit}
     result["search"]["history"] = [float(v) for v in search["history"]]
-    result["files"] = plots(out, result, curves)
+    evals = None
+    if study.store is not None:
+        evals = [r.outputs if r.ok else FAILED_OBJECTIVE
+                 for r in study.store.records("optimize.objective")]
+        result["search"]["stored_evaluations"] = len(evals)
+    result["files"] = plots(out, result, curves, evals)
     (out / "result.json").write_text(json.dumps(result, indent=1, default=_json_default))
     section = report_section(result, os.path.relpath(out, report.parent) if report else ".")
     (out / "report_section.md").write_text(section + "\n")
@@ -348,7 +464,10 @@ def _parser() -> argparse.ArgumentParser:
                          "one thickness per segment)")
     ap.add_argument("--frequency", type=float, default=8.0,
                     help="the driving frequency when it is not free (Hz)")
-    ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    add_study_args(ap)
+    ap.add_argument("--polish-starts", type=int, default=1,
+                    help="local polishes, in parallel, from the best distinct members of "
+                         "the last population")
     ap.add_argument("--rtol", type=float, default=1e-5)
     ap.add_argument("--waveform-budget", type=int, default=400,
                     help="evaluations for the waveform study (0: skip)")
@@ -366,8 +485,9 @@ def main(argv=None) -> int:
         check_range("--rtol", a.rtol, 1e-12, 1e-2)
         if not 1 <= a.profile_points <= 50:
             raise ValueError(f"--profile-points: {a.profile_points} is outside [1, 50]")
-        if a.jobs is not None and not 1 <= a.jobs <= 1024:
-            raise ValueError(f"--jobs: {a.jobs} is outside [1, 1024]")
+        check_study_args(a)
+        if not 1 <= a.polish_starts <= 64:
+            raise ValueError(f"--polish-starts: {a.polish_starts} is outside [1, 64]")
         if not 0 <= a.waveform_budget <= 10**6:
             raise ValueError(f"--waveform-budget: {a.waveform_budget} is outside [0, 1e6]")
         if not a.budget <= 10**7:
@@ -397,8 +517,11 @@ def main(argv=None) -> int:
         kw["tail_length_m"] = (50e-6, 200e-6)
     try:
         space = Space(**kw)
-        r = run(space, Path(a.out), a.seed, a.budget, a.jobs, a.rtol, a.waveform_budget,
-                Path(a.report) if a.report else None)
+        with study_from_args(a, out=Path(a.out)) as st:
+            st.note(argv=sys.argv[1:] if argv is None else list(argv))
+            r = run(space, Path(a.out), a.seed, a.budget, None, a.rtol, a.waveform_budget,
+                    Path(a.report) if a.report else None, study=st,
+                    polish_starts=a.polish_starts)
     except (ValueError, RuntimeError) as exc:
         print(f"mml-optimize: {exc}", file=sys.stderr)
         return 2

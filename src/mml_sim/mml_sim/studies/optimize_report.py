@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 
-def plots(out: Path, result: dict, curves: dict) -> list[str]:
+def plots(out: Path, result: dict, curves: dict, evaluations=None) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -49,13 +49,22 @@ def plots(out: Path, result: dict, curves: dict) -> list[str]:
            title="speed against frequency (eq. 11 at the optimum's field)")
     ax.legend(fontsize=8)
     files.append(save(fig, "speed_vs_frequency.png"))
-    h = -np.array(result["search"]["history"])
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
-    ax.plot(np.arange(1, h.size + 1), h, "-", color="C0", label="differential evolution")
+    if evaluations:
+        # from the study's store: the best so far against the evaluations,
+        # in the order they finished (failed ones count, as infeasible)
+        h = -np.minimum.accumulate(np.asarray(evaluations, dtype=float))
+        ax.plot(np.arange(1, h.size + 1), h, "-", color="C0",
+                label="differential evolution (study store)")
+        xlabel = "evaluation"
+    else:
+        h = -np.array(result["search"]["history"])
+        ax.plot(np.arange(1, h.size + 1), h, "-", color="C0", label="differential evolution")
+        xlabel = "generation"
     ax.axhline(result["optimum"]["value"], color="C3", ls="--", lw=1, label="after polish")
     best_paper = max(r["value"] for r in result["paper"].values())
     ax.axhline(best_paper, color="k", ls=":", lw=1, label="best paper design")
-    ax.set(xlabel="generation", ylabel=f"best {result['space']['objective']}",
+    ax.set(xlabel=xlabel, ylabel=f"best {result['space']['objective']}",
            title="convergence")
     ax.legend(fontsize=8)
     files.append(save(fig, "convergence.png"))

@@ -2,6 +2,7 @@
 against frequency for a preset or a parameter file (eq. 11 drive).
 
     mml-sweep --preset table1 --freqs 3 5 8 12 20 50 [--json] [--jobs 2]
+    mml-sweep --freqs 4 8 16 --cluster tcp://127.0.0.1:8786 --out study/ [--resume]
     mml-sweep --params my_swimmer.json --bx 0.01 --by 0.01
     mml-sweep --hydro wall --wall-height 10e-6        # near a coverslip
     mml-sweep --hydro wall --side-wall=-45e-6          # along a channel side
@@ -14,8 +15,11 @@ against frequency for a preset or a parameter file (eq. 11 drive).
 same field: independent under RFT and near walls, coupled through the fluid
 with ``--hydro stokeslet``.
 
-Runs in parallel over cores (one process per frequency), shows progress on
-stderr, prints a table (um, um/s) or JSON (SI).  Steady values use the last
+Runs in parallel over cores (one process per frequency), or on a Dask
+cluster (``--cluster``); with ``--out DIR`` every point is kept in
+DIR/study.sqlite as it finishes and ``--resume`` goes on from there
+(:mod:`mml_sim.studies.runner`).  Shows progress on stderr, prints a table
+(um, um/s) or JSON (SI); a point that fails is named with its reason (exit 1).  Steady values use the last
 periods after the start-up transient (docs/science.md; see default_periods).
 """
 
@@ -26,7 +30,6 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from mml_msgs_py.files import check_range
 
@@ -36,13 +39,15 @@ from ..model.analysis import cycle_stats
 from ..model.many import cycle_stats_many
 from ..model.params import design_spec
 from ..model.medium import HYDRO, build
+from .runner import Study, add_study_args, check_study_args as check_runner_args, \
+    study_from_args
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
 
 
-def _one(args):
-    specs, f, bx, by, rtol, periods, hydro = args
-    t0 = time.perf_counter()
+def point(specs, f, bx, by, rtol, periods, hydro) -> list[dict]:
+    """One frequency of a sweep (a pure function of its inputs, run where
+    the study puts it): one CycleStats dict per swimmer."""
     n, k = periods if periods else (None, None)
     wave = Oscillating(bx, by, f)
     models = [build(SwimmerParams.from_dict(d), **hydro) for d, _ in specs]
@@ -53,33 +58,43 @@ def _one(args):
         stats = cycle_stats_many(models, wave, n, k, starts,
                                  coupled=hydro.get("hydro") == "stokeslet", rtol=rtol,
                                  atol=rtol * 1e-2)
-    wall = time.perf_counter() - t0
     out = []
     labels = [d.get("name", "") for d, _ in specs]
     if len(set(labels)) < len(labels):
         labels = [f"{n}#{k}" for k, n in enumerate(labels)]
     for (d, xy), cs, label in zip(specs, stats, labels):
         r = cs.as_dict()
-        r["wall_s"] = wall
         r["swimmer"] = label
         r["start_m"] = list(xy)
         out.append(r)
     return out
 
 
+class StudyFailed(RuntimeError):
+    """Some evaluations of a study failed: ``failures`` (inputs, status,
+    reason) and the ``rows`` of the others."""
+
+    def __init__(self, failures: list[dict], rows: list):
+        self.failures, self.rows = failures, rows
+        super().__init__("; ".join(f"{f['what']}: {f['status']} ({f['error']})"
+                                   for f in failures))
+
+
 def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs: int | None = None,
           rtol: float = 1e-7, progress=None, periods: tuple[int, int] | None = None,
-          hydro: dict | None = None, swimmers=None) -> list[dict]:
+          hydro: dict | None = None, swimmers=None, study: Study | None = None) -> list[dict]:
     """CycleStats dicts for each frequency, in frequency order; ``periods``
     (total, steady) overrides :func:`default_periods`.  ``hydro``: keyword
     arguments of :func:`mml_sim.model.medium.build` (default RFT).
     ``swimmers``: several swimmers under the same field, a list of
     (SwimmerParams, (x0, y0)) instead of ``params``: then one dict per
-    swimmer and frequency, frequency-major, with its ``swimmer`` name."""
+    swimmer and frequency, frequency-major, with its ``swimmer`` name.
+    ``study``: where the points run and are kept (:class:`.runner.Study`;
+    default a local pool of ``jobs`` processes); a point that fails raises
+    StudyFailed once all have run."""
     freqs = [float(f) for f in freqs]
     if not freqs or any(not (f > 0) for f in freqs):
         raise ValueError(f"freqs: need positive frequencies, got {freqs!r}")
-    jobs = jobs or os.cpu_count() or 1
     if periods is not None and not (1 <= periods[1] < periods[0]):
         raise ValueError(f"periods: need 1 <= steady < total, got {periods!r}")
     hydro = dict(hydro or {})
@@ -91,25 +106,34 @@ def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs
             raise ValueError("swimmers: need at least one")
     for d, _ in specs:                      # refuse a bad setting before any work
         build(SwimmerParams.from_dict(d), **hydro)
-    work = [(specs, f, bx, by, rtol, periods, hydro) for f in freqs]
-    done = []
-    if jobs == 1:
-        for i, w in enumerate(work):
-            done.append(_one(w))
-            if progress:
-                progress(i + 1, len(work), done[-1][0])
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            futs = [ex.submit(_one, w) for w in work]
-            for i, fu in enumerate(as_completed(futs)):
-                r = fu.result()
-                done.append(r)
-                if progress:
-                    progress(i + 1, len(work), r[0])
-    done.sort(key=lambda rs: rs[0]["frequency_hz"])
-    if swimmers is None:
-        return [rs[0] for rs in done]
-    return [r for rs in done for r in rs]
+    work = [{"specs": [[d, list(xy)] for d, xy in specs], "f": f, "bx": float(bx),
+             "by": float(by), "rtol": float(rtol),
+             "periods": list(periods) if periods else None, "hydro": hydro} for f in freqs]
+    done = [0]
+
+    def arrived(i, rec):
+        done[0] += 1
+        if progress and rec.ok:
+            progress(done[0], len(work), dict(rec.outputs[0], wall_s=rec.wall_s))
+    own = study is None
+    study = study or Study(jobs=min(jobs or os.cpu_count() or 1, len(work)), quiet=True)
+    try:
+        recs = study.map("sweep.point", point, work, desc="sweep", on_result=arrived)
+    finally:
+        if own:
+            study.close()
+    rows, failures = [], []
+    for w, rec in zip(work, recs):
+        if rec.ok:
+            rows.append([dict(r, wall_s=rec.wall_s) for r in rec.outputs])
+        else:
+            failures.append({"what": f"{w['f']:g} Hz", "status": rec.status,
+                             "error": rec.error})
+    rows.sort(key=lambda rs: rs[0]["frequency_hz"])
+    flat = [rs[0] for rs in rows] if swimmers is None else [r for rs in rows for r in rs]
+    if failures:
+        raise StudyFailed(failures, flat)
+    return flat
 
 
 def parse_swimmer(spec: str):
@@ -154,8 +178,7 @@ def check_study_args(a) -> None:
         raise ValueError(f"--periods: {a.periods} is outside [1, 100000]")
     if a.steady is not None and a.periods is not None and not 1 <= a.steady <= a.periods:
         raise ValueError(f"--steady: {a.steady} must be in [1, --periods]")
-    if a.jobs is not None and not 1 <= a.jobs <= 1024:
-        raise ValueError(f"--jobs: {a.jobs} is outside [1, 1024]")
+    check_runner_args(a)
     for name in ("wall_height", "side_wall"):
         v = getattr(a, name)
         if v is not None:
@@ -190,7 +213,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="several swimmers under one field: presets or JSON files, each "
                          "optionally @x,y (um) for its head's start (default 200 um apart "
                          "along y); coupled with --hydro stokeslet")
-    ap.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    add_study_args(ap, out=True)
     ap.add_argument("--json", action="store_true", help="JSON (SI units) instead of a table")
     return ap
 
@@ -211,27 +234,42 @@ def main(argv=None):
                 sp, xy = parse_swimmer(spec)
                 swimmers.append((sp, xy if xy is not None else (0.0, 200e-6 * k)))
         t0 = time.perf_counter()
+        # a bar on a terminal; else a line per point (nothing with --json)
+        tty = sys.stderr.isatty()
 
         def prog(i, n, r):
-            print(f"[{i}/{n}] {r['frequency_hz']:g} Hz: {r['steady_m'] * 1e6:.4f} um/cycle "
-                  f"({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+            if not tty and not a.json:
+                print(f"[{i}/{n}] {r['frequency_hz']:g} Hz: {r['steady_m'] * 1e6:.4f} "
+                      f"um/cycle ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
         if (a.periods is None) != (a.steady is None):
             raise ValueError("--periods and --steady go together")
         per = (a.periods, a.steady) if a.periods is not None else None
-        rows = sweep(p, a.freqs, a.bx, a.by, a.jobs, a.rtol, prog, per, hydro, swimmers)
+        failed = None
+        with study_from_args(a, quiet=True if a.json else None) as st:
+            st.note(tool="mml-sweep", argv=sys.argv[1:] if argv is None else list(argv),
+                    planned={"sweep.point": len(set(a.freqs))})
+            try:
+                rows = sweep(p, a.freqs, a.bx, a.by, None, a.rtol, prog, per, hydro, swimmers,
+                             study=st)
+            except StudyFailed as exc:
+                rows, failed = exc.rows, exc.failures
     except ValueError as exc:
         print(f"mml-sweep: {exc}", file=sys.stderr)
         return 2
+    if failed:
+        for f in failed:
+            print(f"mml-sweep: {f['what']}: {f['status']}: {f['error']}", file=sys.stderr)
     if a.json:
         print(json.dumps({"swimmer": p.to_dict() if swimmers is None else
                           [sp.to_dict() for sp, _ in swimmers], "hydro": hydro,
-                          "bx_t": a.bx, "by_t": a.by, "results": rows}, indent=1))
+                          "bx_t": a.bx, "by_t": a.by, "results": rows,
+                          "failed": failed or []}, indent=1))
     else:
         who = p.name if swimmers is None else ", ".join(sp.name for sp, _ in swimmers)
         print(f"# {who}: Bx = {a.bx} T, By = {a.by} T; hydro {hydro['hydro']}; x_1, steady = "
               f"last periods (see default_periods); {time.perf_counter() - t0:.1f} s")
         print(table(rows))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

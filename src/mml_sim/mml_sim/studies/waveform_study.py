@@ -3,7 +3,6 @@ a few optimised harmonics (mml-optimize's waveform study)."""
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
@@ -79,6 +78,22 @@ def _wave_obj(z, params, f, b, rtol):
     return -r["drift_m"] * f * 1e6 + pen
 
 
+def wave_task(z, params: dict, f: float, b: float, rtol: float) -> float:
+    """_wave_obj as a study evaluation (JSON inputs)."""
+    return float(_wave_obj(np.array(z, dtype=float), SwimmerParams.from_dict(params), f, b, rtol))
+
+
+def wave_polish_task(z, params: dict, f: float, b: float, rtol: float, budget: int) -> dict:
+    """The bounded Powell polish of a direction history (one evaluation)."""
+    from scipy.optimize import minimize
+    nd = len(z)
+    pol = minimize(_wave_obj, np.array(z, dtype=float),
+                   args=(SwimmerParams.from_dict(params), f, b, rtol), method="Powell",
+                   bounds=[(-math.pi / 2, math.pi / 2)] * nd,
+                   options={"maxfev": budget, "xtol": 1e-3, "ftol": 1e-6})
+    return {"x": [float(v) for v in pol.x], "fun": float(pol.fun), "nfev": int(pol.nfev)}
+
+
 BASELINE_SWINGS_DEG = (45, 60, 75, 90)
 
 
@@ -99,35 +114,50 @@ def baselines(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
 
 def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
                       budget: int = 400, seed: int = 1, jobs: int | None = None,
-                      b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> dict:
+                      b_t: float = B_LIMIT_T, rtol: float = 1e-5, study=None) -> dict:
     """The best direction history (``harmonics`` sine and cosine
     coefficients, |phi(t)| <= MAX_SWING_RAD by scaling, see _feasible_wave)
     at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)
     and against the pure sinusoidal swings (:func:`baselines`): differential
     evolution seeded with the best swing, then a bounded Powell polish of
     its best (a fifth of the budget); the result is never below the best
-    swing."""
-    from scipy.optimize import differential_evolution, minimize
+    swing.  The search's evaluations run where ``study`` puts them
+    (:class:`.runner.Study`; default a local pool of ``jobs``)."""
+    from scipy.optimize import differential_evolution
+
+    from .runner import Study
     nd = 2 * harmonics
     base = baselines(params, frequency_hz, harmonics, b_t, rtol)
     best_base = min(base, key=lambda r: r["objective"])
     search = max(nd * 5, budget - len(base) - budget // 5)
     popsize = max(5, min(15, search // (nd * 10)))
     maxiter = max(1, search // (popsize * nd) - 1)
-    jobs = jobs or os.cpu_count() or 1
     bounds = [(-math.pi / 2, math.pi / 2)] * nd
     args = (params, frequency_hz, b_t, rtol)
-    de = differential_evolution(_wave_obj, bounds, args=args, seed=seed, x0=best_base["z"],
-                                maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
-                                init="latinhypercube", updating="deferred",
-                                workers=jobs if jobs > 1 else 1)
-    x, fx, nfev = de.x, de.fun, int(de.nfev)
-    if budget // 5 > 0:
-        pol = minimize(_wave_obj, x, args=args, method="Powell", bounds=bounds,
-                       options={"maxfev": budget // 5, "xtol": 1e-3, "ftol": 1e-6})
-        nfev += int(pol.nfev)
-        if pol.fun < fx:
-            x, fx = pol.x, pol.fun
+    pd = params.to_dict()
+    common = {"params": pd, "f": float(frequency_hz), "b": float(b_t), "rtol": float(rtol)}
+    own = study is None
+    study = study or Study(jobs=jobs, quiet=True)
+    try:
+        workers = study.scipy_map("waveform.objective", wave_task,
+                                  lambda z: dict(common, z=[float(v) for v in z]), 1.0e4)
+        de = differential_evolution(_wave_obj, bounds, args=args, seed=seed, x0=best_base["z"],
+                                    maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
+                                    init="latinhypercube", updating="deferred",
+                                    workers=workers)
+        x, fx, nfev = de.x, de.fun, int(de.nfev)
+        polish_error = ""
+        if budget // 5 > 0:
+            rec = study.call("waveform.polish", wave_polish_task,
+                             dict(common, z=[float(v) for v in x], budget=budget // 5))
+            polish_error = "" if rec.ok else f"{rec.status}: {rec.error}"
+            if rec.ok:
+                nfev += rec.outputs["nfev"]
+                if rec.outputs["fun"] < fx:
+                    x, fx = np.array(rec.outputs["x"]), rec.outputs["fun"]
+    finally:
+        if own:
+            study.close()
     if best_base["objective"] < fx:          # the search never reports less than a swing
         x, fx = best_base["z"], best_base["objective"]
     w = _feasible_wave(x, frequency_hz, b_t)
@@ -146,7 +176,7 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
             "gain": speed / eq11["speed_m_s"] if eq11["speed_m_s"] else math.nan,
             "baselines": [{"swing_deg": r["swing_deg"], "speed_m_s": r["speed_m_s"]}
                           for r in base],
-            "nfev": nfev + len(base)}
+            "nfev": nfev + len(base), "polish_error": polish_error}
 
 
 # ----------------------------------------------------------------- checking

@@ -134,19 +134,25 @@ class _Dask:
 
     def run(self, calls, budget_s):
         from distributed import as_completed as dask_completed
-        futs = {}
-        for i, (fn, inputs) in calls:
-            futs[self.client.submit(run_task, fn, inputs, budget_s, pure=False,
-                                    retries=0)] = i
-        for fu in dask_completed(list(futs)):
-            i = futs[fu]
-            try:
-                r = fu.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker, a cancelled task
+        if not calls:
+            return
+        idx = [i for i, _ in calls]
+        # one map call and results gathered in batches: a task's own cost on
+        # the client is then well under a millisecond
+        futs = self.client.map(run_task, [fn for _, (fn, _) in calls],
+                               [inputs for _, (_, inputs) in calls],
+                               [budget_s] * len(calls), pure=False, retries=0)
+        where = {f.key: i for f, i in zip(futs, idx)}
+        for fu, r in dask_completed(futs, with_results=True, raise_errors=False):
+            if not isinstance(r, dict):
+                # KilledWorker (its workers died too often), a cancelled task:
+                # the exception, or (type, exception, traceback)
+                if isinstance(r, tuple) and len(r) == 3 and isinstance(r[1], BaseException):
+                    r = r[1]
                 r = {"status": "lost", "outputs": None, "wall_s": float("nan"), "worker": "",
-                     "error": f"{type(exc).__name__}: {exc}"}
+                     "error": f"{type(r).__name__}: {r}"}
+            yield where[fu.key], r
             fu.release()
-            yield i, r
 
     def close(self):
         self.client.close()

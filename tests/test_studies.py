@@ -138,6 +138,15 @@ def test_a_sweep_and_an_optimisation_on_a_dask_cluster_equal_the_local_run(clust
     no_time = lambda d: {k: {kk: vv for kk, vv in v.items() if kk != "wall_s"}  # noqa: E731
                          for k, v in d.items()}
     assert no_time(ra["paper"]) == no_time(rb["paper"])
+    # resumed, the optimisation takes every evaluation from the store: the
+    # same result, nothing stored again
+    before = _count(tmp_path / "ob")
+    c = _run("mml-optimize", *common, "--out", str(tmp_path / "ob"), "--cluster", addr,
+             "--resume", timeout=600)
+    assert c.returncode == 0, c.stderr
+    rc = json.loads((tmp_path / "ob" / "result.json").read_text())
+    assert rc["x"] == rb["x"] and rc["optimum"]["speed_m_s"] == rb["optimum"]["speed_m_s"]
+    assert _count(tmp_path / "ob") == before
     # mml-study info reads the store: progress by kind and the best so far
     info = _run("mml-study", "info", str(tmp_path / "ob"), "--json")
     d = json.loads(info.stdout)

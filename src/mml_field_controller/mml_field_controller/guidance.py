@@ -122,6 +122,7 @@ class Guidance:
         self._hist: collections.deque = collections.deque()
         self.reached: list[tuple[int, float, float]] = []   # (index, time, miss distance)
         self.skipped: list[int] = []
+        self.done_t = math.inf         # when the last waypoint was done
         self.last_t = None
         self._path = None              # corner law: the pivot's path (points, arc lengths)
         self._s = 0.0                  # corner law: progress along it
@@ -137,6 +138,7 @@ class Guidance:
         self.leg_t0 = t
         self.reached.clear()
         self.skipped.clear()
+        self.done_t = math.inf
         if self.planner is not None:
             self.planner.reset()
 
@@ -226,6 +228,8 @@ class Guidance:
         self.leg_start = self.waypoints[self.index].copy()
         self.index += 1
         self.leg_t0 = t
+        if self.done:
+            self.done_t = t
 
     def _aim(self, q, w):
         """Look-ahead point for the pivot q on the leg (start -> w).

@@ -126,7 +126,7 @@ def make_planner(model, generator: GeneratorConfig, guidance: GuidanceSettings, 
 def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
                 swimmer: SwimmerConfig = SWIMMER, generator: GeneratorConfig = GENERATOR, *,
                 t_end: float = 200.0, camera=None, y0=None, stop_when_done: bool = True,
-                mpc=None) -> dict:
+                mpc=None, hold_s: float = 0.0) -> dict:
     """Run swimmer, generator (steer) and the guidance law in lockstep to
     ``t_end`` (s of simulated time), or until the last waypoint is done.
 
@@ -136,6 +136,8 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
     swimmer and the frequency, as the controller node does.  With
     ``guidance.law == "mpc"`` the planner is built on ``model`` with the
     rig's field and latency (the generator's lead); ``mpc``: its settings.
+    ``hold_s``: with ``stop_when_done``, go on this long after the last
+    waypoint (the law holds station there).
     """
     if guidance is None:
         guidance = GuidanceSettings.for_rig(model.params, generator.frequency_hz)
@@ -148,7 +150,9 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
     def controller(stamp_ns, head, yaw):
         h = g.update(stamp_ns * 1e-9, head, yaw)
         return math.nan if h is None else h
-    loop.run(controller, seconds_to_ns(t_end), stop=lambda: stop_when_done and g.done)
+    def stop():
+        return stop_when_done and g.done and loop.sim.t_ns * 1e-9 >= g.done_t + hold_s
+    loop.run(controller, seconds_to_ns(t_end), stop=stop)
     return {**loop.result(), "reached": list(g.reached), "skipped": list(g.skipped),
             "guidance": g}
 
@@ -172,7 +176,7 @@ def _fields(cfg) -> dict:
 def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
              frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
              feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
-             **generator):
+             hold_s: float = 0.0, **generator):
     """Offline closed loop without ROS: the rig in lockstep (see
     :func:`closed_loop`; the same swimmer, generator and law as the nodes,
     so a ROS run in lockstep gives the same path).
@@ -187,7 +191,7 @@ def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
     """
     sw, gen = rig_configs(frequency_hz, b_par, b_perp, feedback_rate_hz, rtol, **generator)
     return closed_loop(model, waypoints, guidance, sw, gen, t_end=t_end, camera=camera,
-                       stop_when_done=stop_when_done, y0=y0)
+                       stop_when_done=stop_when_done, y0=y0, hold_s=hold_s)
 
 
 def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):

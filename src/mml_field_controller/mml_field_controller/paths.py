@@ -109,3 +109,52 @@ def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6):
     s = np.arange(0.0, cum[-1] + step, step)
     s[-1] = min(s[-1], cum[-1])
     return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], 1), s
+
+
+# ------------------------------------------------------------ test paths
+# Paths the steering is judged on (benchmarks/bench_paths.py, the tests):
+# head waypoints (K, 2) in m for a swimmer that starts straight along +x
+# with its head's free end at the origin.
+def _turtle(legs_um, turns_deg, heading_deg: float = 0.0) -> np.ndarray:
+    """Waypoints of legs (um), turning by turns_deg before each leg after
+    the first."""
+    p, h, out = np.zeros(2), math.radians(heading_deg), []
+    for k, L in enumerate(legs_um):
+        if k:
+            h += math.radians(turns_deg[k - 1])
+        p = p + L * 1e-6 * np.array([math.cos(h), math.sin(h)])
+        out.append(p)
+    return np.array(out)
+
+
+def square() -> np.ndarray:
+    """The demo's 100 um square (the first leg 105 um)."""
+    return np.array([[105, 0], [105, 100], [5, 100], [5, 0]]) * 1e-6
+
+
+def zigzag() -> np.ndarray:
+    """Legs of 80-150 um and a 400 um straight; turns +45, -135, +135, -45,
+    -45 deg."""
+    return _turtle([100, 80, 150, 120, 400, 100], [45, -135, 135, -45, -45])
+
+
+def figure_eight(n: int = 12, r_um: float = 46.0) -> np.ndarray:
+    """A figure eight through the origin (Gerono's lemniscate x = 2r sin t,
+    y = r sin 2t), ``n`` waypoints equally spaced along it (45-47 um
+    apart), the last at the start."""
+    t = np.linspace(0.0, 2 * math.pi, 4001)
+    xy = np.stack([2 * r_um * np.sin(t), r_um * np.sin(2 * t)], 1)
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    s = cum[-1] * np.arange(1, n + 1) / n
+    return np.stack([np.interp(s, cum, xy[:, 0]), np.interp(s, cum, xy[:, 1])], 1) * 1e-6
+
+
+def spiral() -> np.ndarray:
+    """A square spiral inwards: legs 200 um shrinking by 20 um, 90 deg left
+    turns, down to 60 um."""
+    legs = list(range(200, 59, -20))
+    return _turtle(legs, [90] * (len(legs) - 1))
+
+
+TEST_PATHS = {"square": square, "zigzag": zigzag, "figure_eight": figure_eight,
+              "spiral": spiral}

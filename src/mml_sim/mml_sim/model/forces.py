@@ -53,7 +53,7 @@ import numpy as np
 
 from .params import SwimmerParams
 
-__all__ = ["Drag", "RFT", "SideWall", "Forcing", "HeadForce", "body_resistance",
+__all__ = ["Drag", "RFT", "SideWall", "Forcing", "HeadForce", "UniformFlow", "body_resistance",
            "magnetic_torque", "spring_torques", "GAUSS_NODES",
            "GAUSS_WEIGHTS"]
 
@@ -304,4 +304,52 @@ class HeadForce(Forcing):
         th = Y[..., 2]
         lever = model.params.lengths[0] / 2       # segment 0 starts at x_1
         out[..., 2] = lever * (np.cos(th) * self.F[1] - np.sin(th) * self.F[0])
+        return out
+
+
+class UniformFlow(Forcing):
+    """A uniform background flow U (m/s, world frame) past the swimmer.
+
+    The drag's density acts on the velocity relative to the fluid,
+    f = -K(x, e) (u - U), so the flow adds the load the drag would exert on
+    each body held still in it, +R_b (U, 0) (``body_resistance``: force and
+    torque about the body's first end), taken to the generalised
+    coordinates by virtual work: on (x_1, y_1) the sum of the forces, on
+    body j's angle its torque plus L_j n_j . (the forces on the bodies after
+    it).  For a drag that does not depend on position (RFT) the swimmer then
+    moves exactly as without the flow, carried along by U t (tested); near a
+    wall the flow is taken as uniform too (no shear layer modelled)."""
+
+    name = "uniform_flow"
+
+    def __init__(self, flow_m_s):
+        U = np.asarray(flow_m_s, dtype=float).reshape(-1)
+        if U.shape != (2,) or not np.all(np.isfinite(U)):
+            raise ValueError(f"flow_m_s: expected two finite components (m/s), got {flow_m_s!r}")
+        self.U = U
+        self._R = None                      # body-frame resistances of a position-free drag
+
+    def generalised(self, model, Y):
+        Y = np.asarray(Y)
+        if model.position_dependent:
+            R = body_resistance(model, model.drag, Y)          # (..., nb, 3, 3)
+        else:
+            if self._R is None or self._R[0] is not model:
+                self._R = (model, body_resistance(model, model.drag))
+            R = self._R[1]
+        th = Y[..., 2:]
+        c, s = np.cos(th), np.sin(th)
+        ue = c * self.U[0] + s * self.U[1]                     # U in each body's frame
+        un = -s * self.U[0] + c * self.U[1]
+        Fe = R[..., 0, 0] * ue + R[..., 0, 1] * un
+        Fn = R[..., 1, 0] * ue + R[..., 1, 1] * un
+        T = R[..., 2, 0] * ue + R[..., 2, 1] * un
+        Fx, Fy = c * Fe - s * Fn, s * Fe + c * Fn              # world frame
+        out = np.zeros(Y.shape, dtype=np.result_type(Y, float))
+        out[..., 0], out[..., 1] = Fx.sum(-1), Fy.sum(-1)
+        # the forces on the bodies after j, and their moment about body j's first end
+        after_x = np.cumsum(Fx[..., ::-1], -1)[..., ::-1] - Fx
+        after_y = np.cumsum(Fy[..., ::-1], -1)[..., ::-1] - Fy
+        L = model.Lb * model.units.L
+        out[..., 2:] = T + L * (c * after_y - s * after_x)
         return out

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .chain import ChainModel
 from .params import SwimmerParams
 
@@ -29,23 +31,32 @@ HYDRO = ("rft", "wall", "stokeslet")
 def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | None = None,
           side_wall_y_m: float | None = None, side_wall_side: int = 1,
           tail_radius_m: float = 0.5e-6, points_per_segment: int = 8, head_points: int = 96,
-          local: bool = False, mu: float | None = None):
+          local: bool = False, mu: float | None = None, flow_m_s=None, head_force_n=None):
     """The swimmer model for a hydrodynamic setting (see the module
     docstring): a ChainModel for ``rft`` and ``wall``, a
     :class:`.hydro.StokesletSwimmer` for ``stokeslet``.  Bad combinations
     are refused with a clear error.  ``mu``: the fluid's viscosity for
     ``stokeslet`` (default: calibrated to the params' tail, see .hydro;
-    swimmers that share a fluid must share it)."""
+    swimmers that share a fluid must share it).  ``flow_m_s`` (vx, vy): a
+    uniform background flow, ``head_force_n`` (Fx, Fy): a constant force on
+    the head (:class:`.forces.UniformFlow`, :class:`.forces.HeadForce`; RFT
+    and walls)."""
     if hydro not in HYDRO:
         raise ValueError(f"hydro: expected one of {HYDRO}, got {hydro!r}")
     walls = wall_height_m is not None or side_wall_y_m is not None
     for name, v in (("wall_height_m", wall_height_m), ("side_wall_y_m", side_wall_y_m)):
         if v is not None and not math.isfinite(v):
             raise ValueError(f"{name}: must be finite, got {v!r}")
+    from .forces import HeadForce, UniformFlow
+    forcing = []
+    if flow_m_s is not None and np.any(np.asarray(flow_m_s, dtype=float) != 0):
+        forcing.append(UniformFlow(flow_m_s))
+    if head_force_n is not None and np.any(np.asarray(head_force_n, dtype=float) != 0):
+        forcing.append(HeadForce(head_force_n))
     if hydro == "rft":
         if walls:
             raise ValueError("walls need hydro='wall' (hydro='rft' is free space)")
-        return ChainModel(params)
+        return ChainModel(params, forcing=forcing)
     if hydro == "wall":
         if not walls:
             raise ValueError("hydro='wall': give wall_height_m and/or side_wall_y_m")
@@ -55,7 +66,10 @@ def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | N
             else params
         drag = None if side_wall_y_m is None else \
             SideWall(p, side_wall_y_m, side_wall_side, tail_radius_m)
-        return ChainModel(p, drag=drag)
+        return ChainModel(p, drag=drag, forcing=forcing)
+    if forcing:
+        raise ValueError("hydro='stokeslet': a background flow or a head force is not modelled "
+                         "there (rft or wall)")
     if walls:
         raise ValueError("hydro='stokeslet' is free space: walls with Stokeslets need the "
                          "wall's image system (Blake), not modelled")

@@ -5,6 +5,8 @@ docs/interfaces.md lists (:mod:`mml_msgs_py.config`)."""
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 from mml_msgs_py import names
@@ -42,6 +44,20 @@ def parse_swimmer(entry: str):
         raise ValueError(f"{entry!r}: {exc}") from None
     pose = pose or (0.0, 0.0)
     return name, p, pose + (0.0,) * (3 - len(pose))
+
+
+def _check_vector(limit: float, unit: str):
+    def check(v) -> str | None:
+        try:
+            x = [float(c) for c in v]
+        except (TypeError, ValueError):
+            return f"expected [x, y] in {unit}"
+        if len(x) != 2 or any(isinstance(c, (bool, str)) for c in v):
+            return f"expected [x, y] in {unit}, got {list(v)!r}"
+        if not all(math.isfinite(c) and abs(c) <= limit for c in x):
+            return f"each component finite and within +-{limit:g} {unit}"
+        return None
+    return check
 
 
 def _check_swimmers(v) -> str | None:
@@ -101,6 +117,12 @@ class SwimmerConfig:
                            "NAME/mml/swimmer/design (independent under rft and wall; with hydro "
                            "stokeslet all swim in one flow, coupled)", read_only=True,
                            check=_check_swimmers)
+    flow_m_s: list = param([0.0, 0.0], "a uniform background flow [vx, vy] past the swimmers "
+                           "(m/s; hydro rft or wall): a disturbance for the controller",
+                           read_only=True, check=_check_vector(1e-3, "m/s"))
+    head_force_n: list = param([0.0, 0.0], "a constant force [Fx, Fy] on each head's centre "
+                               "(N; hydro rft or wall), e.g. an optical trap's pull",
+                               read_only=True, check=_check_vector(1e-9, "N"))
     start_paused: bool = param(False, "start with the physics paused (resume: /mml/pause "
                                "false), e.g. until the other nodes and a recorder have "
                                "subscribed", read_only=True)

@@ -42,7 +42,9 @@ def build_model(cfg: SwimmerConfig, p, mu=None):
                  wall_height_m=cfg.wall_height_m if cfg.wall_height_m > 0 else None,
                  side_wall_y_m=cfg.side_wall_y_m if cfg.side_wall else None,
                  points_per_segment=cfg.stokeslet_points_per_segment,
-                 head_points=12 * cfg.stokeslet_points_per_segment, mu=mu)
+                 head_points=12 * cfg.stokeslet_points_per_segment, mu=mu,
+                 flow_m_s=[float(v) for v in cfg.flow_m_s],
+                 head_force_n=[float(v) for v in cfg.head_force_n])
 
 
 def make_camera(cfg: SwimmerConfig) -> Camera | None:

@@ -34,7 +34,7 @@ from mml_sim.model.averages import trailing_mean
 from mml_sim.model.params import table1
 from mml_sim.model.rigid import pivot_offset
 
-from .paths import corner_path
+from .paths import corner_path, steering_path
 
 
 LAWS = ("lookahead", "corner", "mpc")
@@ -55,14 +55,28 @@ class GuidanceSettings:
     law: str = "corner"               # "corner" (the pivot rounds each corner so the head
     #                                   stays on the path), "lookahead" (line of sight per leg)
     #                                   or "mpc" (model-predictive, see .mpc; needs a planner)
+    integral_gain: float = 2000.0     # corner law: rad of heading per (m s) of the head's
+    #                                   cross-track error (rejects a flow; 0 = none)
+    integral_limit_rad: float = 0.6   # the most heading the integral may add
+    hold: bool = True                 # hold station at the last waypoint (field off while
+    #                                   within 0.6 x tolerance)
+    max_reapproaches: int = 2         # a missed waypoint is approached again this often,
+    #                                   then skipped
+    coast_s: float = 0.83             # how long the swimmer swims on once the field is
+    #                                   turned off (the generator's lead 0.16 s + a third of
+    #                                   its 2 s fade): station keeping turns off that early
 
     def __post_init__(self):
         if self.law not in LAWS:
             raise ValueError(f"law: one of {list(LAWS)}, got {self.law!r}")
         if not (math.isfinite(self.pivot_offset_m) and self.pivot_offset_m >= 0):
             raise ValueError(f"pivot_offset_m: must be finite and >= 0, got {self.pivot_offset_m!r}")
+        if not (math.isfinite(self.integral_gain) and self.integral_gain >= 0):
+            raise ValueError(f"integral_gain: must be finite and >= 0, got {self.integral_gain!r}")
+        if not (isinstance(self.max_reapproaches, int) and 0 <= self.max_reapproaches <= 100):
+            raise ValueError("max_reapproaches: an integer 0..100")
         for name in ("tolerance_m", "lookahead_m", "turn_rate_rad_s", "average_s",
-                     "waypoint_timeout_s"):
+                     "waypoint_timeout_s", "integral_limit_rad", "coast_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
@@ -124,8 +138,18 @@ class Guidance:
         self.skipped: list[int] = []
         self.done_t = math.inf         # when the last waypoint was done
         self.last_t = None
-        self._path = None              # corner law: the pivot's path (points, arc lengths)
-        self._s = 0.0                  # corner law: progress along it
+        self._path = None              # mpc law: the corner pivot path (points, arc lengths)
+        self._s = 0.0                  # its progress
+        self._steer = None             # corner law: paths.steering_path (pivot and head)
+        self._sp = 0.0                 # corner law: the pivot's progress along it (m)
+        self._integral = 0.0           # corner law: time integral of the head's cross-track
+        self._dmin = math.inf          # closest the head came to the current waypoint
+        self._tries: dict = {}         # re-approaches per waypoint
+        self.reapproaches: list[tuple[int, float, float]] = []   # (index, time, closest)
+        self._holding = False          # station keeping: the field on to come back
+        self._hold_dmin = math.inf
+        self._hold_d_off = math.inf
+        self._track_hist: collections.deque = collections.deque()   # (t, averaged head)
         self.planner = None            # mpc law: an .mpc.MPC (the model is the rig's)
 
     # -------------------------------------------------------------- input
@@ -135,6 +159,14 @@ class Guidance:
         self.leg_start = None
         self._path = None
         self._s = 0.0
+        self._steer = None
+        self._sp = 0.0
+        self._integral = 0.0
+        self._dmin = math.inf
+        self._tries = {}
+        self.reapproaches = []
+        self._holding = False
+        self._hold_dmin = self._hold_d_off = math.inf
         self.leg_t0 = t
         self.reached.clear()
         self.skipped.clear()
@@ -170,41 +202,148 @@ class Guidance:
             self._hist.popleft()
         dt = 0.0 if self.last_t is None else max(0.0, t - self.last_t)
         self.last_t = t
-        if self.done or len(self.waypoints) == 0:
+        if len(self.waypoints) == 0:
             return None
         p, q = self._window_mean()
+        self._track_hist.append((t, p.copy()))
+        while len(self._track_hist) > 1 and self._track_hist[0][0] < t - 1.0:
+            self._track_hist.popleft()
+        if self.done:
+            return self._hold(p, q, dt)
         if self.leg_start is None:
             self.leg_start = q.copy()
             self.leg_t0 = t
             self._path_start = p.copy()
         w = self.waypoints[self.index]
-        # arrival (on the averaged position) or timeout -> next waypoint
+        # arrival (on the averaged position), a miss, or timeout -> next waypoint
         d = float(np.hypot(*(w - p)))
         if d <= self.s.tolerance_m:
             self.reached.append((self.index, t, d))
             self._next(t, q)
+        elif self._missed(d):
+            k = self.index
+            self._tries[k] = self._tries.get(k, 0) + 1
+            if self._tries[k] > self.s.max_reapproaches or self.s.law == "mpc":
+                self.skipped.append(k)
+                self._next(t, q)
+            else:                          # turn back to it: a new path from here
+                self.reapproaches.append((k, t, self._dmin))
+                self._replan(q, t)
         elif t - self.leg_t0 > self.s.waypoint_timeout_s:
             self.skipped.append(self.index)
             self._next(t, q)
+        else:
+            self._dmin = min(self._dmin, d)
         if self.done:
-            return None
+            return self._hold(p, q, dt)
         w = self.waypoints[self.index]
         if self.s.law == "mpc":
             return self._plan(t, p, q, xy, yaw)
         if self.s.law == "corner":
-            if self._path is None:
-                self._path = corner_path(p, self.waypoints, self.s.pivot_offset_m)
-            target = self._pursue(q)
+            if self._steer is None:
+                self._steer = steering_path(p, self.waypoints[self.index:],
+                                            self.s.pivot_offset_m)
+                self._sp = 0.0
+            desired = self._track(p, q, dt)
         else:
             target = self._aim(q, w)
-        desired = math.atan2(target[1] - q[1], target[0] - q[0])
+            desired = math.atan2(target[1] - q[1], target[0] - q[0])
+        return self._turn_to(desired, p, q, dt)
+
+    def _turn_to(self, desired: float, p, q, dt: float) -> float:
+        """The heading, turned towards ``desired`` at most turn_rate_rad_s;
+        the first one starts from the body's own direction (no jump)."""
         if self.heading is None:
-            self.heading = desired
-        else:
-            err = math.remainder(desired - self.heading, 2 * math.pi)
-            lim = self.s.turn_rate_rad_s * dt
-            self.heading += max(-lim, min(lim, err))
+            self.heading = math.atan2(q[1] - p[1], q[0] - p[0])
+            dt = max(dt, 0.0)
+        err = math.remainder(desired - self.heading, 2 * math.pi)
+        lim = self.s.turn_rate_rad_s * dt
+        self.heading += max(-lim, min(lim, err))
         return self.heading
+
+    def _missed(self, d: float) -> bool:
+        """The head has gone past the current waypoint: it came within 4 x
+        tolerance of it, and is now a tolerance further away than it came."""
+        tol = self.s.tolerance_m
+        return self._dmin <= 4 * tol and d > self._dmin + tol
+
+    def _replan(self, q, t) -> None:
+        """A missed waypoint: the corner law builds its path again from here
+        (on the next update), the look-ahead law starts the leg here."""
+        self._steer = None
+        self._dmin = math.inf
+        self.leg_start = q.copy()
+        self.leg_t0 = t
+
+    def _track(self, p, q, dt: float) -> float:
+        """Corner law: the body's angle where the pivot is on its path, a
+        correction for the pivot's distance from the path (atan of that over
+        ``lookahead_m``) and the integral of the head's distance from where
+        it should be (a flow, a bias)."""
+        st = self._steer
+        pts, s, theta, head = st["pivot"], st["s"], st["theta"], st["head"]
+        lo = int(np.searchsorted(s, self._sp - 5e-6))
+        hi = max(lo + 2, int(np.searchsorted(s, self._sp + 60e-6)))
+        dist = np.hypot(*(pts[lo:hi] - q).T)
+        i = lo + int(np.argmin(dist))
+        self._sp = max(self._sp, float(s[i]))
+        i = int(np.searchsorted(s, self._sp))
+        i = min(i, len(s) - 1)
+        n = np.array([-math.sin(theta[i]), math.cos(theta[i])])
+        e_p = float(n @ (q - pts[i]))
+        e_h = float(n @ (p - head[i]))
+        lim = self.s.integral_limit_rad
+        if self.s.integral_gain > 0:
+            self._integral += e_h * dt
+            cap = lim / self.s.integral_gain
+            self._integral = max(-cap, min(cap, self._integral))
+        j = min(int(np.searchsorted(s, self._sp + 2e-6)), len(s) - 1)
+        return float(theta[j]) - math.atan(e_p / self.s.lookahead_m) \
+            - self.s.integral_gain * self._integral
+
+    def _speed(self) -> float:
+        """The averaged head's speed over the last second (m/s)."""
+        h = self._track_hist
+        if len(h) < 2 or h[-1][0] - h[0][0] < 0.25:
+            return 0.0
+        return float(np.hypot(*(h[-1][1] - h[0][1]))) / (h[-1][0] - h[0][0])
+
+    def _hold(self, p, q, dt: float):
+        """Station keeping at the last waypoint.  On arrival the field goes
+        off at once, or as soon as the swimmer would coast onto the waypoint
+        (it swims on for ``coast_s`` at its measured speed: the generator's
+        lead and fade); it comes on again only when the head has drifted out
+        of tolerance and is not coming back, swimming straight on while the
+        waypoint is ahead, turning to it only from further than twice the
+        tolerance (a turn swings the head by offset x angle)."""
+        if not self.s.hold or len(self.waypoints) == 0:
+            return None
+        w = self.waypoints[-1]
+        d = float(np.hypot(*(w - p)))
+        tol = self.s.tolerance_m
+        h = self.heading if self.heading is not None else math.atan2(*(q - p)[::-1])
+        e = np.array([math.cos(h), math.sin(h)])
+        ahead = float((w - p) @ e)
+        if self._holding:
+            # swimming back: off once on it (its first stroke carries it a
+            # few um, the fade a little more), or once past its closest point
+            if ahead <= 0.2 * tol or d > self._hold_dmin + 0.5 * tol:
+                self._holding = False
+            self._hold_dmin = min(self._hold_dmin, d)
+        else:
+            receding = d > self._hold_d_off + 0.1 * tol
+            self._hold_d_off = min(self._hold_d_off, d)
+            if d > tol and receding:
+                self._holding, self._hold_dmin = True, d
+        if not self._holding:
+            self._hold_d_off = min(self._hold_d_off, d)
+            return None
+        self._hold_d_off = math.inf
+        u = (w - p) / max(d, 1e-12)
+        if float(u @ e) < 0.7 and d > 2 * tol:
+            e = u                          # behind or aside and far: turn to it
+        target = w + self.s.pivot_offset_m * e
+        return self._turn_to(math.atan2(target[1] - q[1], target[0] - q[0]), p, q, dt)
 
     def _plan(self, t, p, q, xy, yaw):
         """mpc law: the planner's heading (None, field off, without one)."""
@@ -228,6 +367,7 @@ class Guidance:
         self.leg_start = self.waypoints[self.index].copy()
         self.index += 1
         self.leg_t0 = t
+        self._dmin = math.inf
         if self.done:
             self.done_t = t
 

@@ -9,8 +9,9 @@ generator and guidance: a ROS run in lockstep gives the same paths).
 Prints, per case: waypoints reached in order (and skipped), cross-track RMS
 and max of the cycle-averaged head (to the arrival at the last waypoint),
 the rest error (the averaged head against the last waypoint after holding
-station for --hold s), the largest distance by which a waypoint was
-reached (margin = tolerance - that), the time, and whether the default
+station for --hold s), the closest approach to the waypoint passed
+furthest from ("close": the margin is the 5 um tolerance minus that), the
+time, and whether the default
 law's targets are met: in order, RMS <= 8 um, max <= 25 um, rest <= 5 um.
 The flow (um/s) runs along +y, across the first leg.
 """
@@ -18,7 +19,6 @@ The flow (um/s) runs along +y, across the first leg.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
@@ -28,6 +28,7 @@ from mml_field_controller.loop import simulate
 from mml_field_controller.paths import TEST_PATHS
 from mml_field_controller.tracking import measure
 from mml_sim.model import ChainModel, preset
+from mml_sim.model.averages import sliding_means
 from mml_sim.model.forces import UniformFlow
 
 TARGETS = {"rms_um": 8.0, "max_um": 25.0, "rest_um": 5.0}
@@ -45,13 +46,15 @@ def run_case(law: str, path: str, flow_um_s: float, swimmer: str = "table1",
     wall = time.perf_counter() - t0
     tr = measure(r["t"], r["xy"], wp, period=1 / 8.0, tolerance_m=g.tolerance_m)
     order = [i for i, _, _ in r["reached"]]
-    misses = [d for _, _, d in r["reached"]]
+    _, avg = sliding_means(r["t"], r["xy"], 1 / 8.0)
+    closest = [float(np.min(np.hypot(*(avg - c).T))) for c in wp]
     return {"law": law, "path": path, "flow_um_s": flow_um_s,
             "reached": len(order), "of": len(wp), "in_order": order == list(range(len(wp)))
             and tr.reached_in_order, "skipped": len(r["skipped"]),
             "rms_um": tr.cross_track_rms_m * 1e6, "max_um": tr.cross_track_max_m * 1e6,
             "rest_um": tr.final_error_m * 1e6,
-            "worst_arrival_um": max(misses) * 1e6 if misses else math.nan,
+            "worst_closest_um": max(closest) * 1e6,
+            "reapproaches": len(r["guidance"].reapproaches),
             "sim_s": float(r["t"][-1]), "wall_s": wall}
 
 
@@ -62,13 +65,13 @@ def ok(row: dict) -> bool:
 
 def table(rows) -> str:
     head = (f"{'law':>9} {'path':>12} {'flow':>5} {'reached':>8} {'order':>5} {'skip':>4} "
-            f"{'rms':>6} {'max':>6} {'rest':>6} {'worst':>6} {'sim s':>6} {'wall s':>6}  targets")
+            f"{'rms':>6} {'max':>6} {'rest':>6} {'close':>6} {'sim s':>6} {'wall s':>6}  targets")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['law']:>9} {r['path']:>12} {r['flow_um_s']:5.1f} "
                      f"{r['reached']:>4}/{r['of']:<3} {'yes' if r['in_order'] else 'no':>5} "
                      f"{r['skipped']:>4} {r['rms_um']:6.2f} {r['max_um']:6.2f} "
-                     f"{r['rest_um']:6.2f} {r['worst_arrival_um']:6.2f} {r['sim_s']:6.0f} "
+                     f"{r['rest_um']:6.2f} {r['worst_closest_um']:6.2f} {r['sim_s']:6.0f} "
                      f"{r['wall_s']:6.1f}  {'met' if ok(r) else 'NOT met'}")
     return "\n".join(lines)
 

@@ -109,9 +109,10 @@ class ControllerConfig:
                                       "the world origin are refused (m)", 1e-6, 1.0)
     tolerance_m: float = param(5e-6, "arrival tolerance on the cycle-averaged head position "
                                "(m)", 1e-9, 1e-2)
-    law: str = param("corner", "guidance law: corner (the pivot rounds each corner on the arc "
-                     "tangent to both legs at the pivot offset, so the head stays on the path "
-                     "and arrives facing the next leg), lookahead (line of sight per leg: the "
+    law: str = param("corner", "guidance law: corner (the pivot follows a path made so that the "
+                     "head, dragged behind it, passes every waypoint: arcs tangent to both legs "
+                     "at the pivot offset, or, with legs shorter than twice the offset, the "
+                     "pivot that drags the head along the polyline itself), lookahead (line of sight per leg: the "
                      "head swings out at corners), mpc (model-predictive: chooses the heading "
                      "over a receding horizon by simulating the announced swimmer in the "
                      "announced field, mml_field_controller.mpc), or python:module.function -- "
@@ -139,6 +140,15 @@ class ControllerConfig:
                              check=_minus_one_or(0.0, "from the generator"))
     waypoint_timeout_s: float = param(120.0, "skip a waypoint not reached in this time (s)",
                                       0.1, 1e6)
+    integral_gain: float = param(2000.0, "law corner: heading (rad) per (m s) of the head's "
+                                 "integrated cross-track error, which rejects a background "
+                                 "flow; 0 = none", 0.0, 1e6)
+    hold_station: bool = param(True, "after the last waypoint, hold station there: the field "
+                               "off while the head is within 0.6 x tolerance_m, on again to come "
+                               "back when it drifts out (false: the field stays off)")
+    max_reapproaches: int = param(2, "a missed waypoint (the head came close, then receded by "
+                                  "a tolerance) is approached again this often, then skipped",
+                                  0, 100)
     feedback_timeout_s: float = param(1.0, "field off (NaN heading) when the swimmer's status "
                                       "has not come for this long, or in wall mode no odometry "
                                       "for this long of ROS or wall time (not while the swimmer "

@@ -105,7 +105,9 @@ class ControllerCore:
         c = self.cfg
         return GuidanceSettings(c.tolerance_m, c.lookahead_m, c.turn_rate_rad_s,
                                 self._average_s(), c.waypoint_timeout_s, self._pivot_m(),
-                                c.law if c.law in LAWS else "corner")
+                                c.law if c.law in LAWS else "corner",
+                                integral_gain=c.integral_gain, hold=c.hold_station,
+                                max_reapproaches=c.max_reapproaches)
 
     def _pivot_m(self) -> float:
         told = self.design.pivot_offset_m if self.design else None
@@ -343,7 +345,9 @@ class ControllerCore:
         return {"state": self.state, "paths": self.paths, "waypoint_index": g.index,
                 "law": self.cfg.law, "law_errors": self.law_errors, **self.track.values(),
                 "waypoints": len(g.waypoints), "reached": len(g.reached),
-                "skipped": len(g.skipped), "distance_m": dist,
+                "skipped": len(g.skipped), "reapproaches": len(g.reapproaches),
+                "station_keeping": g.station,
+                "distance_m": dist,
                 "rejected_paths": self.rejected_paths, "last_rejection": self.last_rejection,
                 "x_avg_m": float(avg[0]) if avg is not None else math.nan,
                 "y_avg_m": float(avg[1]) if avg is not None else math.nan,

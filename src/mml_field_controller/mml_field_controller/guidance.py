@@ -126,6 +126,8 @@ def check_waypoints(points, radius_m: float | None = None,
 class Guidance:
     """State machine: following -> (arrived at each) -> done."""
 
+    LOST_M = 25e-6         # corner law: a pivot this far from its path starts a new one
+
     def __init__(self, settings: GuidanceSettings = GuidanceSettings()):
         self.s = settings
         self.waypoints = np.zeros((0, 2))
@@ -143,6 +145,8 @@ class Guidance:
         self._steer = None             # corner law: paths.steering_path (pivot and head)
         self._sp = 0.0                 # corner law: the pivot's progress along it (m)
         self._integral = 0.0           # corner law: time integral of the head's cross-track
+        self._lost_replans = 0         # corner law: new paths after being thrown off
+        self._give_up = False
         self._dmin = math.inf          # closest the head came to the current waypoint
         self._tries: dict = {}         # re-approaches per waypoint
         self.reapproaches: list[tuple[int, float, float]] = []   # (index, time, closest)
@@ -162,6 +166,8 @@ class Guidance:
         self._steer = None
         self._sp = 0.0
         self._integral = 0.0
+        self._lost_replans = 0
+        self._give_up = False
         self._dmin = math.inf
         self._tries = {}
         self.reapproaches = []
@@ -177,6 +183,15 @@ class Guidance:
     @property
     def done(self) -> bool:
         return self.index >= len(self.waypoints)
+
+    @property
+    def station(self) -> str:
+        """Station keeping at the last waypoint: "no" (not there yet, or
+        not holding), "field off" (resting within tolerance) or "field on"
+        (swimming back)."""
+        if not (self.done and self.s.hold and len(self.waypoints)):
+            return "no"
+        return "field on" if self._holding else "field off"
 
     def averaged(self) -> np.ndarray | None:
         """Cycle-averaged head position (m)."""
@@ -220,6 +235,12 @@ class Guidance:
         if d <= self.s.tolerance_m:
             self.reached.append((self.index, t, d))
             self._next(t, q)
+        elif self._give_up:
+            # the corner law lost its path for this waypoint three times: skip it
+            self._give_up = False
+            self.skipped.append(self.index)
+            self._next(t, q)
+            self._steer = None
         elif self._missed(d):
             k = self.index
             self._tries[k] = self._tries.get(k, 0) + 1
@@ -282,10 +303,25 @@ class Guidance:
         it should be (a flow, a bias)."""
         st = self._steer
         pts, s, theta, head = st["pivot"], st["s"], st["theta"], st["head"]
+        # the pivot's nearest point a little behind or ahead of the progress
+        # so far (the progress never jumps: a crossing path stays apart)
         lo = int(np.searchsorted(s, self._sp - 5e-6))
-        hi = max(lo + 2, int(np.searchsorted(s, self._sp + 60e-6)))
+        hi = max(lo + 2, int(np.searchsorted(s, self._sp + 15e-6)))
         dist = np.hypot(*(pts[lo:hi] - q).T)
         i = lo + int(np.argmin(dist))
+        at_end = float(s[i]) >= s[-1] - 1e-9
+        if dist[i - lo] <= 0.5 * self.LOST_M:
+            st["joined"] = True                # (a new path is joined before it is judged)
+        lost = st.get("joined", False) and dist[i - lo] > self.LOST_M
+        if (lost or at_end) and self._lost_replans < 3:
+            # thrown off the path (a flow, a disturbance), or at its end with
+            # the waypoint not reached: a new path from here
+            self._lost_replans += 1
+            self._steer = steering_path(p, self.waypoints[self.index:], self.s.pivot_offset_m)
+            self._sp = 0.0
+            return self._track(p, q, 0.0)
+        if lost or at_end:
+            self._give_up = True           # (update() skips this waypoint next time)
         self._sp = max(self._sp, float(s[i]))
         i = int(np.searchsorted(s, self._sp))
         i = min(i, len(s) - 1)
@@ -293,7 +329,8 @@ class Guidance:
         e_p = float(n @ (q - pts[i]))
         e_h = float(n @ (p - head[i]))
         lim = self.s.integral_limit_rad
-        if self.s.integral_gain > 0:
+        if self.s.integral_gain > 0 and abs(e_h) < 2 * self.s.tolerance_m:
+            # (only near the path: a turn back or a swing is not a bias)
             self._integral += e_h * dt
             cap = lim / self.s.integral_gain
             self._integral = max(-cap, min(cap, self._integral))
@@ -368,6 +405,7 @@ class Guidance:
         self.index += 1
         self.leg_t0 = t
         self._dmin = math.inf
+        self._lost_replans = 0
         if self.done:
             self.done_t = t
 

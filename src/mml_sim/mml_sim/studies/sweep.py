@@ -70,6 +70,13 @@ def point(specs, f, bx, by, rtol, periods, hydro) -> list[dict]:
     return out
 
 
+def point_inputs(specs, f, bx=0.01, by=0.01, rtol=1e-7, periods=None, hydro=None) -> dict:
+    """The inputs of one :func:`point` (``specs``: [(params dict, (x0, y0))])."""
+    return {"specs": [[d, [float(v) for v in xy]] for d, xy in specs], "f": float(f),
+            "bx": float(bx), "by": float(by), "rtol": float(rtol),
+            "periods": list(periods) if periods else None, "hydro": dict(hydro or {})}
+
+
 class StudyFailed(RuntimeError):
     """Some evaluations of a study failed: ``failures`` (inputs, status,
     reason) and the ``rows`` of the others."""
@@ -106,9 +113,7 @@ def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs
             raise ValueError("swimmers: need at least one")
     for d, _ in specs:                      # refuse a bad setting before any work
         build(SwimmerParams.from_dict(d), **hydro)
-    work = [{"specs": [[d, list(xy)] for d, xy in specs], "f": f, "bx": float(bx),
-             "by": float(by), "rtol": float(rtol),
-             "periods": list(periods) if periods else None, "hydro": hydro} for f in freqs]
+    work = [point_inputs(specs, f, bx, by, rtol, periods, hydro) for f in freqs]
     done = [0]
 
     def arrived(i, rec):

@@ -5,30 +5,61 @@ walls' physics is :mod:`mml_sim.model.walls` and :class:`mml_sim.model.forces.Si
 
 from __future__ import annotations
 
+import sys
+
 from pathlib import Path
 
-from ..fields import Oscillating
-from ..model.analysis import cycle_stats
-from ..model.chain import ChainModel
-from ..model.forces import SideWall
 from ..model.params import central_joint, multilayer, table1
 from ..model.walls import near_wall
 from .report import insert_section
-from .sweep import sweep
+from .runner import Study, add_study_args, check_study_args, study_from_args
+from .sweep import point, point_inputs
+
+
+def _points(study, items, desc):
+    """Steady statistics of sweep points, through ``study`` (default a local
+    pool): ``items`` (params, hydro, rtol, periods).  A point the model
+    refuses (ValueError: the stroke reaches a wall) gives None."""
+    own = study is None
+    study = study or Study(quiet=True)
+    try:
+        recs = study.map("sweep.point", point, [
+            point_inputs([(p.to_dict(), (0.0, 0.0))], f, 0.01, 0.01, rtol, per, hydro)
+            for p, f, hydro, rtol, per in items], desc=desc)
+    finally:
+        if own:
+            study.close()
+    out = []
+    for r in recs:
+        if r.ok:
+            out.append(r.outputs[0])
+        elif r.status == "failed" and r.error.startswith("ValueError"):
+            out.append(None)
+        else:
+            raise RuntimeError(f"a wall study's point {r.status}: {r.error}")
+    return out
+
+
+DESIGNS = (("table1", table1), ("multilayer", multilayer), ("central_joint", central_joint))
 
 
 def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000),
-               frequency_hz=8.0) -> dict:
+               frequency_hz=8.0, study=None) -> dict:
     """Steady drift per cycle and speed of the paper's three designs against
     the wall height (eq. 11 at the paper's field), with the free-space
-    values."""
+    values; the points run where ``study`` puts them."""
+    items = []
+    for _, make in DESIGNS:
+        p = make()
+        items.append((p, frequency_hz, {}, 1e-7, None))
+        items += [(near_wall(p, h * 1e-6), frequency_hz, {}, 1e-7, None) for h in heights_um]
+    res = iter(_points(study, items, "coverslip"))
     out = {}
-    for name, p in (("table1", table1()), ("multilayer", multilayer()),
-                    ("central_joint", central_joint())):
+    for name, _ in DESIGNS:
+        free = next(res)
         rows = []
-        free = sweep(p, [frequency_hz], jobs=1)[0]
         for h in heights_um:
-            r = sweep(near_wall(p, h * 1e-6), [frequency_hz], jobs=1)[0]
+            r = next(res)
             rows.append({"height_um": h, "steady_m": r["steady_m"], "speed_m_s": r["speed_m_s"],
                          "relative_to_free": r["steady_m"] / free["steady_m"]})
         out[name] = {"free": free, "rows": rows}
@@ -36,49 +67,53 @@ def wall_study(heights_um=(6, 8, 10, 15, 20, 30, 50, 100, 300, 1000),
 
 
 def side_wall_study(distances_um=(40, 45, 50, 60, 80, 120, 200), frequency_hz=8.0,
-                    designs=None) -> dict:
+                    designs=None, study=None) -> dict:
     """The paper's designs swimming along a channel side (a wall
     perpendicular to the plane) at a distance d from their start axis: steady
     drift per cycle along the wall and across it (positive: away from the
     wall), against d, with the free values.  None where the body's stroke
     reaches the wall."""
-    designs = designs or {"table1": table1(), "multilayer": multilayer(),
-                          "central_joint": central_joint()}
-    w = Oscillating(0.01, 0.01, frequency_hz)
+    designs = designs or {name: make() for name, make in DESIGNS}
+    frees = _points(study, [(p, frequency_hz, {}, 1e-7, None) for p in designs.values()],
+                    "side wall (free)")
+    items = []
+    for (name, p), free in zip(designs.items(), frees):
+        first, last = free["steady_periods"]
+        items += [(p, frequency_hz, {"hydro": "wall", "side_wall_y_m": -d * 1e-6}, 1e-7,
+                   (last, last - first + 1)) for d in distances_um]
+    res = iter(_points(study, items, "side wall"))
     out = {}
-    for name, p in designs.items():
-        free = cycle_stats(ChainModel(p), w, rtol=1e-7, atol=1e-9)
+    for (name, p), free in zip(designs.items(), frees):
         rows = []
-        first, last = free.steady_periods
         for d in distances_um:
-            try:
-                m = ChainModel(p, drag=SideWall(p, -d * 1e-6))
-                cs = cycle_stats(m, w, last, last - first + 1, rtol=1e-7, atol=1e-9)
-                rows.append({"distance_um": d, "steady_m": cs.steady, "steady_y_m": cs.steady_y,
-                             "relative_to_free": cs.steady / free.steady})
-            except ValueError:
-                rows.append({"distance_um": d, "steady_m": None, "steady_y_m": None,
-                             "relative_to_free": None})
-        out[name] = {"free": {"steady_m": free.steady, "steady_y_m": free.steady_y},
+            cs = next(res)
+            rows.append({"distance_um": d, "steady_m": cs and cs["steady_m"],
+                         "steady_y_m": cs and cs["steady_y_m"],
+                         "relative_to_free": cs and cs["steady_m"] / free["steady_m"]})
+        out[name] = {"free": {"steady_m": free["steady_m"], "steady_y_m": free["steady_y_m"]},
                      "rows": rows}
     return out
 
 
 def mesh_study(height_um: float = 6.0, n_tails=(5, 10, 20, 40), frequency_hz: float = 8.0,
-               designs=("table1", "multilayer", "central_joint")) -> dict:
+               designs=("table1", "multilayer", "central_joint"), study=None) -> dict:
     """The coverslip's effect against the discretisation: the drift at
     ``height_um`` over the free drift, for each number of tail segments
     (the same 100 um tail).  The wall's law takes the whole filament's
     length, so this must not move with N beyond the core's own change."""
     from ..model.params import preset
-    w = Oscillating(0.01, 0.01, frequency_hz)
+    items = []
+    for name in designs:
+        for n in n_tails:
+            p = preset(name, n_tail=n)
+            items += [(p, frequency_hz, {}, 1e-8, None),
+                      (near_wall(p, height_um * 1e-6), frequency_hz, {}, 1e-8, None)]
+    res = iter(_points(study, items, "mesh"))
     out = {}
     for name in designs:
         rows = []
         for n in n_tails:
-            p = preset(name, n_tail=n)
-            free = cycle_stats(ChainModel(p), w, rtol=1e-8).steady
-            near = cycle_stats(ChainModel(near_wall(p, height_um * 1e-6)), w, rtol=1e-8).steady
+            free, near = next(res)["steady_m"], next(res)["steady_m"]
             rows.append({"n_tail": n, "steady_m": near, "free_m": free, "ratio": near / free})
         out[name] = rows
     return out
@@ -159,25 +194,33 @@ def main(argv=None) -> int:
     ap.add_argument("--side", action="store_true", help="a channel side, not a coverslip")
     ap.add_argument("--report", default=None,
                     help="write every wall study as a section of this Markdown report")
+    add_study_args(ap, out=True)
     a = ap.parse_args(argv)
-    if a.report:
-        sec = report(wall_study(frequency_hz=a.frequency), mesh_study(frequency_hz=a.frequency),
-                     side_wall_study(frequency_hz=a.frequency), a.frequency)
-        insert_section(Path(a.report), sec, BEGIN, END)
-        print(sec)
-        return 0
-    if a.side:
-        print(f"steady displacement per cycle along a side wall at {a.frequency:g} Hz (um) "
-              "[and across it, + away], wall at distance d (um) from the start axis; "
-              "- : the stroke reaches the wall")
-        print("\n".join(side_table(side_wall_study(frequency_hz=a.frequency), 4, free_y=True)))
-        return 0
-    print(f"steady displacement per cycle at {a.frequency:g} Hz (um), wall at height h (um); "
-          "free = no wall")
-    print("\n".join(cover_table(wall_study(frequency_hz=a.frequency))))
+    try:
+        check_study_args(a)
+    except ValueError as exc:
+        print(f"walls_study: {exc}", file=sys.stderr)
+        return 2
+    f = a.frequency
+    with study_from_args(a) as st:
+        if a.report:
+            sec = report(wall_study(frequency_hz=f, study=st), mesh_study(frequency_hz=f, study=st),
+                         side_wall_study(frequency_hz=f, study=st), f)
+            insert_section(Path(a.report), sec, BEGIN, END)
+            print(sec)
+            return 0
+        if a.side:
+            print(f"steady displacement per cycle along a side wall at {f:g} Hz (um) "
+                  "[and across it, + away], wall at distance d (um) from the start axis; "
+                  "- : the stroke reaches the wall")
+            print("\n".join(side_table(side_wall_study(frequency_hz=f, study=st), 4,
+                                       free_y=True)))
+            return 0
+        print(f"steady displacement per cycle at {f:g} Hz (um), wall at height h (um); "
+              "free = no wall")
+        print("\n".join(cover_table(wall_study(frequency_hz=f, study=st))))
     return 0
 
 
 if __name__ == "__main__":
-    import sys
     sys.exit(main())

@@ -35,12 +35,12 @@ TARGETS = {"rms_um": 8.0, "max_um": 25.0, "rest_um": 5.0}
 
 
 def run_case(law: str, path: str, flow_um_s: float, swimmer: str = "table1",
-             hold_s: float = 20.0, t_end: float = 600.0) -> dict:
+             hold_s: float = 20.0, t_end: float = 600.0, flow_time_s: float = 0.0) -> dict:
     p = preset(swimmer)
     forcing = [UniformFlow((0.0, flow_um_s * 1e-6))] if flow_um_s else []
     model = ChainModel(p, forcing=forcing)
     wp = TEST_PATHS[path]()
-    g = GuidanceSettings.for_rig(p, 8.0, law=law)
+    g = GuidanceSettings.for_rig(p, 8.0, law=law, flow_time_s=flow_time_s)
     t0 = time.perf_counter()
     r = simulate(model, wp, g, t_end=t_end, hold_s=hold_s)
     wall = time.perf_counter() - t0
@@ -83,6 +83,8 @@ def main(argv=None) -> int:
     ap.add_argument("--flows", nargs="+", type=float, default=[0.0, 1.0],
                     help="background flow along +y (um/s)")
     ap.add_argument("--swimmer", default="table1")
+    ap.add_argument("--flow-time", type=float, default=0.0,
+                    help="corner law: the flow estimate's time constant (s; 0 = none)")
     ap.add_argument("--hold", type=float, default=20.0, help="station keeping after the last "
                     "waypoint (s) before the rest error is taken")
     a = ap.parse_args(argv)
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
     for law in a.laws:
         for path in a.paths:
             for f in a.flows:
-                rows.append(run_case(law, path, f, a.swimmer, a.hold))
+                rows.append(run_case(law, path, f, a.swimmer, a.hold,
+                                     flow_time_s=a.flow_time))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))

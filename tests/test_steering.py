@@ -161,3 +161,16 @@ def test_the_zigzag_through_the_lockstep_rig(ros):
     assert_equals_offline(odom, w, T, ros=ros)
     assert ctl.core.state == "done" and len(ctl.core.guidance.reached) == len(w)
     assert [i for i, _, _ in ctl.core.guidance.reached] == list(range(len(w)))
+
+
+def test_the_flow_estimate_finds_a_cross_flow_on_a_straight_leg():
+    """flow_time_s > 0: the pivot's velocity across the body is the flow's
+    component there; on a straight leg with 1 um/s across it, the estimate
+    comes within 0.25 um/s of it in 50 s, and the swimmer's own speed within
+    10 % of its free speed (Table 1, 8 Hz: 6.51 um/s)."""
+    model = ChainModel(P, forcing=[UniformFlow((0.0, 1e-6))])
+    g = GuidanceSettings.for_rig(P, 8.0, flow_time_s=5.0)
+    r = simulate(model, np.array([[400e-6, 0.0]]), g, t_end=50.0)
+    est = r["guidance"]
+    assert np.hypot(*(est.flow - [0.0, 1e-6])) < 0.25e-6
+    assert est.swim_speed == pytest.approx(6.51e-6, rel=0.1)

@@ -58,6 +58,9 @@ class GuidanceSettings:
     integral_gain: float = 2000.0     # corner law: rad of heading per (m s) of the head's
     #                                   cross-track error (rejects a flow; 0 = none)
     integral_limit_rad: float = 0.6   # the most heading the integral may add
+    flow_time_s: float = 0.0          # corner law: time constant of an estimate of the
+    #                                   background flow, crabbed into (0 = none: it helps on
+    #                                   the zig-zag and the figure eight, costs the square)
     hold: bool = True                 # hold station at the last waypoint (field off while
     #                                   within 0.6 x tolerance)
     max_reapproaches: int = 2         # a missed waypoint is approached again this often,
@@ -71,6 +74,8 @@ class GuidanceSettings:
             raise ValueError(f"law: one of {list(LAWS)}, got {self.law!r}")
         if not (math.isfinite(self.pivot_offset_m) and self.pivot_offset_m >= 0):
             raise ValueError(f"pivot_offset_m: must be finite and >= 0, got {self.pivot_offset_m!r}")
+        if not (math.isfinite(self.flow_time_s) and self.flow_time_s >= 0):
+            raise ValueError(f"flow_time_s: must be finite and >= 0, got {self.flow_time_s!r}")
         if not (math.isfinite(self.integral_gain) and self.integral_gain >= 0):
             raise ValueError(f"integral_gain: must be finite and >= 0, got {self.integral_gain!r}")
         if not (isinstance(self.max_reapproaches, int) and 0 <= self.max_reapproaches <= 100):
@@ -146,6 +151,8 @@ class Guidance:
         self._sp = 0.0                 # corner law: the pivot's progress along it (m)
         self._integral = 0.0           # corner law: time integral of the head's cross-track
         self._lost_replans = 0         # corner law: new paths after being thrown off
+        self.flow = np.zeros(2)        # corner law: the estimated background flow (m/s)
+        self.swim_speed = 0.0          # ... and the swimmer's own speed along its body
         self._give_up = False
         self._dmin = math.inf          # closest the head came to the current waypoint
         self._tries: dict = {}         # re-approaches per waypoint
@@ -168,6 +175,8 @@ class Guidance:
         self._integral = 0.0
         self._lost_replans = 0
         self._give_up = False
+        self.flow = np.zeros(2)
+        self.swim_speed = 0.0
         self._dmin = math.inf
         self._tries = {}
         self.reapproaches = []
@@ -220,9 +229,10 @@ class Guidance:
         if len(self.waypoints) == 0:
             return None
         p, q = self._window_mean()
-        self._track_hist.append((t, p.copy()))
+        self._track_hist.append((t, p.copy(), q.copy(), self.heading))
         while len(self._track_hist) > 1 and self._track_hist[0][0] < t - 1.0:
             self._track_hist.popleft()
+        self._estimate_flow(p, q, dt)
         if self.done:
             return self._hold(p, q, dt)
         if self.leg_start is None:
@@ -335,8 +345,35 @@ class Guidance:
             cap = lim / self.s.integral_gain
             self._integral = max(-cap, min(cap, self._integral))
         j = min(int(np.searchsorted(s, self._sp + 2e-6)), len(s) - 1)
-        return float(theta[j]) - math.atan(e_p / self.s.lookahead_m) \
+        # crab into the estimated flow: swimming at angle c to the path so
+        # that swim + flow runs along it; the body then lies at c, and the
+        # head stays on its path when the pivot is offset x sin(c) aside
+        n_j = np.array([-math.sin(theta[j]), math.cos(theta[j])])
+        v = self.swim_speed
+        c = math.asin(max(-0.8, min(0.8, -float(self.flow @ n_j) / v))) if v > 1e-6 else 0.0
+        e_p -= self.s.pivot_offset_m * math.sin(c)
+        return float(theta[j]) + c - math.atan(e_p / self.s.lookahead_m) \
             - self.s.integral_gain * self._integral
+
+    def _estimate_flow(self, p, q, dt: float) -> None:
+        """The background flow from the pivot's motion: the swimmer swims
+        along its body and turns about the pivot, so the pivot's velocity
+        across the body is the flow's component there; as the body turns
+        along a path every component is seen.  Along the body, what is left
+        is the swimmer's own speed.  Both filtered over ``flow_time_s``."""
+        h = self._track_hist
+        if self.s.flow_time_s <= 0 or len(h) < 2 or h[-1][0] - h[0][0] < 0.9 or dt <= 0:
+            return
+        if h[0][3] is None or h[-1][3] is None or abs(h[-1][3] - h[0][3]) > 0.15:
+            return                              # turning: the pivot's average moves aside too
+        v = (h[-1][2] - h[0][2]) / (h[-1][0] - h[0][0])
+        e = q - p
+        e = e / max(float(np.hypot(*e)), 1e-12)
+        n = np.array([-e[1], e[0]])
+        k = min(1.0, dt / self.s.flow_time_s)
+        self.flow += k * (float(v @ n) - float(self.flow @ n)) * n
+        if self.heading is not None:           # swimming (the field on)
+            self.swim_speed += k * (float(v @ e) - float(self.flow @ e) - self.swim_speed)
 
     def _speed(self) -> float:
         """The averaged head's speed over the last second (m/s)."""

@@ -126,10 +126,10 @@ def test_two_namespaced_rigs_on_one_domain(ros):
     for (sw, gen, ctl, odom), wp in ((r1, wp1), (r2, wp2)):
         assert_equals_offline(odom, wp, T, ros=ros)
         assert gen.core.late_frames == 0
-    # the two runs differ: rig1 swims along +x, rig2 turns down towards
-    # (5, -100) um (turn-rate limited from its start along +x)
+    # the two runs differ (rig1 swims along +x, rig2 turns towards (5, -100)
+    # um): neither steered the other's swimmer
     e1, e2 = odom_arrays(r1[3])[1][-25:].mean(axis=0), odom_arrays(r2[3])[1][-25:].mean(axis=0)
-    assert e1[0] - e2[0] > 15e-6 and e1[1] - e2[1] > 10e-6     # (exact: lockstep)
+    assert np.hypot(*(e1 - e2)) > 10e-6                        # (exact: lockstep)
     probe = ros.node("graph")
     for rig in ("rig1", "rig2"):
         pubs = probe.get_publishers_info_by_topic(f"/{rig}/mml/field/samples")

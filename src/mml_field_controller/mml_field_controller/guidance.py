@@ -322,7 +322,12 @@ class Guidance:
         at_end = float(s[i]) >= s[-1] - 1e-9
         if dist[i - lo] <= 0.5 * self.LOST_M:
             st["joined"] = True                # (a new path is joined before it is judged)
-        lost = st.get("joined", False) and dist[i - lo] > self.LOST_M
+        st.setdefault("t0", self.last_t)
+        # lost: off a path it had joined, never joined within a minute, or
+        # far off any way (no run-away with the field on)
+        lost = (st.get("joined", False) and dist[i - lo] > self.LOST_M) or \
+            dist[i - lo] > 3 * self.LOST_M or \
+            (not st.get("joined", False) and self.last_t - st["t0"] > 60.0)
         if (lost or at_end) and self._lost_replans < 3:
             # thrown off the path (a flow, a disturbance), or at its end with
             # the waypoint not reached: a new path from here

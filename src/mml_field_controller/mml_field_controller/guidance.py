@@ -65,9 +65,6 @@ class GuidanceSettings:
     #                                   within 0.6 x tolerance)
     max_reapproaches: int = 2         # a missed waypoint is approached again this often,
     #                                   then skipped
-    coast_s: float = 0.83             # how long the swimmer swims on once the field is
-    #                                   turned off (the generator's lead 0.16 s + a third of
-    #                                   its 2 s fade): station keeping turns off that early
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -81,7 +78,7 @@ class GuidanceSettings:
         if not (isinstance(self.max_reapproaches, int) and 0 <= self.max_reapproaches <= 100):
             raise ValueError("max_reapproaches: an integer 0..100")
         for name in ("tolerance_m", "lookahead_m", "turn_rate_rad_s", "average_s",
-                     "waypoint_timeout_s", "integral_limit_rad", "coast_s"):
+                     "waypoint_timeout_s", "integral_limit_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
@@ -143,24 +140,8 @@ class Guidance:
         self._hist: collections.deque = collections.deque()
         self.reached: list[tuple[int, float, float]] = []   # (index, time, miss distance)
         self.skipped: list[int] = []
-        self.done_t = math.inf         # when the last waypoint was done
         self.last_t = None
-        self._path = None              # mpc law: the corner pivot path (points, arc lengths)
-        self._s = 0.0                  # its progress
-        self._steer = None             # corner law: paths.steering_path (pivot and head)
-        self._sp = 0.0                 # corner law: the pivot's progress along it (m)
-        self._integral = 0.0           # corner law: time integral of the head's cross-track
-        self._lost_replans = 0         # corner law: new paths after being thrown off
-        self.flow = np.zeros(2)        # corner law: the estimated background flow (m/s)
-        self.swim_speed = 0.0          # ... and the swimmer's own speed along its body
-        self._give_up = False
-        self._dmin = math.inf          # closest the head came to the current waypoint
-        self._tries: dict = {}         # re-approaches per waypoint
-        self.reapproaches: list[tuple[int, float, float]] = []   # (index, time, closest)
-        self._holding = False          # station keeping: the field on to come back
-        self._hold_dmin = math.inf
-        self._hold_d_off = math.inf
-        self._track_hist: collections.deque = collections.deque()   # (t, averaged head)
+        self._reset_path()
         self.planner = None            # mpc law: an .mpc.MPC (the model is the rig's)
 
     # -------------------------------------------------------------- input
@@ -168,26 +149,32 @@ class Guidance:
         self.waypoints = check_waypoints(points)
         self.index = 0
         self.leg_start = None
-        self._path = None
-        self._s = 0.0
-        self._steer = None
-        self._sp = 0.0
-        self._integral = 0.0
-        self._lost_replans = 0
-        self._give_up = False
-        self.flow = np.zeros(2)
-        self.swim_speed = 0.0
-        self._dmin = math.inf
-        self._tries = {}
-        self.reapproaches = []
-        self._holding = False
-        self._hold_dmin = self._hold_d_off = math.inf
         self.leg_t0 = t
         self.reached.clear()
         self.skipped.clear()
-        self.done_t = math.inf
+        self._reset_path()
         if self.planner is not None:
             self.planner.reset()
+
+    def _reset_path(self) -> None:
+        """The state of following one path, as before its first update."""
+        self.done_t = math.inf         # when the last waypoint was done
+        self._path = None              # mpc law: the corner pivot path (points, arc lengths)
+        self._s = 0.0                  # its progress
+        self._steer = None             # corner law: paths.steering_path (pivot and head)
+        self._sp = 0.0                 # corner law: the pivot's progress along it (m)
+        self._integral = 0.0           # corner law: time integral of the head's cross-track
+        self._lost_replans = 0         # corner law: new paths after being thrown off
+        self._give_up = False          # ... three of them for this waypoint: skip it
+        self.flow = np.zeros(2)        # corner law: the estimated background flow (m/s)
+        self.swim_speed = 0.0          # ... and the swimmer's own speed along its body
+        self._flow_hist: collections.deque = collections.deque()   # (t, pivot, heading)
+        self._dmin = math.inf          # closest the head came to the current waypoint
+        self._tries: dict = {}         # re-approaches per waypoint
+        self.reapproaches: list[tuple[int, float, float]] = []   # (index, time, closest)
+        self._holding = False          # station keeping: the field on to come back
+        self._hold_dmin = math.inf     # ... closest it came while on
+        self._hold_d_off = math.inf    # ... closest it came while off
 
     @property
     def done(self) -> bool:
@@ -229,10 +216,8 @@ class Guidance:
         if len(self.waypoints) == 0:
             return None
         p, q = self._window_mean()
-        self._track_hist.append((t, p.copy(), q.copy(), self.heading))
-        while len(self._track_hist) > 1 and self._track_hist[0][0] < t - 1.0:
-            self._track_hist.popleft()
-        self._estimate_flow(p, q, dt)
+        if self.s.flow_time_s > 0:
+            self._estimate_flow(t, p, q, dt)
         if self.done:
             return self._hold(p, q, dt)
         if self.leg_start is None:
@@ -272,9 +257,7 @@ class Guidance:
             return self._plan(t, p, q, xy, yaw)
         if self.s.law == "corner":
             if self._steer is None:
-                self._steer = steering_path(p, self.waypoints[self.index:],
-                                            self.s.pivot_offset_m)
-                self._sp = 0.0
+                self._new_steer(p)
             desired = self._track(p, q, dt)
         else:
             target = self._aim(q, w)
@@ -286,7 +269,6 @@ class Guidance:
         the first one starts from the body's own direction (no jump)."""
         if self.heading is None:
             self.heading = math.atan2(q[1] - p[1], q[0] - p[0])
-            dt = max(dt, 0.0)
         err = math.remainder(desired - self.heading, 2 * math.pi)
         lim = self.s.turn_rate_rad_s * dt
         self.heading += max(-lim, min(lim, err))
@@ -305,6 +287,12 @@ class Guidance:
         self._dmin = math.inf
         self.leg_start = q.copy()
         self.leg_t0 = t
+
+    def _new_steer(self, p) -> None:
+        """Corner law: a path from the head's averaged position through the
+        waypoints still to come."""
+        self._steer = steering_path(p, self.waypoints[self.index:], self.s.pivot_offset_m)
+        self._sp = 0.0
 
     def _track(self, p, q, dt: float) -> float:
         """Corner law: the body's angle where the pivot is on its path, a
@@ -332,8 +320,7 @@ class Guidance:
             # thrown off the path (a flow, a disturbance), or at its end with
             # the waypoint not reached: a new path from here
             self._lost_replans += 1
-            self._steer = steering_path(p, self.waypoints[self.index:], self.s.pivot_offset_m)
-            self._sp = 0.0
+            self._new_steer(p)
             return self._track(p, q, 0.0)
         if lost or at_end:
             self._give_up = True           # (update() skips this waypoint next time)
@@ -360,18 +347,22 @@ class Guidance:
         return float(theta[j]) + c - math.atan(e_p / self.s.lookahead_m) \
             - self.s.integral_gain * self._integral
 
-    def _estimate_flow(self, p, q, dt: float) -> None:
+    def _estimate_flow(self, t: float, p, q, dt: float) -> None:
         """The background flow from the pivot's motion: the swimmer swims
         along its body and turns about the pivot, so the pivot's velocity
         across the body is the flow's component there; as the body turns
         along a path every component is seen.  Along the body, what is left
-        is the swimmer's own speed.  Both filtered over ``flow_time_s``."""
-        h = self._track_hist
-        if self.s.flow_time_s <= 0 or len(h) < 2 or h[-1][0] - h[0][0] < 0.9 or dt <= 0:
+        is the swimmer's own speed.  Both filtered over ``flow_time_s``, from
+        the averaged pivot's motion over the last second."""
+        h = self._flow_hist
+        h.append((t, q.copy(), self.heading))
+        while len(h) > 1 and h[0][0] < t - 1.0:
+            h.popleft()
+        if len(h) < 2 or h[-1][0] - h[0][0] < 0.9 or dt <= 0:
             return
-        if h[0][3] is None or h[-1][3] is None or abs(h[-1][3] - h[0][3]) > 0.15:
+        if h[0][2] is None or h[-1][2] is None or abs(h[-1][2] - h[0][2]) > 0.15:
             return                              # turning: the pivot's average moves aside too
-        v = (h[-1][2] - h[0][2]) / (h[-1][0] - h[0][0])
+        v = (h[-1][1] - h[0][1]) / (h[-1][0] - h[0][0])
         e = q - p
         e = e / max(float(np.hypot(*e)), 1e-12)
         n = np.array([-e[1], e[0]])
@@ -380,21 +371,14 @@ class Guidance:
         if self.heading is not None:           # swimming (the field on)
             self.swim_speed += k * (float(v @ e) - float(self.flow @ e) - self.swim_speed)
 
-    def _speed(self) -> float:
-        """The averaged head's speed over the last second (m/s)."""
-        h = self._track_hist
-        if len(h) < 2 or h[-1][0] - h[0][0] < 0.25:
-            return 0.0
-        return float(np.hypot(*(h[-1][1] - h[0][1]))) / (h[-1][0] - h[0][0])
-
     def _hold(self, p, q, dt: float):
         """Station keeping at the last waypoint.  On arrival the field goes
-        off at once, or as soon as the swimmer would coast onto the waypoint
-        (it swims on for ``coast_s`` at its measured speed: the generator's
-        lead and fade); it comes on again only when the head has drifted out
-        of tolerance and is not coming back, swimming straight on while the
-        waypoint is ahead, turning to it only from further than twice the
-        tolerance (a turn swings the head by offset x angle)."""
+        off at once (the generator's lead and 2 s fade carry the swimmer on
+        by about the tolerance, onto the waypoint); it comes on again only
+        when the head has drifted out of tolerance and is not coming back,
+        swimming straight on while the waypoint is ahead, turning to it only
+        from further than twice the tolerance (a turn swings the head by
+        offset x angle)."""
         if not self.s.hold or len(self.waypoints) == 0:
             return None
         w = self.waypoints[-1]

@@ -60,8 +60,7 @@ class Polyline:
         return dist[k, j], self.cum[first + j] + s[k, j]
 
 
-def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6,
-                min_radius: float = 0.0, marks: bool = False):
+def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6):
     """The path for the pivot of the corner law (points (M, 2), arc lengths
     (M,)), sampled every ``step``.
 
@@ -74,20 +73,15 @@ def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6,
     for a right angle -- and leaves the corner exactly on the outgoing leg,
     facing along it.  Past the last waypoint the pivot runs on by ``offset``,
     so the head arrives there.  (A tangent length is shortened to half of a
-    shorter leg, and lengthened so that the arc's radius is at least
-    ``min_radius``, within the same half legs.)  With ``marks``, also the
-    arc length at each waypoint's corner (the middle of its arc)."""
+    shorter leg.)"""
     w = np.vstack([np.asarray(head_start, dtype=float).reshape(1, 2),
                    np.asarray(waypoints, dtype=float).reshape(-1, 2)])
     keep = [0] + [i for i in range(1, len(w)) if np.hypot(*(w[i] - w[i - 1])) > 1e-12]
-    kept = keep
     w = w[keep]
     if len(w) < 2:
-        out2 = (np.array([w[0], w[0]]), np.array([0.0, 1e-12]))
-        return out2 + ((np.zeros(len(waypoints)),) if marks else ())
+        return np.array([w[0], w[0]]), np.array([0.0, 1e-12])
     u_last = (w[-1] - w[-2]) / np.hypot(*(w[-1] - w[-2]))
     out = [w[0]]
-    mark_pts = []
     for k in range(1, len(w) - 1):
         a, c, b = w[k - 1], w[k], w[k + 1]
         u_in = (c - a) / np.hypot(*(c - a))
@@ -95,127 +89,28 @@ def corner_path(head_start, waypoints, offset: float, step: float = 0.25e-6,
         turn = math.atan2(u_in[0] * u_out[1] - u_in[1] * u_out[0], float(u_in @ u_out))
         if abs(turn) < 1e-3:
             out.append(c)
-            mark_pts.append(len(out) - 1)
             continue
-        half = min(np.hypot(*(c - a)), np.hypot(*(b - c))) / 2
-        T = min(max(offset, min_radius * math.tan(abs(turn) / 2)), half)
+        T = min(offset, np.hypot(*(c - a)) / 2, np.hypot(*(b - c)) / 2)
         R = T / math.tan(abs(turn) / 2)
         p0 = c - T * u_in
         side = 1.0 if turn > 0 else -1.0
         n_in = side * np.array([-u_in[1], u_in[0]])
         centre = p0 + R * n_in
         a0 = math.atan2(*(p0 - centre)[::-1])
-        n = max(3, int(abs(turn) * R / step) + 1) | 1          # odd: a middle sample
+        # (an odd count of arc samples, one on the arc's middle: the count the
+        # demo's and the docs' figures were measured with)
+        n = max(3, int(abs(turn) * R / step) + 1) | 1
         for th in np.linspace(0.0, turn, n):
             out.append(centre + R * np.array([math.cos(a0 + th), math.sin(a0 + th)]))
-        mark_pts.append(len(out) - 1 - n // 2)
     out.append(w[-1])
     out.append(w[-1] + offset * u_last)
-    mark_pts.append(len(out) - 1)
     # resample evenly
     pts = np.array(out)
     seg = np.hypot(*np.diff(pts, axis=0).T)
     cum = np.r_[0.0, np.cumsum(seg)]
     s = np.arange(0.0, cum[-1] + step, step)
     s[-1] = min(s[-1], cum[-1])
-    res = (np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], 1), s)
-    if not marks:
-        return res
-    # each given waypoint's mark (a repeated one takes the previous one's)
-    m = np.empty(len(waypoints))
-    j = 0
-    for i in range(len(waypoints)):
-        if i + 1 in kept:
-            m[i] = cum[mark_pts[j]]
-            j += 1
-        else:
-            m[i] = m[i - 1] if i else 0.0
-    return res + (m,)
-
-
-def head_path(head_start, waypoints, fillet: float = 30e-6, step: float = 0.25e-6,
-              run_out: float = 60e-6):
-    """A smooth path for the head through every waypoint (points (M, 2),
-    arc lengths (M,), the arc length at each waypoint (K,)).
-
-    Straight along each leg; around each corner a fillet that leaves the
-    incoming leg ``fillet`` before the waypoint, passes through it along the
-    bisector of the two legs and joins the outgoing leg ``fillet`` after it
-    (two cubic Hermite arcs; the fillet shrinks to 45 % of a shorter leg).
-    Past the last waypoint the path runs straight on by ``run_out``."""
-    w = np.vstack([np.asarray(head_start, dtype=float).reshape(1, 2),
-                   np.asarray(waypoints, dtype=float).reshape(-1, 2)])
-    keep = [0] + [i for i in range(1, len(w)) if np.hypot(*(w[i] - w[i - 1])) > 1e-12]
-    v = w[keep]
-    if len(v) < 2:
-        return np.array([v[0], v[0]]), np.array([0.0, 1e-12]), np.zeros(len(w) - 1)
-    pieces = [v[:1]]
-    at = []                       # sample index of each kept waypoint in the raw list
-
-    def hermite(p0, t0, p1, t1, n):
-        x = np.linspace(0.0, 1.0, n)[1:, None]
-        h00, h10 = 2 * x ** 3 - 3 * x ** 2 + 1, x ** 3 - 2 * x ** 2 + x
-        h01, h11 = -2 * x ** 3 + 3 * x ** 2, x ** 3 - x ** 2
-        return h00 * p0 + h10 * t0 + h01 * p1 + h11 * t1
-    n_of = lambda L: max(4, int(L / step) + 1)        # noqa: E731
-    pos = v[0]
-    count = 1
-    for k in range(1, len(v)):
-        c = v[k]
-        u_in = (c - v[k - 1]) / np.hypot(*(c - v[k - 1]))
-        last = k == len(v) - 1
-        if last:
-            seg = np.linspace(pos, c, n_of(np.hypot(*(c - pos))))[1:]
-            pieces.append(seg)
-            count += len(seg)
-            at.append(count - 1)
-            end = c + run_out * u_in
-            seg = np.linspace(c, end, n_of(run_out))[1:]
-            pieces.append(seg)
-            break
-        u_out = (v[k + 1] - c) / np.hypot(*(v[k + 1] - c))
-        m = u_in + u_out
-        if np.hypot(*m) < 1e-6 or float(u_in @ u_out) > 0.9999:    # straight on, or reversing
-            seg = np.linspace(pos, c, n_of(np.hypot(*(c - pos))))[1:]
-            pieces.append(seg)
-            count += len(seg)
-            at.append(count - 1)
-            pos = c
-            continue
-        m = m / np.hypot(*m)
-        d = min(fillet, 0.45 * np.hypot(*(c - v[k - 1])), 0.45 * np.hypot(*(v[k + 1] - c)))
-        a_pt = c - d * u_in
-        if np.hypot(*(a_pt - pos)) > 1e-12 and float((a_pt - pos) @ u_in) > 0:
-            seg = np.linspace(pos, a_pt, n_of(np.hypot(*(a_pt - pos))))[1:]
-            pieces.append(seg)
-            count += len(seg)
-        else:
-            a_pt = pos
-        d_in = np.hypot(*(c - a_pt))
-        seg = hermite(a_pt, d_in * u_in, c, d_in * m, n_of(1.3 * d_in))
-        pieces.append(seg)
-        count += len(seg)
-        at.append(count - 1)
-        b_pt = c + d * u_out
-        seg = hermite(c, d * m, b_pt, d * u_out, n_of(1.3 * d))
-        pieces.append(seg)
-        count += len(seg)
-        pos = b_pt
-    raw = np.vstack(pieces)
-    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(raw, axis=0).T))]
-    s = np.arange(0.0, cum[-1] + step, step)
-    s[-1] = min(s[-1], cum[-1])
-    pts = np.stack([np.interp(s, cum, raw[:, 0]), np.interp(s, cum, raw[:, 1])], 1)
-    marks_kept = cum[at]
-    marks = np.empty(len(w) - 1)
-    j = 0
-    for i in range(1, len(w)):
-        if i in keep:
-            marks[i - 1] = marks_kept[j]
-            j += 1
-        else:
-            marks[i - 1] = marks[i - 2] if i > 1 else 0.0
-    return pts, s, marks
+    return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], 1), s
 
 
 def pivot_of_head_path(head: np.ndarray, s: np.ndarray, offset: float,

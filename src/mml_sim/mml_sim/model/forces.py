@@ -283,6 +283,14 @@ class Forcing:
         raise NotImplementedError
 
 
+def _plane_vector(v, name: str, unit: str) -> np.ndarray:
+    """``v`` as a finite (2,) vector in the swimming plane, or ValueError."""
+    x = np.asarray(v, dtype=float).reshape(-1)
+    if x.shape != (2,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"{name}: expected two finite components ({unit}), got {v!r}")
+    return x
+
+
 class HeadForce(Forcing):
     """A constant force F (N, world frame) at the head's centre: an optical
     trap's pull, or the weight of a dense head on a tilted stage.  Virtual
@@ -292,10 +300,7 @@ class HeadForce(Forcing):
     name = "head_force"
 
     def __init__(self, force_n):
-        F = np.asarray(force_n, dtype=float).reshape(-1)
-        if F.shape != (2,) or not np.all(np.isfinite(F)):
-            raise ValueError(f"force_n: expected two finite components (N), got {force_n!r}")
-        self.F = F
+        self.F = _plane_vector(force_n, "force_n", "N")
 
     def generalised(self, model, Y):
         Y = np.asarray(Y)
@@ -323,10 +328,7 @@ class UniformFlow(Forcing):
     name = "uniform_flow"
 
     def __init__(self, flow_m_s):
-        U = np.asarray(flow_m_s, dtype=float).reshape(-1)
-        if U.shape != (2,) or not np.all(np.isfinite(U)):
-            raise ValueError(f"flow_m_s: expected two finite components (m/s), got {flow_m_s!r}")
-        self.U = U
+        self.U = _plane_vector(flow_m_s, "flow_m_s", "m/s")
         self._R = None                      # body-frame resistances of a position-free drag
 
     def generalised(self, model, Y):

@@ -166,19 +166,18 @@ def time_budget(seconds: float):
     """Within the block, integrate() in this thread raises BudgetExceeded at
     the first accepted step after ``seconds`` of wall time (a study's time
     limit per evaluation; the integration itself is unchanged)."""
-    prev = getattr(_BUDGET, "deadline", None)
-    _BUDGET.deadline = time.monotonic() + float(seconds)
-    _BUDGET.seconds = float(seconds)
+    prev = getattr(_BUDGET, "limit", None)
+    _BUDGET.limit = (time.monotonic() + float(seconds), float(seconds))   # (deadline, budget)
     try:
         yield
     finally:
-        _BUDGET.deadline = prev
+        _BUDGET.limit = prev
 
 
 def _check_budget() -> None:
-    d = getattr(_BUDGET, "deadline", None)
-    if d is not None and time.monotonic() > d:
-        raise BudgetExceeded(f"past its time budget of {_BUDGET.seconds:g} s")
+    lim = getattr(_BUDGET, "limit", None)
+    if lim is not None and time.monotonic() > lim[0]:
+        raise BudgetExceeded(f"past its time budget of {lim[1]:g} s")
 
 
 def _check_span(model, field, t_span) -> tuple[float, float]:

@@ -121,16 +121,11 @@ def convergence(frequency_hz: float = 8.0, levels=(4, 8, 16),
     radius follows each level, as the model does); every (design, level) one
     evaluation, run where ``study`` puts them (default a local pool of
     ``jobs``)."""
-    from .runner import Study
+    from .runner import given_or_new
     work = [{"name": d, "frequency_hz": float(frequency_hz), "n": n}
             for d in designs for n in (None, *levels)]
-    own = study is None
-    study = study or Study(jobs=jobs, quiet=True)
-    try:
-        recs = study.map("hydro.convergence", converge_point, work, desc="convergence")
-    finally:
-        if own:
-            study.close()
+    with given_or_new(study, jobs=jobs) as st:
+        recs = st.map("hydro.convergence", converge_point, work, desc="convergence")
     bad = [(w, r) for w, r in zip(work, recs) if not r.ok]
     if bad:
         raise RuntimeError("; ".join(f"{w['name']} at {w['n']} points/segment: {r.status}: "

@@ -80,7 +80,8 @@ from .design_space import Space, build_layers, decode, objective_unit, segment_p
 from .optimize_report import BEGIN, END, plots, report_section, table_md
 from .report import insert_section
 from .steady import MAX_TURN_PER_PERIOD, evaluate
-from .runner import Study, add_study_args, check_study_args, progress_bar, study_from_args
+from .runner import (Study, add_study_args, check_study_args, given_or_new, progress_bar,
+                     study_from_args)
 from .waveform_study import optimise_waveform
 
 
@@ -157,20 +158,15 @@ def best_frequency(params: SwimmerParams, bx_t: float, by_t: float, lo: float, h
     """A design's best frequency in [lo, hi]: a log scan (in parallel), then
     a bounded Brent refinement around the best scan point (one evaluation
     of the study)."""
-    own = study is None
-    study = study or Study(jobs=1, quiet=True)
     pd = params.to_dict()
-    try:
-        fs = np.geomspace(lo, hi, n_scan)
-        rows = _evaluations(study, pd, [float(f) for f in fs], bx_t, by_t, rtol)
+    fs = np.geomspace(lo, hi, n_scan)
+    with given_or_new(study, jobs=1) as st:
+        rows = _evaluations(st, pd, [float(f) for f in fs], bx_t, by_t, rtol)
         k = int(np.argmax([_val(r, objective_name) for r in rows]))
-        rec = study.call("optimize.best_frequency", refine_task, {
+        rec = st.call("optimize.best_frequency", refine_task, {
             "params": pd, "bx_t": bx_t, "by_t": by_t, "lo": float(fs[max(0, k - 1)]),
             "hi": float(fs[min(n_scan - 1, k + 1)]), "objective_name": objective_name,
             "rtol": rtol})
-    finally:
-        if own:
-            study.close()
     if not rec.ok:
         raise RuntimeError(f"{params.name}: the best-frequency refinement {rec.status}: "
                            f"{rec.error}")
@@ -227,28 +223,28 @@ def optimise(space: Space, seed: int = 1, budget: int = 3000, jobs: int | None =
     pop = popsize * ndim
     de_budget = int(0.85 * budget)
     maxiter = max(1, de_budget // pop - 1)
-    own = study is None
-    study = study or Study(jobs=jobs, quiet=True)
     sd = asdict(space)
-    prog = progress_bar(maxiter + 1, "generations", study.quiet)
     best_per_gen: list = []
-
-    def cb(intermediate_result):
-        best_per_gen.append(float(intermediate_result.fun))
-        prog.set_postfix_str(f"best {-best_per_gen[-1]:.3f}")
-        prog.update(1)
-
     t0 = time.perf_counter()
-    study.note(planned={"optimize.objective": pop * (maxiter + 1)})
-    try:
-        workers = study.scipy_map("optimize.objective", objective_task,
-                                  lambda x: {"x": [float(v) for v in x], "space": sd,
-                                             "rtol": rtol}, FAILED_OBJECTIVE)
-        de = differential_evolution(_obj_vec, bounds, args=(space, rtol), seed=seed,
-                                    maxiter=maxiter, popsize=popsize, tol=0.0, atol=0.0,
-                                    integrality=integ, polish=False, init="latinhypercube",
-                                    updating="deferred", workers=workers, callback=cb)
-        prog.close()
+    with given_or_new(study, jobs=jobs) as st:
+        st.note(planned={"optimize.objective": pop * (maxiter + 1)})
+        prog = progress_bar(maxiter + 1, "generations", st.quiet, log)
+
+        def cb(intermediate_result):
+            best_per_gen.append(float(intermediate_result.fun))
+            prog.set_postfix_str(f"best {-best_per_gen[-1]:.3f}")
+            prog.update(1)
+        workers = st.scipy_map("optimize.objective", objective_task,
+                               lambda x: {"x": [float(v) for v in x], "space": sd,
+                                          "rtol": rtol}, FAILED_OBJECTIVE)
+        try:
+            de = differential_evolution(_obj_vec, bounds, args=(space, rtol), seed=seed,
+                                        maxiter=maxiter, popsize=popsize, tol=0.0, atol=0.0,
+                                        integrality=integ, polish=False,
+                                        init="latinhypercube", updating="deferred",
+                                        workers=workers, callback=cb)
+        finally:
+            prog.close()
         de_nfev = int(de.nfev)
         x = np.array(de.x, dtype=float)
         f_de = float(de.fun)
@@ -257,11 +253,11 @@ def optimise(space: Space, seed: int = 1, budget: int = 3000, jobs: int | None =
         n_polish, f_best, polishes = 0, f_de, []
         if polish_budget > 2 * space.continuous().sum():
             starts = _polish_starts(de, polish_starts)
-            recs = study.map("optimize.polish", polish_task,
-                             [{"x": [float(v) for v in de.population[k]],
-                               "f_start": float(de.population_energies[k]), "space": sd,
-                               "rtol": rtol, "budget": polish_budget // len(starts)}
-                              for k in starts], desc="polish", bar=len(starts) > 1)
+            recs = st.map("optimize.polish", polish_task,
+                          [{"x": [float(v) for v in de.population[k]],
+                            "f_start": float(de.population_energies[k]), "space": sd,
+                            "rtol": rtol, "budget": polish_budget // len(starts)}
+                           for k in starts], desc="polish", bar=len(starts) > 1)
             for rec in recs:
                 if not rec.ok:
                     polishes.append({"status": rec.status, "error": rec.error})
@@ -270,10 +266,6 @@ def optimise(space: Space, seed: int = 1, budget: int = 3000, jobs: int | None =
                 n_polish += rec.outputs["nfev"]
                 if rec.outputs["fun"] < f_best:
                     x, f_best = np.array(rec.outputs["x"]), rec.outputs["fun"]
-    finally:
-        prog.close()
-        if own:
-            study.close()
     return {"x": x, "fun": f_best, "fun_de": f_de, "history": best_per_gen,
             "nfev_de": de_nfev, "nfev_polish": n_polish, "wall_s": time.perf_counter() - t0,
             "generations": len(best_per_gen), "popsize": popsize, "polishes": polishes}
@@ -359,14 +351,9 @@ def run(space: Space, out: Path, seed: int = 1, budget: int = 3000, jobs: int | 
     The evaluations run where ``study`` puts them and are kept in its store
     (default: a local pool of ``jobs``, the store in ``out``)."""
     out.mkdir(parents=True, exist_ok=True)
-    own = study is None
-    study = study or Study(jobs=jobs, out=out, quiet=True)
-    try:
-        return _run(space, out, seed, budget, rtol, waveform_budget, report, log, study,
+    with given_or_new(study, jobs=jobs, out=out) as st:
+        return _run(space, out, seed, budget, rtol, waveform_budget, report, log, st,
                     polish_starts)
-    finally:
-        if own:
-            study.close()
 
 
 def _run(space, out, seed, budget, rtol, waveform_budget, report, log, study, polish_starts):

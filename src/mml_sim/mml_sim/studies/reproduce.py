@@ -23,7 +23,7 @@ from ..model.analysis import (curl_closed_form, curl_numerical, cycle_stats,
                              fit_circle, fit_linear_mode, fourier_mode, loop_area, run_periods,
                              theta_loop)
 from ..model.params import central_joint, multilayer, table1, two_link
-from .runner import Study, add_study_args, check_study_args, study_from_args
+from .runner import Study, add_study_args, check_study_args, given_or_new, study_from_args
 from .sweep import sweep
 
 # What the paper states (text of the Results and Discussion sections).
@@ -153,13 +153,8 @@ def run(out: Path, quick: bool = False, jobs: int | None = None, log=print,
     them together in order.  The sweeps run where ``study`` puts them
     (default a local pool of ``jobs``)."""
     out.mkdir(parents=True, exist_ok=True)
-    own = study is None
-    study = study or Study(jobs=jobs, quiet=True)
-    try:
-        return _run(out, quick, log, study)
-    finally:
-        if own:
-            study.close()
+    with given_or_new(study, jobs=jobs) as st:
+        return _run(out, quick, log, st)
 
 
 def _run(out: Path, quick: bool, log, study) -> Path:

@@ -34,7 +34,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from .store import FINAL, Record, Store, code_version, key_of, roundtrip, worker_name
@@ -58,6 +58,12 @@ def run_task(fn, inputs: dict, budget_s: float | None) -> dict:
         status, error = "failed", f"{type(exc).__name__}: {exc}"
     return {"status": status, "outputs": outputs, "error": error,
             "wall_s": time.perf_counter() - t0, "worker": worker_name()}
+
+
+def _lost(error: str) -> dict:
+    """run_task's answer for a task whose worker died under it."""
+    return {"status": "lost", "outputs": None, "error": error, "wall_s": float("nan"),
+            "worker": ""}
 
 
 # ---------------------------------------------------------- the backends
@@ -102,9 +108,8 @@ class _Pool:
                     break
                 except BrokenProcessPool as exc:
                     self._renew()
-                    r = {"status": "lost", "outputs": None, "wall_s": float("nan"),
-                         "worker": "", "error": f"its worker died {MAX_LOSSES} times (the "
-                         f"local pool broke: {exc})"}
+                    r = _lost(f"its worker died {MAX_LOSSES} times (the local pool broke: "
+                              f"{exc})")
             yield i, r
 
     def _renew(self):
@@ -149,8 +154,7 @@ class _Dask:
                 # the exception, or (type, exception, traceback)
                 if isinstance(r, tuple) and len(r) == 3 and isinstance(r[1], BaseException):
                     r = r[1]
-                r = {"status": "lost", "outputs": None, "wall_s": float("nan"), "worker": "",
-                     "error": f"{type(r).__name__}: {r}"}
+                r = _lost(f"{type(r).__name__}: {r}")
             yield where[fu.key], r
             fu.release()
 
@@ -170,13 +174,13 @@ def backend(jobs: int | None = None, cluster: str | None = None, log=sys.stderr)
 
 
 # ---------------------------------------------------------- progress
-def progress_bar(total: int, desc: str, quiet: bool):
-    """A tqdm bar (rate, ETA) on stderr, or nothing when quiet."""
+def progress_bar(total: int, desc: str, quiet: bool, file=None):
+    """A tqdm bar (rate, ETA) on ``file`` (stderr), or nothing when quiet."""
     if quiet or total <= 0:
         return _NoBar()
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, file=sys.stderr, unit="eval", dynamic_ncols=True,
-                mininterval=0.5)
+    return tqdm(total=total, desc=desc, file=file or sys.stderr, unit="eval",
+                dynamic_ncols=True, mininterval=0.5)
 
 
 class _NoBar:
@@ -291,6 +295,17 @@ class Study:
             recs = self.map(kind, fn, [inputs_of(x) for x in iterable], bar=False)
             return [r.outputs if r.ok else failed_value for r in recs]
         return map_like
+
+
+@contextmanager
+def given_or_new(study: Study | None, **kw):
+    """``study`` itself, or (None) a new quiet ``Study(**kw)``, closed on
+    leaving: how a study function runs alone or inside a bigger study."""
+    if study is not None:
+        yield study
+        return
+    with Study(quiet=True, **kw) as st:
+        yield st
 
 
 def add_study_args(ap: argparse.ArgumentParser, out: bool = False) -> None:

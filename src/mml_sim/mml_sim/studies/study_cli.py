@@ -24,10 +24,7 @@ def info(folder) -> dict:
     with Store(folder, create=False) as st:
         meta = st.meta()
         recs = st.records()
-    counts: dict = {}
-    for r in recs:
-        counts.setdefault(r.kind, {}).setdefault(r.status, 0)
-        counts[r.kind][r.status] += 1
+        counts = st.counts()
     out = {"store": str(st.path), "meta": meta, "evaluations": len(recs), "by_kind": counts,
            "failures": [{"kind": r.kind, "status": r.status, "error": r.error,
                          "inputs": r.inputs} for r in recs if not r.ok][:20],

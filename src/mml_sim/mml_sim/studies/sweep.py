@@ -39,7 +39,7 @@ from ..model.analysis import cycle_stats
 from ..model.many import cycle_stats_many
 from ..model.params import design_spec
 from ..model.medium import HYDRO, build
-from .runner import Study, add_study_args, check_study_args as check_runner_args, \
+from .runner import Study, add_study_args, given_or_new, check_study_args as check_runner_args, \
     study_from_args
 
 DEFAULT_FREQS = [3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 30, 40, 50, 60, 70]
@@ -120,13 +120,8 @@ def sweep(params: SwimmerParams, freqs, bx: float = 0.01, by: float = 0.01, jobs
         done[0] += 1
         if progress and rec.ok:
             progress(done[0], len(work), dict(rec.outputs[0], wall_s=rec.wall_s))
-    own = study is None
-    study = study or Study(jobs=min(jobs or os.cpu_count() or 1, len(work)), quiet=True)
-    try:
-        recs = study.map("sweep.point", point, work, desc="sweep", on_result=arrived)
-    finally:
-        if own:
-            study.close()
+    with given_or_new(study, jobs=min(jobs or os.cpu_count() or 1, len(work))) as st:
+        recs = st.map("sweep.point", point, work, desc="sweep", on_result=arrived)
     rows, failures = [], []
     for w, rec in zip(work, recs):
         if rec.ok:

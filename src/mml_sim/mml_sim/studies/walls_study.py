@@ -12,7 +12,7 @@ from pathlib import Path
 from ..model.params import central_joint, multilayer, table1
 from ..model.walls import near_wall
 from .report import insert_section
-from .runner import Study, add_study_args, check_study_args, study_from_args
+from .runner import add_study_args, check_study_args, given_or_new, study_from_args
 from .sweep import point, point_inputs
 
 
@@ -20,15 +20,10 @@ def _points(study, items, desc):
     """Steady statistics of sweep points, through ``study`` (default a local
     pool): ``items`` (params, hydro, rtol, periods).  A point the model
     refuses (ValueError: the stroke reaches a wall) gives None."""
-    own = study is None
-    study = study or Study(quiet=True)
-    try:
-        recs = study.map("sweep.point", point, [
+    with given_or_new(study) as st:
+        recs = st.map("sweep.point", point, [
             point_inputs([(p.to_dict(), (0.0, 0.0))], f, 0.01, 0.01, rtol, per, hydro)
             for p, f, hydro, rtol, per in items], desc=desc)
-    finally:
-        if own:
-            study.close()
     out = []
     for r in recs:
         if r.ok:

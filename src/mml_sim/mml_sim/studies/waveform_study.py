@@ -125,7 +125,7 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
     (:class:`.runner.Study`; default a local pool of ``jobs``)."""
     from scipy.optimize import differential_evolution
 
-    from .runner import Study
+    from .runner import given_or_new
     nd = 2 * harmonics
     base = baselines(params, frequency_hz, harmonics, b_t, rtol)
     best_base = min(base, key=lambda r: r["objective"])
@@ -136,11 +136,9 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
     args = (params, frequency_hz, b_t, rtol)
     pd = params.to_dict()
     common = {"params": pd, "f": float(frequency_hz), "b": float(b_t), "rtol": float(rtol)}
-    own = study is None
-    study = study or Study(jobs=jobs, quiet=True)
-    try:
-        workers = study.scipy_map("waveform.objective", wave_task,
-                                  lambda z: dict(common, z=[float(v) for v in z]), 1.0e4)
+    with given_or_new(study, jobs=jobs) as st:
+        workers = st.scipy_map("waveform.objective", wave_task,
+                               lambda z: dict(common, z=[float(v) for v in z]), 1.0e4)
         de = differential_evolution(_wave_obj, bounds, args=args, seed=seed, x0=best_base["z"],
                                     maxiter=maxiter, popsize=popsize, tol=0.0, polish=False,
                                     init="latinhypercube", updating="deferred",
@@ -148,16 +146,13 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
         x, fx, nfev = de.x, de.fun, int(de.nfev)
         polish_error = ""
         if budget // 5 > 0:
-            rec = study.call("waveform.polish", wave_polish_task,
-                             dict(common, z=[float(v) for v in x], budget=budget // 5))
+            rec = st.call("waveform.polish", wave_polish_task,
+                          dict(common, z=[float(v) for v in x], budget=budget // 5))
             polish_error = "" if rec.ok else f"{rec.status}: {rec.error}"
             if rec.ok:
                 nfev += rec.outputs["nfev"]
                 if rec.outputs["fun"] < fx:
                     x, fx = np.array(rec.outputs["x"]), rec.outputs["fun"]
-    finally:
-        if own:
-            study.close()
     if best_base["objective"] < fx:          # the search never reports less than a swing
         x, fx = best_base["z"], best_base["objective"]
     w = _feasible_wave(x, frequency_hz, b_t)

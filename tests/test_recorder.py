@@ -31,6 +31,7 @@ from foxglove import foxglove_decode, leaves
 
 TALKER = """
 import sys, time, rclpy
+from rclpy.duration import Duration
 from geometry_msgs.msg import Vector3
 from mml_msgs_py import names, qos
 rclpy.init()
@@ -45,7 +46,12 @@ while time.monotonic() - t0 < float(sys.argv[1]):
         time.sleep(0.0005)
     pub.publish(Vector3(x=float(k), y=0.0, z=0.0))
     k += 1
-print(k, flush=True)
+# a reliable writer's last samples may still be waiting for their
+# acknowledgement: leaving now would drop them where no receiver can see a
+# hole (nothing follows them); wait until the recorder has them all
+# (argv[3] = seconds to wait; none when the recorder is killed on purpose)
+acked = pub.wait_for_all_acked(Duration(seconds=float(sys.argv[3]) if len(sys.argv) > 3 else 0.0))
+print("acked" if acked else "unacked", k, flush=True)
 n.destroy_node()
 rclpy.try_shutdown()
 """
@@ -212,15 +218,16 @@ def test_1khz_from_another_process_counted_to_the_last_message(ros, tmp_path):
     out = tmp_path / "counted.mcap"
     p = start_recorder(ros, out)
     try:
-        talker = subprocess.run([sys.executable, "-c", TALKER, "8.0", "1000"], env=ros.env,
+        talker = subprocess.run([sys.executable, "-c", TALKER, "8.0", "1000", "10"], env=ros.env,
                                 capture_output=True, text=True, timeout=120)
-        sent = int(talker.stdout.split()[-1])
+        acked, sent = talker.stdout.split()[-2], int(talker.stdout.split()[-1])
         time.sleep(1.0)
         p.send_signal(signal.SIGINT)
         stdout, _ = p.communicate(timeout=30)
     finally:
         p.kill()
     assert sent >= 7000
+    assert acked == "acked", talker.stdout
     xs = [m.ros_msg.x for m in read_ros2_messages(str(out))]
     assert xs == sorted(xs) and len(set(xs)) == len(xs)
     line = next(ln for ln in stdout.splitlines() if "/mml/field " in ln)

@@ -189,8 +189,37 @@ def test_coil_file_round_trip_and_bad_files(tmp_path):
     # geometry-derived inductance and resistance
     c = cs.coil_from_dict({"name": "g", "centre_m": [0, 0, 0], "axis": [1, 0, 0],
                            "radius_m": 0.05, "turns": 100, "wire_diameter_m": 1e-3})
-    assert c.inductance_h == pytest.approx(MU0 * 1e4 * 0.05 * (math.log(80) - 2))
+    # (round winding of radius a/10 by default, current spread evenly: -7/4)
+    assert c.inductance_h == pytest.approx(MU0 * 1e4 * 0.05 * (math.log(80) - 1.75))
     assert c.resistance_ohm == pytest.approx(1.72e-8 * 100 * 2 * math.pi * 0.05 / (math.pi * 0.25e-6))
+
+
+def test_windings_hold_their_copper_and_do_not_intersect():
+    """The presets as built: each winding holds its copper (fill <= 0.7,
+    the hexagonal packing bound is 0.907) and no two windings touch
+    (clearance > 2 mm).  The clearance is exact on known geometry
+    (coaxial: spacing - b1 - b2; concentric coplanar: |a1 - a2| - b1 - b2),
+    and a coil file whose copper cannot fit, or whose windings cross, is
+    refused with a reason."""
+    from mml_field_controller import coilset
+    for s in (cs.helmholtz(), cs.emns8()):
+        assert all(0.5 < c.copper_fill <= 0.7 for c in s.coils), s.name
+        gaps = [coilset.winding_gap(a, b) for i, a in enumerate(s.coils) for b in s.coils[i + 1:]]
+        assert min(gaps) > 2e-3, (s.name, min(gaps))
+
+    def coil(name, centre, axis, a, b, turns=100, d=0.5e-3):
+        return cs.coil_from_dict({"name": name, "centre_m": centre, "axis": axis,
+                                  "radius_m": a, "turns": turns, "wire_diameter_m": d,
+                                  "winding_radius_m": b})
+    c1 = coil("a", [0, 0, 0], [0, 0, 1], 0.05, 0.004)
+    c2 = coil("b", [0, 0, 0.03], [0, 0, 1], 0.05, 0.005)
+    assert coilset.winding_gap(c1, c2) == pytest.approx(0.03 - 0.009, abs=1e-9)
+    c3 = coil("c", [0, 0, 0], [0, 0, -1], 0.03, 0.005)
+    assert coilset.winding_gap(c1, c3) == pytest.approx(0.02 - 0.009, abs=1e-9)
+    with pytest.raises(ValueError, match="intersect"):
+        cs.CoilSet("crossed", (c1, coil("d", [0, 0, 0.008], [0, 0, 1], 0.05, 0.005)))
+    with pytest.raises(ValueError, match="do not fit"):
+        coil("fat", [0, 0, 0], [1, 0, 0], 0.05, 0.004, turns=500, d=1e-3)
 
 
 # ------------------------------------------------------------------ in the rig

@@ -4,7 +4,8 @@ presets and coil files.
 
 * :class:`Coil` -- a circular coil of N turns: centre, axis, radius; its
   resistance (given, or from the wire) and inductance (given, or from the
-  geometry: L = mu0 N^2 a (ln(8a/b) - 2) for a winding of radius b).
+  geometry: L = mu0 N^2 a (ln(8a/b) - 7/4) for a round winding of radius b); the
+  copper must fit its winding and no two windings may intersect (checked).
 * :func:`loop_field` -- the exact field of a circular current loop off its
   axis (Biot-Savart in closed form with the complete elliptic integrals K and
   E, ``scipy.special.ellipk`` / ``ellipe``), and :meth:`CoilSet.gradient`.
@@ -82,6 +83,10 @@ class Coil:
     inductance_h: float
     heat_capacity_j_per_k: float = 400.0
     thermal_resistance_k_per_w: float = 1.5
+    # the winding as built, where known: the radius b of its (round) cross
+    # section and the wire's diameter (for the fill and intersection checks)
+    winding_radius_m: float | None = None
+    wire_diameter_m: float | None = None
 
     def __post_init__(self):
         c = np.asarray(self.centre_m, dtype=float)
@@ -97,6 +102,20 @@ class Coil:
                 raise ValueError(f"coil {self.name!r}: {k} must be finite and > 0, got {v!r}")
         if not (isinstance(self.turns, int) and self.turns > 0):
             raise ValueError(f"coil {self.name!r}: turns must be a positive integer")
+        fill = self.copper_fill
+        if fill is not None and fill > MAX_FILL:
+            raise ValueError(
+                f"coil {self.name!r}: {self.turns} turns of {self.wire_diameter_m * 1e3:g} mm "
+                f"wire do not fit a winding of radius {self.winding_radius_m * 1e3:g} mm "
+                f"(copper fill {fill:.2f}; round wire packs at most {MAX_FILL:.3f})")
+
+    @property
+    def copper_fill(self) -> float | None:
+        """The copper's share of the winding's cross-section, N (d/2)^2 / b^2
+        (None where the winding or the wire is not given)."""
+        if self.winding_radius_m is None or self.wire_diameter_m is None:
+            return None
+        return self.turns * (self.wire_diameter_m / 2) ** 2 / self.winding_radius_m ** 2
 
     @property
     def unit_axis(self) -> np.ndarray:
@@ -117,10 +136,45 @@ class Coil:
         return self.turns * (bz[..., None] * n + br[..., None] * e)
 
 
+# the densest packing of round wire, hexagonal: pi / (2 sqrt 3) of the area
+MAX_FILL = math.pi / (2 * math.sqrt(3))
+# what the presets are designed to (a wound coil reaches 0.5-0.7; orthocyclic
+# winding approaches MAX_FILL)
+PRESET_FILL = 0.65
+
+
+def winding_gap(c1: "Coil", c2: "Coil") -> float:
+    """The clearance (m) between two windings: the smallest distance between
+    the two coils' centre circles minus the sum of their winding radii
+    (negative: they intersect; a winding of unknown radius counts as 0).
+    The closest pair of points is found on a grid of 360 x 360 angles and
+    then refined (Nelder-Mead on the two angles)."""
+    from scipy.optimize import minimize
+
+    def circle(c):
+        n = c.unit_axis
+        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        o = np.asarray(c.centre_m, dtype=float)
+        return lambda t: o + c.radius_m * (np.cos(t)[..., None] * e1 + np.sin(t)[..., None] * e2)
+    p1, p2 = circle(c1), circle(c2)
+    t = np.linspace(0.0, 2 * math.pi, 360, endpoint=False)
+    d = np.linalg.norm(p1(t)[:, None, :] - p2(t)[None, :, :], axis=-1)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    res = minimize(lambda z: float(np.linalg.norm(p1(np.array(z[0])) - p2(np.array(z[1])))),
+                   [t[i], t[j]], method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-12 * c1.radius_m})
+    return float(min(res.fun, d[i, j])) - ((c1.winding_radius_m or 0.0)
+                                            + (c2.winding_radius_m or 0.0))
+
+
 def inductance_from_geometry(radius_m: float, turns: int, winding_radius_m: float) -> float:
-    """L of a circular coil of N turns whose winding has radius b
-    (Maxwell's thin-ring formula): mu0 N^2 a (ln(8 a / b) - 2)."""
-    return MU0 * turns ** 2 * radius_m * (math.log(8 * radius_m / winding_radius_m) - 2.0)
+    """L of a circular coil of N turns wound in a round cross-section of
+    radius b << a, the current spread evenly over it (low frequency):
+    L = mu0 N^2 a (ln(8a/b) - 7/4) -- the thin ring's ln(8a/g) - 2 with
+    the cross-section's geometric mean distance from itself, g = b e^(-1/4)."""
+    return MU0 * turns ** 2 * radius_m * (math.log(8 * radius_m / winding_radius_m) - 1.75)
 
 
 def resistance_from_wire(radius_m: float, turns: int, wire_diameter_m: float) -> float:
@@ -190,7 +244,9 @@ def coil_from_dict(d: dict) -> Coil:
         return Coil(str(d["name"]), tuple(float(v) for v in d["centre_m"]),
                     tuple(float(v) for v in d["axis"]), a, n, R, L,
                     float(d.get("heat_capacity_j_per_k", 400.0)),
-                    float(d.get("thermal_resistance_k_per_w", 1.5)))
+                    float(d.get("thermal_resistance_k_per_w", 1.5)),
+                    float(d["winding_radius_m"]) if "winding_radius_m" in d else None,
+                    float(d["wire_diameter_m"]) if "wire_diameter_m" in d else None)
     except KeyError as exc:
         raise ValueError(f"coil {d.get('name', '?')!r}: missing {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -224,6 +280,14 @@ class CoilSet:
                 raise ValueError(f"coil set: {k} must be finite and > 0, got {v!r}")
         if not (self.ambient_c < self.t_warn_c < self.t_max_c):
             raise ValueError("coil set: need ambient_c < t_warn_c < t_max_c")
+        for k, c1 in enumerate(self.coils):
+            for c2 in self.coils[k + 1:]:
+                if c1.winding_radius_m is None and c2.winding_radius_m is None:
+                    continue
+                gap = winding_gap(c1, c2)
+                if gap < 0:
+                    raise ValueError(f"coil set: the windings of {c1.name!r} and {c2.name!r} "
+                                     f"intersect (by {-gap * 1e3:.2f} mm)")
 
     @property
     def names(self) -> list[str]:
@@ -322,7 +386,11 @@ class CoilSet:
                            "radius_m": c.radius_m, "turns": c.turns,
                            "resistance_ohm": c.resistance_ohm, "inductance_h": c.inductance_h,
                            "heat_capacity_j_per_k": c.heat_capacity_j_per_k,
-                           "thermal_resistance_k_per_w": c.thermal_resistance_k_per_w}
+                           "thermal_resistance_k_per_w": c.thermal_resistance_k_per_w,
+                           **({"winding_radius_m": c.winding_radius_m}
+                              if c.winding_radius_m is not None else {}),
+                           **({"wire_diameter_m": c.wire_diameter_m}
+                              if c.wire_diameter_m is not None else {})}
                           for c in self.coils]}
 
 
@@ -352,26 +420,33 @@ def coilset_from_dict(d: dict) -> CoilSet:
 
 def helmholtz() -> CoilSet:
     """Three nested Helmholtz pairs (each coil on its own amplifier) for a
-    20 mm workspace: radii 60 / 50 / 40 mm along x / y / z, each pair R
-    apart, 200 turns of 1.0 mm copper; at the centre ~2.4-3.6 mT/A per pair
-    (Helmholtz: (4/5)^(3/2) mu0 N I / R), so the paper's 10 mT needs ~2-4 A."""
+    20 mm workspace: radii 80 / 60 / 40 mm along x / y / z, each pair R
+    apart, 200 turns of 1.0 mm copper in a round winding of radius 8.8 mm
+    (copper fill 0.65; the nearest windings, y+ and z+, 4.8 mm apart); at
+    the centre 2.2-3.6 mT/A per pair (Helmholtz: (4/5)^(3/2) mu0 N I / R),
+    so the paper's 10 mT needs ~3-4.5 A."""
     coils = []
-    for ax, R in (("x", 0.06), ("y", 0.05), ("z", 0.04)):
+    for ax, R in (("x", 0.08), ("y", 0.06), ("z", 0.04)):
         n = np.array({"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}[ax], dtype=float)
         for sgn, tag in ((1, "+"), (-1, "-")):
             coils.append(coil_from_dict({
                 "name": f"{ax}{tag}", "centre_m": list(sgn * R / 2 * n), "axis": list(n),
                 "radius_m": R, "turns": 200, "wire_diameter_m": 1.0e-3,
-                "winding_radius_m": 0.006}))
+                "winding_radius_m": 0.0088}))
     return CoilSet("helmholtz", tuple(coils), i_max_a=8.0, v_max_v=48.0)
 
 
 def emns8() -> CoilSet:
     """Eight air-core coils aimed at the centre, OctoMag/Navion-like: four in
     the swimming plane at azimuths 45 + 90k degrees and four above at
-    azimuths 90k, 50 degrees up; coil centres 60 mm from the workspace
-    centre, radius 25 mm, 800 turns of 0.8 mm copper.  Geometry from first
-    principles only (real systems use iron cores and calibrated maps)."""
+    azimuths 90k, 50 degrees up; coil centres 65 mm from the workspace
+    centre, radius 18 mm, 585 turns of 0.8 mm copper in a round winding of
+    radius 12 mm (copper fill 0.65; neighbouring windings 3 mm apart), on
+    15 A amplifiers: 22 mT in any direction of the plane.  The paper's
+    field takes ~1.06 kW (9-13 A): air-core coils this small and this far
+    out pay for their reach in heat, so a long run at that field derates.
+    Geometry from first principles only (real systems use iron cores and
+    calibrated maps)."""
     coils = []
     k = 0
     for elev, az0 in ((0.0, 45.0), (50.0, 0.0)):
@@ -380,11 +455,11 @@ def emns8() -> CoilSet:
             el = math.radians(elev)
             u = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
             coils.append(coil_from_dict({
-                "name": f"c{k}", "centre_m": list(0.06 * u), "axis": list(-u),
-                "radius_m": 0.025, "turns": 800, "wire_diameter_m": 0.8e-3,
-                "winding_radius_m": 0.008}))
+                "name": f"c{k}", "centre_m": list(0.065 * u), "axis": list(-u),
+                "radius_m": 0.018, "turns": 585, "wire_diameter_m": 0.8e-3,
+                "winding_radius_m": 0.012}))
             k += 1
-    return CoilSet("emns8", tuple(coils), i_max_a=10.0, v_max_v=96.0)
+    return CoilSet("emns8", tuple(coils), i_max_a=15.0, v_max_v=96.0)
 
 
 PRESETS = {"helmholtz": helmholtz, "emns8": emns8}

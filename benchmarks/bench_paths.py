@@ -5,6 +5,7 @@ generator and guidance: a ROS run in lockstep gives the same paths).
     python benchmarks/bench_paths.py [--laws corner lookahead mpc]
                                      [--paths square zigzag figure_eight spiral]
                                      [--flows 0 1] [--swimmer table1] [--hold 20]
+                                     [--told multilayer]
 
 Prints, per case: waypoints reached in order (and skipped), cross-track RMS
 and max of the cycle-averaged head (to the arrival at the last waypoint),
@@ -13,7 +14,8 @@ station for --hold s), the closest approach to the waypoint passed
 furthest from ("close": the margin is the 5 um tolerance minus that), the
 time, and whether the default
 law's targets are met: in order, RMS <= 8 um, max <= 25 um, rest <= 5 um.
-The flow (um/s) runs along +y, across the first leg.
+The flow (um/s) runs along +y, across the first leg.  ``--told``: a model
+mismatch (the controller believes another design than the one swimming).
 """
 
 from __future__ import annotations
@@ -35,14 +37,17 @@ TARGETS = {"rms_um": 8.0, "max_um": 25.0, "rest_um": 5.0}
 
 
 def run_case(law: str, path: str, flow_um_s: float, swimmer: str = "table1",
-             hold_s: float = 20.0, t_end: float = 600.0, flow_time_s: float = 0.0) -> dict:
+             hold_s: float = 20.0, t_end: float = 600.0, flow_time_s: float = 0.0,
+             told: str | None = None) -> dict:
     p = preset(swimmer)
     forcing = [UniformFlow((0.0, flow_um_s * 1e-6))] if flow_um_s else []
     model = ChainModel(p, forcing=forcing)
     wp = TEST_PATHS[path]()
-    g = GuidanceSettings.for_rig(p, 8.0, law=law, flow_time_s=flow_time_s)
+    belief = None if told is None else ChainModel(preset(told))
+    g = GuidanceSettings.for_rig(p if told is None else belief.params, 8.0, law=law,
+                                 flow_time_s=flow_time_s)
     t0 = time.perf_counter()
-    r = simulate(model, wp, g, t_end=t_end, hold_s=hold_s)
+    r = simulate(model, wp, g, t_end=t_end, hold_s=hold_s, told=belief)
     wall = time.perf_counter() - t0
     tr = measure(r["t"], r["xy"], wp, period=1 / 8.0, tolerance_m=g.tolerance_m)
     order = [i for i, _, _ in r["reached"]]
@@ -83,6 +88,8 @@ def main(argv=None) -> int:
     ap.add_argument("--flows", nargs="+", type=float, default=[0.0, 1.0],
                     help="background flow along +y (um/s)")
     ap.add_argument("--swimmer", default="table1")
+    ap.add_argument("--told", default=None, help="a model mismatch: the design the controller "
+                    "believes (its pivot offset and mpc's model; default: the swimmer's)")
     ap.add_argument("--flow-time", type=float, default=0.0,
                     help="corner law: the flow estimate's time constant (s; 0 = none)")
     ap.add_argument("--hold", type=float, default=20.0, help="station keeping after the last "
@@ -93,7 +100,7 @@ def main(argv=None) -> int:
         for path in a.paths:
             for f in a.flows:
                 rows.append(run_case(law, path, f, a.swimmer, a.hold,
-                                     flow_time_s=a.flow_time))
+                                     flow_time_s=a.flow_time, told=a.told))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))

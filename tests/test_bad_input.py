@@ -150,6 +150,8 @@ def test_bad_command_lines_table(tmp_path, capsys):
         (demo.main, ["--sim-time", "-5"], "--sim-time"),
         (demo.main, ["--sim-time", "nan"], "--sim-time"),
         (demo.main, ["--out", unwritable], "--out"),
+        (demo.main, ["--flow", "nan", "0"], "--flow"),
+        (demo.main, ["--flow", "0", "5e3"], "--flow"),
         (client.wait_main, ["--timeout", "-1"], "--timeout"),
     ]
     bad = []

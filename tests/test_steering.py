@@ -174,3 +174,23 @@ def test_the_flow_estimate_finds_a_cross_flow_on_a_straight_leg():
     est = r["guidance"]
     assert np.hypot(*(est.flow - [0.0, 1e-6])) < 0.25e-6
     assert est.swim_speed == pytest.approx(6.51e-6, rel=0.1)
+
+
+def test_a_model_mismatch_is_the_design_the_controller_believes():
+    """simulate(told=...): the swimmer swims as ``model``, the controller
+    believes ``told``: told = the swimmer changes nothing (bit for bit);
+    with the mpc law the planner's shadow is the told design (the corner
+    law takes only the pivot offset, the same for every preset: their
+    lengths and drag ratios are the paper's) and the run differs."""
+    sw, told = ChainModel(preset("multilayer")), ChainModel(preset("table1"))
+    base = simulate(sw, paths.square(), t_end=3.0, feedback_rate_hz=25.0)
+    same = simulate(sw, paths.square(), t_end=3.0, feedback_rate_hz=25.0,
+                    told=ChainModel(preset("multilayer")))
+    assert np.array_equal(base["xy"], same["xy"])
+    g = GuidanceSettings.for_rig(P, 8.0, law="mpc")
+    right = simulate(sw, paths.square(), g, t_end=2.5, feedback_rate_hz=25.0)
+    wrong = simulate(sw, paths.square(), g, t_end=2.5, feedback_rate_hz=25.0, told=told)
+    assert wrong["guidance"].planner.shadow.model is told
+    assert right["guidance"].planner.shadow.model is sw
+    assert np.array_equal(right["t"], wrong["t"])
+    assert not np.array_equal(right["xy"], wrong["xy"])

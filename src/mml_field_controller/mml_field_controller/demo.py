@@ -1,7 +1,7 @@
 """The main demo: the whole rig, closed loop, as separate processes.
 
     mml-demo [--lockstep] [--sim-time 90] [--rtf 3] [--out out/] [--law corner|lookahead|mpc]
-             [--waypoints x0 y0 ...]
+             [--waypoints x0 y0 ...] [--flow VX VY]
 
 Starts the four executables the way ``ros2 run`` finds them
 (<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
@@ -233,6 +233,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--law", default="corner",
                     help="the controller's guidance law (corner, lookahead, mpc, "
                          "python:module.function)")
+    ap.add_argument("--flow", type=float, nargs=2, default=None, metavar=("VX", "VY"),
+                    help="a uniform background flow in the swimmer's medium (um/s; the "
+                         "swimmer's flow_m_s)")
     ap.add_argument("--wait-for", action="append", default=[], metavar="NODE",
                     help="also wait until NODE subscribes to /mml/head/odom before the swimmer "
                          "starts (e.g. a viewer); repeatable")
@@ -247,6 +250,9 @@ def _check_args(a) -> str | None:
         if a.rtf is not None:
             check_range("--rtf", a.rtf, 0.01, 1000.0)
         writable_dir(a.out)
+        if a.flow is not None:
+            for v in a.flow:
+                check_range("--flow", v, -1e3, 1e3)
         for pkg, exe in (("mml_sim", "swimmer"), ("mml_sim", "recorder"),
                          ("mml_field_controller", "field_generator"),
                          ("mml_field_controller", "controller")):
@@ -284,6 +290,7 @@ def _start_rig(a, mode: str, rtf: float, bag_path: Path, out: Path, env: dict,
         "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
         "initial_x_m": START_UM[0] * 1e-6, "initial_y_m": START_UM[1] * 1e-6,
         "run_until_s": a.sim_time,
+        **({"flow_m_s": [v * 1e-6 for v in a.flow]} if a.flow else {}),
         **(LOCKSTEP_SWIMMER if a.lockstep else {"publish_rate_hz": 50.0})},
         out / "swimmer.log", env)
 

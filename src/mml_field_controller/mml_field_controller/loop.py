@@ -126,7 +126,7 @@ def make_planner(model, generator: GeneratorConfig, guidance: GuidanceSettings, 
 def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
                 swimmer: SwimmerConfig = SWIMMER, generator: GeneratorConfig = GENERATOR, *,
                 t_end: float = 200.0, camera=None, y0=None, stop_when_done: bool = True,
-                mpc=None, hold_s: float = 0.0) -> dict:
+                mpc=None, hold_s: float = 0.0, told=None) -> dict:
     """Run swimmer, generator (steer) and the guidance law in lockstep to
     ``t_end`` (s of simulated time), or until the last waypoint is done.
 
@@ -137,14 +137,17 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
     ``guidance.law == "mpc"`` the planner is built on ``model`` with the
     rig's field and latency (the generator's lead); ``mpc``: its settings.
     ``hold_s``: with ``stop_when_done``, go on this long after the last
-    waypoint (the law holds station there).
+    waypoint (the law holds station there).  ``told``: a model mismatch --
+    the model the controller believes (its pivot offset, and mpc's
+    planner), while ``model`` is the swimmer that swims (default: the same).
     """
+    belief = model if told is None else told
     if guidance is None:
-        guidance = GuidanceSettings.for_rig(model.params, generator.frequency_hz)
+        guidance = GuidanceSettings.for_rig(belief.params, generator.frequency_hz)
     loop = LockstepLoop(model, swimmer, generator, camera=camera, y0=y0)
     g = Guidance(guidance)
     if guidance.law == "mpc":
-        g.planner = make_planner(model, generator, guidance, mpc)
+        g.planner = make_planner(belief, generator, guidance, mpc)
     g.set_waypoints(waypoints)
 
     def controller(stamp_ns, head, yaw):
@@ -176,14 +179,16 @@ def _fields(cfg) -> dict:
 def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
              frequency_hz=8.0, b_par=0.01, b_perp=0.01, t_end=200.0,
              feedback_rate_hz=50.0, camera=None, rtol=1e-4, stop_when_done=True, y0=None,
-             hold_s: float = 0.0, **generator):
+             hold_s: float = 0.0, told=None, **generator):
     """Offline closed loop without ROS: the rig in lockstep (see
     :func:`closed_loop`; the same swimmer, generator and law as the nodes,
     so a ROS run in lockstep gives the same path).
 
     ``guidance`` None: derived from the swimmer and the frequency, as the
-    controller node does (:meth:`GuidanceSettings.for_rig`).  ``y0``: the
-    start state (default: straight along +x, head free end at the origin).
+    controller node does (:meth:`GuidanceSettings.for_rig`) -- from ``told``
+    when given (a model mismatch: the controller believes ``told``, the
+    swimmer is ``model``).  ``y0``: the start state (default: straight
+    along +x, head free end at the origin).
     Feedback is the ground truth at ``feedback_rate_hz`` or a
     ``mml_sim.model.tracking.Camera``; further keyword arguments are
     :class:`.config.GeneratorConfig` fields (sample_rate_hz, lead_s,
@@ -191,7 +196,7 @@ def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
     """
     sw, gen = rig_configs(frequency_hz, b_par, b_perp, feedback_rate_hz, rtol, **generator)
     return closed_loop(model, waypoints, guidance, sw, gen, t_end=t_end, camera=camera,
-                       stop_when_done=stop_when_done, y0=y0, hold_s=hold_s)
+                       stop_when_done=stop_when_done, y0=y0, hold_s=hold_s, told=told)
 
 
 def plot(result: dict, waypoints, path, title: str = "guidance, offline (no ROS)"):

@@ -1,6 +1,7 @@
 """Steps per second of the learning environment (one step = one odometry
-message at 25 Hz of simulated time, 40 ms), single and vectorised, with the
-aim policy.  Run: python benchmarks/bench_learning.py [steps]"""
+message at 25 Hz of simulated time, 40 ms), single and vectorised (in one
+process, and in worker processes), with the aim policy.
+Run: python benchmarks/bench_learning.py [steps]"""
 
 import sys
 import time
@@ -21,18 +22,19 @@ def main(steps: int = 1500) -> None:
             obs, _ = env.reset()
     dt = time.perf_counter() - t0
     print(f"single env: {steps / dt:.0f} steps/s ({steps * 0.04 / dt:.1f} simulated s per s)")
-    for n in (2, 4):
-        venv = make_vector_env(n)
+    for n, asyn in ((2, False), (4, False), (2, True), (4, True)):
+        venv = make_vector_env(n, asynchronous=asyn)
         obs, _ = venv.reset(seed=0)
+        venv.step(np.zeros((n, 1), dtype=np.float32))     # the workers are up
         t0 = time.perf_counter()
         k = steps // n
         for _ in range(k):
             act = np.array([[aim_policy(o)] for o in obs], dtype=np.float32)
             obs, *_ = venv.step(act)
         dt = time.perf_counter() - t0
-        print(f"{n} envs (SyncVectorEnv): {k * n / dt:.0f} env steps/s")
+        kind = "AsyncVectorEnv, a process each" if asyn else "SyncVectorEnv"
+        print(f"{n} envs ({kind}): {k * n / dt:.0f} env steps/s")
         venv.close()
-
 
 if __name__ == "__main__":
     main(int(sys.argv[1]) if len(sys.argv) > 1 else 1500)

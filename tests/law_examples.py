@@ -12,11 +12,11 @@ HANG = threading.Event()
 
 
 def steady(obs) -> float:
-    """Aim the field at the current waypoint; blocks while HANG is set (a
-    law that hangs, e.g. a solver that never returns)."""
+    """Turn towards the current waypoint (an action in [-1, 1]); blocks
+    while HANG is set (a law that hangs, e.g. a solver that never returns)."""
     while HANG.is_set():
         time.sleep(0.01)
-    return math.atan2(float(obs[1]), float(obs[0]))
+    return max(-1.0, min(1.0, math.atan2(float(obs[1]), float(obs[0])) / (math.pi / 2)))
 
 
 def string(obs):

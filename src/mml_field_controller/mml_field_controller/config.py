@@ -116,8 +116,9 @@ class ControllerConfig:
                      "head swings out at corners), mpc (model-predictive: chooses the heading "
                      "over a receding horizon by simulating the announced swimmer in the "
                      "announced field, mml_field_controller.mpc), or python:module.function -- "
-                     "any callable f(observation) -> heading (rad), with the learning "
-                     "environment's observation (mml_field_controller.policy.observe)",
+                     "any callable f(observation[, info]) -> action in [-1, 1] (the field's axis "
+                     "turned by action x 90 deg from the averaged body), with the learning "
+                     "environment's observation and action (mml_field_controller.policy.LawView)",
                      read_only=True, check=lambda v: check_law(v, LAWS))
     lookahead_m: float = param(10e-6, "pursuit distance along the path (corner) or the leg "
                                "(lookahead) (m)", 1e-9, 1e-2)

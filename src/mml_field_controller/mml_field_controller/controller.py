@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import numbers
 import time
 
 import numpy as np
@@ -28,7 +27,7 @@ from .config import ControllerConfig, GeneratorConfig
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
 from .mpc import MPC, MPCSettings
 from .paths import distance_to_polyline
-from .policy import observe
+from .policy import LawView, law_arity
 
 # a hand-set value further than this (relative) from the announced one warns
 MISMATCH_REL = 0.02
@@ -86,6 +85,9 @@ class ControllerCore:
         self.log = log
         self.swimmer = swimmer
         self.python_law = python_law
+        self.law_view = LawView()          # what the python law sees, how its answer reads
+        self._law_arity = law_arity(python_law) if python_law is not None else 1
+        self._law_reset, self._law_t = True, None
         self.law_error, self.law_errors = "", 0
         self.design: Design | None = None
         self.waveform: Waveform | None = None
@@ -197,6 +199,7 @@ class ControllerCore:
     def follow(self, pts, t, source: str) -> None:
         self.track = _Track()
         self.guidance.set_waypoints(pts, t)
+        self._new_law_path()
         self.paths += 1
         self.state = "following"
         self.log.info(f"new path of {len(pts)} waypoints ({source})")
@@ -243,25 +246,37 @@ class ControllerCore:
         if avg is not None and self.state == "following" and len(g.waypoints):
             self.track.step(avg, g.waypoints)
         if self.python_law is not None and h is not None:
-            h = self._ask_python_law(xy, yaw)
+            h = self._ask_python_law(stamp * 1e-9, xy, yaw)
         if h is None and self.state == "following" and g.done:
             self.state = "done"
             self.log.info(f"all waypoints done: reached {len(g.reached)}, skipped "
                           f"{len(g.skipped)}")
         return True, math.nan if h is None else float(h)
 
-    def _ask_python_law(self, xy, yaw) -> float | None:
-        """The loaded law's heading; a law that raises (even SystemExit) or
-        answers anything but a finite number puts the field in its safe
-        state (off) with an ERROR status, and is asked again next time."""
+    def _new_law_path(self) -> None:
+        """A new path (or a restarted swimmer): the python law is told
+        ``reset`` on its next call, and its view starts afresh."""
+        self.law_view.reset()
+        self._law_reset, self._law_t = True, None
+
+    def _ask_python_law(self, t: float, xy, yaw) -> float | None:
+        """The loaded law's heading: the law answers an action in [-1, 1]
+        for the observation of policy.LawView (and, if it takes two
+        arguments, an info dict: t_s, dt_s, reset, waypoint_index).  A law
+        that raises (even SystemExit) or answers anything but a number in
+        [-1, 1] puts the field in its safe state (off) with an ERROR
+        status, and is asked again next time."""
         g = self.guidance
         try:
-            got = self.python_law(observe(xy, yaw, g.waypoints, g.index))
-            if isinstance(got, (bool, str, bytes)) or not isinstance(got, numbers.Real):
-                raise TypeError(f"returned {got!r}, not a number (rad)")
-            h = float(got)
-            if not math.isfinite(h):
-                raise ValueError(f"returned {h}")
+            obs = self.law_view.observe(g, xy, yaw)
+            if self._law_arity == 2:
+                info = {"t_s": t, "dt_s": 0.0 if self._law_t is None else t - self._law_t,
+                        "reset": self._law_reset, "waypoint_index": g.index}
+                got = self.python_law(obs, info)
+            else:
+                got = self.python_law(obs)
+            self._law_reset, self._law_t = False, t
+            h = self.law_view.heading(got)
         except BaseException as exc:  # noqa: BLE001 - a user's law must not take the node down
             self.law_errors += 1
             if not self.law_error:

@@ -159,6 +159,7 @@ class Guidance:
     def _reset_path(self) -> None:
         """The state of following one path, as before its first update."""
         self.done_t = math.inf         # when the last waypoint was done
+        self._path_start = None        # the averaged head at the path's first update
         self._path = None              # mpc law: the corner pivot path (points, arc lengths)
         self._s = 0.0                  # its progress
         self._steer = None             # corner law: paths.steering_path (pivot and head)
@@ -193,6 +194,24 @@ class Guidance:
         """Cycle-averaged head position (m)."""
         m = self._window_mean()
         return None if m is None else m[0]
+
+    def averaged_pose(self) -> tuple[np.ndarray, float] | None:
+        """(cycle-averaged head position (m), the averaged body's direction
+        (rad): from the averaged head to the averaged pivot), or None before
+        the first measurement."""
+        m = self._window_mean()
+        if m is None:
+            return None
+        (p, q) = m
+        return p, math.atan2(q[1] - p[1], q[0] - p[0])
+
+    @property
+    def leg_origin(self) -> np.ndarray | None:
+        """Where the leg to the current waypoint starts: the waypoint before
+        it, or the averaged head where the path began (None before that)."""
+        if self.index > 0:
+            return self.waypoints[min(self.index, len(self.waypoints)) - 1]
+        return self._path_start
 
     def _window_mean(self) -> np.ndarray | None:
         """Time averages (2, 2) of the head and the pivot position over the

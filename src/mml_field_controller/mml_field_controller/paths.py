@@ -199,7 +199,7 @@ def steering_path(head_start, waypoints, offset: float, step: float = 0.25e-6,
 # Paths the steering is judged on (benchmarks/bench_paths.py, the tests):
 # head waypoints (K, 2) in m for a swimmer that starts straight along +x
 # with its head's free end at the origin.
-def _turtle(legs_um, turns_deg, heading_deg: float = 0.0) -> np.ndarray:
+def turtle(legs_um, turns_deg, heading_deg: float = 0.0) -> np.ndarray:
     """Waypoints of legs (um), turning by turns_deg before each leg after
     the first."""
     p, h, out = np.zeros(2), math.radians(heading_deg), []
@@ -219,7 +219,7 @@ def square() -> np.ndarray:
 def zigzag() -> np.ndarray:
     """Legs of 80-150 um and a 400 um straight; turns +45, -135, +135, -45,
     -45 deg."""
-    return _turtle([100, 80, 150, 120, 400, 100], [45, -135, 135, -45, -45])
+    return turtle([100, 80, 150, 120, 400, 100], [45, -135, 135, -45, -45])
 
 
 def figure_eight(n: int = 12, r_um: float = 45.0) -> np.ndarray:
@@ -237,7 +237,7 @@ def spiral() -> np.ndarray:
     """A square spiral inwards: legs 200 um shrinking by 20 um, 90 deg left
     turns, down to 60 um."""
     legs = list(range(200, 59, -20))
-    return _turtle(legs, [90] * (len(legs) - 1))
+    return turtle(legs, [90] * (len(legs) - 1))
 
 
 TEST_PATHS = {"square": square, "zigzag": zigzag, "figure_eight": figure_eight,

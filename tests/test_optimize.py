@@ -15,7 +15,7 @@ from mml_sim.model import ChainModel, load_params
 from mml_sim.model.analysis import cycle_stats, relaxation_time
 from mml_sim.model.params import central_joint, multilayer, table1
 from mml_sim.fields import Oscillating
-from mml_sim.studies import optimize as opt, waveform_study
+from mml_sim.studies import constrained, optimize as opt, waveform_study
 
 
 def _same(a, b):
@@ -85,6 +85,64 @@ def test_a_one_variable_optimum_is_the_dense_scans():
     r = opt.optimise(sp, seed=3, budget=80, jobs=1)
     assert abs(r["x"][0] - ts[k]) <= ts[1] - ts[0]
     assert -r["fun"] >= v[k] * (1 - 1e-6)
+    # the local stage ends at a KKT point with nothing active (an interior
+    # maximum: the gradient itself vanishes), closer to one than where the
+    # global stage left it
+    assert r["kkt"]["ok"] and r["kkt"]["stationarity"] < 1e-4 and not r["kkt"]["active"]
+    assert r["kkt"]["stationarity"] <= r["start_kkt"]["stationarity"]
+
+
+def test_a_binding_constraint_is_a_kkt_point_with_a_positive_multiplier():
+    """At 10 Hz a thinner bare tail is faster all the way down to the 50 nm
+    handling minimum: SLSQP from 80 nm ends on that bound (the speed there
+    is the 41-point scan's best), and the check finds the thickness
+    constraints active with a positive multiplier and nothing left over;
+    80 nm itself is not a KKT point."""
+    sp = opt.Space(profile_points=1, coat_max_m=0.0, max_uncoated=0, frequency_hz=(10.0, 10.0))
+    ts = np.linspace(0.5, 1.0, 11)
+    v = np.array([-opt.objective([t], sp) for t in ts])
+    assert np.all(np.diff(v) < 0)                         # monotone: the bound binds
+    r = constrained.solve(np.array([0.8]), sp, budget=100)
+    assert r["x"][0] == pytest.approx(0.5, abs=1e-9)
+    assert r["value"] == pytest.approx(v[0], rel=1e-4)
+    k = r["kkt"]
+    assert k["ok"] and k["stationarity"] < 1e-6
+    lam = [m for name, m in k["active"].items() if name.startswith("thickness")]
+    assert lam and max(lam) > 1.0 and k["constraints"]["thickness 0"] == pytest.approx(0, abs=1e-9)
+    assert not r["start"]["kkt"]["ok"] and not r["start"]["kkt"]["active"]
+
+
+def test_seeds_agree_and_say_how_far_apart_they_are():
+    """Four seeds on the one-variable space: each ends at the same KKT point
+    (within 0.5 % of the best, the study's tolerance), as reported."""
+    from mml_sim.studies.runner import Study
+    sp = _one_variable_space()
+    with Study(jobs=1) as st:
+        ms = opt.multistart(sp, [1, 2, 3, 4], 40, 1e-5, None, st)
+    assert len(ms["runs"]) == 4 and ms["spread"] <= opt.SPREAD_TOL
+    assert all(r["kkt"]["ok"] for r in ms["runs"])
+    xs = [r["x"][0] for r in ms["runs"]]
+    assert max(xs) - min(xs) < 1e-3
+
+
+def test_a_coating_is_none_or_at_least_the_minimum():
+    """The coating is a film of at least coat_min (10 nm) or none: the
+    decision vector's 'coated' switch and a thickness from the minimum up;
+    a design asking for less is refused."""
+    sp = opt.Space()
+    assert sp.coat_min_m == 10e-9 and "coated" in sp.labels()
+    lab = sp.labels()
+    x = opt.vector_of(sp, [0.5] * 5, 0.5)
+    x[lab.index("coat")] = 0.0
+    assert opt.decode(x, sp).coat_m == pytest.approx(10e-9)
+    x[lab.index("coated")] = 0
+    assert opt.decode(x, sp).coat_m == 0.0
+    with pytest.raises(ValueError, match="outside"):
+        opt.vector_of(sp, [0.5] * 5, 0.1)                  # 5 nm
+    # coat_min 0: the old continuous coating, no switch
+    sp0 = opt.Space(coat_min_m=0.0)
+    assert "coated" not in sp0.labels()
+    assert opt.decode(opt.vector_of(sp0, [0.5] * 5, 0.1), sp0).coat_m == pytest.approx(5e-9)
 
 
 def test_results_are_reproducible_from_the_seed():
@@ -96,6 +154,33 @@ def test_results_are_reproducible_from_the_seed():
     c = opt.optimise(sp, seed=6, budget=60, jobs=2)
     assert np.array_equal(a["x"], b["x"]) and a["fun"] == b["fun"]
     assert a["history"] == b["history"] and a["history"] != c["history"]
+
+
+def test_the_optimiser_works_near_a_wall(tmp_path):
+    """Space(wall_height_m): every evaluation swims near the coverslip (the
+    objective is the near_wall swimmer's; the decision vector still decodes
+    to the free-space design, which best.json holds), the mml-sweep
+    re-evaluation runs with --hydro wall and agrees; a wall the head cannot
+    clear is refused."""
+    from mml_sim.model.walls import near_wall
+    kw = dict(profile_points=1, coat_max_m=0.0, max_uncoated=0, frequency_hz=(30.0, 30.0))
+    sp, free = opt.Space(wall_height_m=10e-6, **kw), opt.Space(**kw)
+    x = [0.8]
+    d = opt.decode(x, sp)
+    _same(d.params, opt.decode(x, free).params)
+    near = opt.evaluate(near_wall(d.params, 10e-6), 30.0)
+    assert -opt.objective(x, sp) == pytest.approx(near["speed_m_s"] * 1e6, rel=1e-12)
+    assert abs(opt.objective(x, sp) - opt.objective(x, free)) > 0.1      # um/s
+    f = tmp_path / "d.json"
+    f.write_text(json.dumps(d.params.to_dict()))
+    chk = opt.reevaluate_with_sweep(f, 30.0, 0.01, 0.01, tuple(near["periods"]),
+                                    wall_height_m=10e-6)
+    assert "--hydro wall" in chk["command"]
+    assert chk["speed_m_s"] == pytest.approx(near["speed_m_s"], rel=1e-4)
+    pb = constrained.Problem(np.array(x), sp)
+    assert pb.value(pb.z0) == pytest.approx(near["speed_m_s"] * 1e6, rel=1e-4)
+    with pytest.raises(ValueError, match="clear"):
+        opt.Space(wall_height_m=3e-6)
 
 
 def test_direction_waveform():
@@ -138,6 +223,13 @@ def test_the_command_line_study(tmp_path):
     assert v == pytest.approx(o["speed_m_s"], rel=1e-4)
     assert abs(res["reevaluated"]["relative_difference"]) < 1e-4
     assert p.n_segments == 11 and set(res["paper"]) == {"table1", "multilayer", "central_joint"}
+    # the constrained local stage: at least the global stage's value, a KKT
+    # point, a coating of none or >= 10 nm
+    s0 = res["search"]["seeds"][0]
+    assert res["seeds"] == [2] and s0["value"] >= s0["value_global"]
+    assert res["kkt"]["ok"] and res["kkt"]["feasible"] and s0["kkt"] == res["kkt"]
+    c = o["design"]["al_coating_m"]
+    assert c == 0.0 or c >= 10e-9 * (1 - 1e-9)
     assert o["value"] >= max(r["value"] for r in res["paper"].values())
     wf = res["waveform"]
     assert len(res["sensitivity"]) >= 6 and wf["feasible"] and wf["max_swing_rad"] <= math.pi / 2
@@ -165,7 +257,12 @@ def test_the_node_reads_the_optimum(ros, tmp_path):
 
 @pytest.mark.parametrize("args,words", [(["--free", "bogus"], "unknown"),
                                         (["--budget", "10"], "at least 50"),
-                                        (["--free", "ratio", "--frequency", "-1"], "(0, 1000]")])
+                                        (["--free", "ratio", "--frequency", "-1"], "(0, 1000]"),
+                                        (["--seed", "1", "--seeds", "1,2"], "one of them"),
+                                        (["--seeds", "1,x"], "comma list"),
+                                        (["--seeds", "1,1"], "distinct"),
+                                        (["--wall-height", "-1"], "--wall-height"),
+                                        (["--wall-height", "3e-6"], "clear")])
 def test_bad_options_exit_2(args, words):
     r = subprocess.run([sys.executable, "-m", "mml_sim.studies.optimize", *args], capture_output=True,
                        text=True, timeout=60)

@@ -150,9 +150,13 @@ def test_a_sweep_and_an_optimisation_on_a_dask_cluster_equal_the_local_run(clust
     # mml-study info reads the store: progress by kind and the best so far
     info = _run("mml-study", "info", str(tmp_path / "ob"), "--json")
     d = json.loads(info.stdout)
-    assert d["by_kind"]["optimize.objective"] == {"ok": ra["search"]["nfev_de"]}
-    assert d["planned"]["optimize.objective"] == ra["search"]["nfev_de"]
-    assert d["best"]["value"] == rb["search"]["fun"]
+    s0 = ra["search"]["seeds"][0]
+    assert d["by_kind"]["optimize.objective"] == {"ok": s0["nfev_global"]}
+    assert d["planned"]["optimize.objective"] == s0["nfev_global"]
+    assert d["by_kind"]["optimize.local"] == {"ok": 1}
+    # the best stored: the global stage's penalised objective or the local
+    # stage's answer (minus its value), whichever is lower
+    assert d["best"]["value"] == -max(s0["value"], s0["value_global"])
     assert "best so far" in _run("mml-study", "info", str(tmp_path / "ob")).stdout
 
 

@@ -23,7 +23,10 @@ class Space:
     """The design variables, their bounds and the constraints."""
     profile_points: int = 5
     t_max_m: float = 100e-9            # Permalloy thickness: 0 .. Table 1's t
-    coat_max_m: float = 50e-9          # Al coating on each face: 0 .. 50 nm
+    coat_max_m: float = 50e-9          # Al coating on each face: none, or coat_min .. 50 nm
+    # the thinnest coating that is a film: Al grows 3-4 nm of native oxide
+    # in air, so a coating of a few nm is mostly oxide; below this, none
+    coat_min_m: float = 10e-9
     max_uncoated: int = 2              # uncoated joints: 0 .. this many
     n_segments: tuple = (10, 10)       # tail segments (lo, hi); fixed when equal
     tail_length_m: tuple = (100e-6, 100e-6)   # (lo, hi); fixed when equal
@@ -34,6 +37,10 @@ class Space:
     max_joint_rad: float = 0.5
     max_relaxation_s: float = 0.2
     objective: str = "speed"           # or "displacement" (per cycle)
+    # a no-slip wall parallel to the swimming plane at this height (m; the
+    # coverslip, model.walls.near_wall), every design and the paper's swim
+    # near it; 0: free space
+    wall_height_m: float = 0.0
 
     def __post_init__(self):
         if self.objective not in ("speed", "displacement"):
@@ -44,11 +51,22 @@ class Space:
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
                 raise ValueError(f"{name}: need 0 < lo <= hi, got {(lo, hi)!r}")
+        if self.coat_min_m < 0 or (self.coat_max_m > 0 and self.coat_min_m > self.coat_max_m):
+            raise ValueError(f"coat_min_m: need 0 <= coat_min_m <= coat_max_m, got "
+                             f"{self.coat_min_m!r}, {self.coat_max_m!r}")
+        if not (math.isfinite(self.wall_height_m) and 0.0 <= self.wall_height_m <= 1e-2):
+            raise ValueError(f"wall_height_m: 0 (none) or a height up to 1 cm, got "
+                             f"{self.wall_height_m!r}")
+        if self.wall_height_m:
+            from ..model.params import table1
+            self.medium(table1())            # every design has Table 1's head: it must clear
         if self.ratio_rad[1] >= math.pi / 2:
             raise ValueError("ratio_rad: must stay below pi/2 (Bx > 0)")
 
     # the decision vector: the profile (K values in [0, 1] of t_max), then
-    # the coating (fraction of coat_max), the uncoated joints (a count and
+    # the coating (with coat_min > 0: whether there is one, an integer, and
+    # its thickness, coat_min + [0, 1] x (coat_max - coat_min); with
+    # coat_min = 0: a fraction of coat_max), the uncoated joints (a count and
     # max_uncoated positions in [0, 1] along the tail) and the freed ones
     # among n_segments, tail length, log frequency, field angle; a variable
     # whose range is empty is left out
@@ -56,6 +74,8 @@ class Space:
         """(name, low, high, integer) of each entry of the decision vector."""
         out = [(f"t{k}", 0.0, 1.0, False) for k in range(self.profile_points)]
         if self.coat_max_m > 0:
+            if self.coat_min_m > 0:
+                out.append(("coated", 0, 1, True))
             out.append(("coat", 0.0, 1.0, False))
         if self.max_uncoated > 0:
             out.append(("n_uncoated", 0, self.max_uncoated, True))
@@ -69,6 +89,14 @@ class Space:
             else:
                 out.append((name, lo, hi, False))
         return out
+
+    def medium(self, params: SwimmerParams) -> SwimmerParams:
+        """The swimmer as it swims in this space's medium: near the wall when
+        there is one (the design itself stays the free-space one)."""
+        if self.wall_height_m == 0.0:
+            return params
+        from ..model.walls import near_wall
+        return near_wall(params, self.wall_height_m)
 
     def free(self) -> list[str]:
         out = []
@@ -150,11 +178,29 @@ def segment_profile(points, n: int) -> np.ndarray:
     return np.interp((np.arange(n) + 0.5) / n, np.linspace(0.0, 1.0, points.size), points)
 
 
+def thickness_margins(space: Space, t, coat: float, uncoated=()) -> np.ndarray:
+    """Each thickness constraint as a signed margin in units of the handling
+    minimum (>= 0: met): t_k + 2 c for every segment k, then the bare film
+    t of both segments of each uncoated joint."""
+    t = np.asarray(t, dtype=float)
+    need = space.min_thickness_m
+    out = list((t + 2 * coat) / need - 1.0)
+    for j in uncoated:
+        out += [t[j - 1] / need - 1.0, t[j] / need - 1.0]
+    return np.array(out)
+
+
+def thickness_violation(space: Space, t, coat: float, uncoated=()) -> float:
+    """How far a tail is below the handling minimum, summed over its
+    thickness constraints (:func:`thickness_margins`; 0: met)."""
+    return float(np.sum(np.maximum(0.0, -thickness_margins(space, t, coat, uncoated))))
+
+
 def decode(x, space: Space) -> Design:
     v = dict(zip(space.labels(), np.asarray(x, dtype=float)))
     K = space.profile_points
     prof = np.clip([v[f"t{k}"] for k in range(K)], 0.0, 1.0) * space.t_max_m
-    coat = float(np.clip(v.get("coat", 0.0), 0.0, 1.0)) * space.coat_max_m
+    coat = coat_of(space, v.get("coated", 1.0), v.get("coat", 0.0))
     n_unc = int(round(v.get("n_uncoated", 0)))
     pos = [v[f"uncoated{k}"] for k in range(space.max_uncoated)]
     n = int(round(v.get("n_segments", space.n_segments[0])))
@@ -162,25 +208,47 @@ def decode(x, space: Space) -> Design:
     f = math.exp(v["log_frequency_hz"]) if "log_frequency_hz" in v else space.frequency_hz[0]
     ratio = v.get("ratio_rad", space.ratio_rad[0])
     t = segment_profile(prof, n)
+    # (an uncoated joint is one where the coating is removed: none without one)
     unc = sorted({int(min(n - 1, max(1, round(1 + p * (n - 2))))) for p in pos[:n_unc]}) \
-        if n > 1 else []
-    total = t + 2 * coat
-    need = space.min_thickness_m
-    viol = float(np.sum(np.maximum(0.0, need - total)) / need)
-    for j in unc:                                 # the bare film at an uncoated joint
-        viol += float(max(0.0, need - t[j - 1]) + max(0.0, need - t[j])) / need
+        if n > 1 and coat > 0 else []
+    viol = thickness_violation(space, t, coat, unc)
     p = build_layers(np.maximum(t, 0.0), coat, unc, L, name="optimum",
                      notes="mml-optimize: Permalloy profile + Al coating, see result.json")
     return Design(p, f, space.b_limit_t * math.cos(ratio), space.b_limit_t * math.sin(ratio),
                   t, coat, unc, viol)
 
 
+def coat_of(space: Space, coated: float, u: float) -> float:
+    """The coating (m) of the decision vector's coating entries."""
+    u = float(np.clip(u, 0.0, 1.0))
+    if space.coat_max_m == 0.0:
+        return 0.0
+    if space.coat_min_m == 0.0:
+        return u * space.coat_max_m
+    if int(round(coated)) == 0:
+        return 0.0
+    return space.coat_min_m + u * (space.coat_max_m - space.coat_min_m)
+
+
 # ---------------------------------------------------------------- evaluation
 def vector_of(space: Space, profile01, coat01, n_unc: int = 0, pos=()) -> np.ndarray:
-    """The decision vector of a design given by its profile and coating (the
-    free variables at the middle of their bounds)."""
+    """The decision vector of a design given by its profile and coating
+    (``coat01``: a fraction of coat_max, 0 for none; the free variables at
+    the middle of their bounds).  A coating thinner than the space's
+    coat_min is a ValueError."""
+    coat = float(coat01) * space.coat_max_m
+    if 0.0 < coat < space.coat_min_m * (1 - 1e-12) or coat > space.coat_max_m * (1 + 1e-12):
+        raise ValueError(f"a coating of {coat * 1e9:.3g} nm is outside the space's "
+                         f"{space.coat_min_m * 1e9:.3g}..{space.coat_max_m * 1e9:.3g} nm "
+                         "(use 0 for none)")
     given = {f"t{k}": float(p) for k, p in enumerate(profile01)}
-    given.update(coat=float(coat01), n_uncoated=float(n_unc))
+    if space.coat_min_m > 0:
+        span = space.coat_max_m - space.coat_min_m
+        u = (coat - space.coat_min_m) / span if coat > 0 and span > 0 else 0.0
+        given.update(coated=float(coat > 0), coat=u)
+    else:
+        given.update(coat=float(coat01))
+    given.update(n_uncoated=float(n_unc))
     given.update({f"uncoated{k}": float(p) for k, p in enumerate(pos)})
     return np.array([given.get(n, 0.5 * (lo + hi)) for n, lo, hi, _ in space.slots()])
 

@@ -61,7 +61,7 @@ def plots(out: Path, result: dict, curves: dict, evaluations=None) -> list[str]:
         h = -np.array(result["search"]["history"])
         ax.plot(np.arange(1, h.size + 1), h, "-", color="C0", label="differential evolution")
         xlabel = "generation"
-    ax.axhline(result["optimum"]["value"], color="C3", ls="--", lw=1, label="after polish")
+    ax.axhline(result["optimum"]["value"], color="C3", ls="--", lw=1, label="after the local stage (SLSQP)")
     best_paper = max(r["value"] for r in result["paper"].values())
     ax.axhline(best_paper, color="k", ls=":", lw=1, label="best paper design")
     ax.set(xlabel=xlabel, ylabel=f"best {result['space']['objective']}",
@@ -88,6 +88,37 @@ BEGIN = "<!-- mml-optimize: begin (generated; do not edit) -->"
 END = "<!-- mml-optimize: end -->"
 
 
+def search_lines(result: dict) -> list[str]:
+    """The search from each seed, the KKT check and the seeds' agreement."""
+    srch = result["search"]
+    rows = ["The search from each seed: differential evolution on the penalised "
+            "objective, then SLSQP with the constraints explicit (the discrete "
+            "variables held), then a first-order check: at a constrained optimum "
+            "the speed's gradient is a non-negative combination of the active "
+            "constraints' gradients (the stationarity residual is what is left; "
+            f"tolerance {srch['seeds'][0]['kkt']['tolerance'] if srch['seeds'][0]['kkt'] else '-'}"
+            ").", "",
+            "| seed | global stage (um/s) | after SLSQP | below the best | KKT residual at "
+            "the global point | after SLSQP | active constraints (multiplier) |",
+            "|---|---|---|---|---|---|---|"]
+    for r in srch["seeds"]:
+        k, k0 = r["kkt"], r["global_point_kkt"]
+        act = ", ".join(f"{n} ({v:.3g})" for n, v in k["active"].items() if v > 0) \
+            if k else "-"
+        rows.append(f"| {r['seed']} | {r['value_global']:.3f} | {r['value']:.3f} | "
+                    f"{100 * r['shortfall']:.2f} % | "
+                    f"{k0['stationarity']:.2g} {'(infeasible)' if k0 and not k0['feasible'] else ''}"
+                    f" | {k['stationarity']:.2g} {'KKT' if k['ok'] else 'not KKT'} | {act} |"
+                    if k and k0 else f"| {r['seed']} | {r['value_global']:.3f} | - | - | - | - | - |")
+    within = srch["within_tolerance"]
+    rows += ["", (f"Every seed ends within {100 * srch['spread_tolerance']:.1f} % of the best "
+                  f"(the furthest {100 * srch['spread']:.2f} %)." if within else
+                  "Not every seed ends within "
+                  f"{100 * srch['spread_tolerance']:.1f} % of the best: "
+                  + "; ".join(srch["apart"]) + "."), ""]
+    return rows
+
+
 def report_section(result: dict, rel: str) -> str:
     """The report's section, from the computed values only."""
     sp = result["space"]
@@ -98,16 +129,23 @@ def report_section(result: dict, rel: str) -> str:
     t = np.array(d["permalloy_thickness_m"]) * 1e9
     wf = result.get("waveform")
     lines = [BEGIN, "", "## Can multilayers propel sperm-like swimmers? The optimum", "",
-             f"`mml-optimize --seed {result['seed']} --budget {result['budget']}` searched "
-             f"{result['search']['nfev_de'] + result['search']['nfev_polish']} designs in "
+             f"`mml-optimize --seeds {','.join(str(v) for v in result['seeds'])} --budget "
+             f"{result['budget']} --local-budget {result['local_budget']}` searched "
+             f"{result['search']['nfev']} designs in "
              f"{result['search']['wall_s'] / 60:.1f} min on {result['jobs']} cores "
              f"(one evaluation of Table 1's tail: {result['evaluation_s']['median'] * 1e3:.0f} "
              f"ms; over the search, {result['evaluation_s']['search_mean'] * 1e3:.0f} ms of a "
              f"core on average).  Variables: the Permalloy "
              f"thickness along the tail ({sp['profile_points']} control points, 0 to "
-             f"{sp['t_max_m'] * 1e9:.0f} nm), an Al coating on both faces (0 to "
-             f"{sp['coat_max_m'] * 1e9:.0f} nm), up to {sp['max_uncoated']} uncoated joints"
-             + "".join(f", {FREE_NAMES[n]}" for n in result["free"]) +
+             f"{sp['t_max_m'] * 1e9:.0f} nm), an Al coating on both faces (none, or "
+             f"{sp['coat_min_m'] * 1e9:.0f} to {sp['coat_max_m'] * 1e9:.0f} nm: a thinner "
+             "film is mostly native oxide), up to "
+             f"{sp['max_uncoated']} uncoated joints"
+             + "".join(f", {FREE_NAMES[n]}" for n in result["free"])
+             + (f".  Every design, the paper's too, swims {sp['wall_height_m'] * 1e6:g} um "
+                "above a no-slip wall parallel to its plane (the coverslip: "
+                "`model.walls.near_wall`; best.json is the design itself, in free space)"
+                if sp.get("wall_height_m") else "") +
              f".  Constraints: the head of Table 1, |B| <= {sp['b_limit_t'] * 1e3:.1f} mT (the "
              f"paper's field at its peak), every segment at least "
              f"{sp['min_thickness_m'] * 1e9:.0f} nm thick, joint angles <= "
@@ -121,12 +159,15 @@ def report_section(result: dict, rel: str) -> str:
              f"{'By/Bx = %.2f' % (d['by_t'] / d['bx_t'])}.  Its tail: "
              f"{d['n_tail_segments']} segments over {d['tail_length_m'] * 1e6:.0f} um, Permalloy "
              f"from {t.min():.0f} to {t.max():.0f} nm (head end {t[0]:.0f} nm, free end "
-             f"{t[-1]:.0f} nm), Al coating {d['al_coating_m'] * 1e9:.1f} nm, uncoated joints "
-             f"{d['uncoated_joints'] or 'none'}; largest joint angle "
+             f"{t[-1]:.0f} nm), "
+             + (f"Al coating {d['al_coating_m'] * 1e9:.1f} nm, uncoated joints "
+                f"{d['uncoated_joints'] or 'none'}" if d['al_coating_m'] > 0 else
+                "no Al coating") + "; largest joint angle "
              f"{opt['max_joint_rad']:.3f} rad.  Re-evaluated from `best.json` by `mml-sweep` in "
              f"a separate process (rtol 1e-7): {result['reevaluated']['speed_m_s'] * 1e6:.3f} "
              f"um/s, {100 * result['reevaluated']['relative_difference']:+.3f} % from the "
              "optimiser's value.", "",
+             *search_lines(result),
              f"![thickness profile]({rel}/thickness_profile.png)", "",
              f"![speed against frequency]({rel}/speed_vs_frequency.png)", "",
              f"![convergence]({rel}/convergence.png)", "",

@@ -12,7 +12,7 @@ import pytest
 from mml_field_controller import paths
 from mml_field_controller.guidance import Guidance, GuidanceSettings
 from mml_field_controller.loop import simulate
-from mml_field_controller.tracking import measure
+from mml_field_controller.tracking import measure, sliding_means
 from mml_msgs_py.config import build as build_config
 from mml_sim.fields import Oscillating
 from mml_sim.model import ChainModel, integrate, preset
@@ -111,6 +111,31 @@ def test_station_keeping_at_the_last_waypoint():
     g = r["guidance"]
     assert g.done and r["t"][-1] >= g.done_t + 20.0 - 0.1
     assert tr.final_error_m <= G.tolerance_m and not g._holding
+
+
+@pytest.mark.parametrize("flow_um_s", [1.0, 2.0])
+def test_station_keeping_in_a_flow(flow_um_s):
+    """A flow along the last leg, against the swimmer (1 and 2 um/s, up to
+    a third of its speed): the old hold drifted out, swam back turning and
+    ended 12 um off at 1 um/s.  Now it measures the drift while the field
+    is off and holds facing upstream by switching the field on and off:
+    over the 40 s after the first 5 s of station keeping the head is
+    within tolerance >= 97 % of the time, 95 % of it within 4 um, and the
+    drift it measured is the flow."""
+    model = ChainModel(P, forcing=[UniformFlow((0.0, flow_um_s * 1e-6))])
+    w = paths.square()
+    r = simulate(model, w, G, t_end=300.0, hold_s=45.0)
+    g = r["guidance"]
+    # (at 2 um/s the corner law misses the first corner: the path law's
+    # limit in bench_paths, not the hold's)
+    assert g.done and [i for i, _, _ in r["reached"]][-3:] == [1, 2, 3]
+    ta, pa = sliding_means(r["t"], r["xy"], 0.125)
+    hold = ta >= g.done_t + 5.0
+    assert ta[-1] >= g.done_t + 44.0
+    d = np.hypot(*(pa[hold] - w[-1]).T)
+    assert np.mean(d <= G.tolerance_m) >= 0.97
+    assert np.percentile(d, 95) <= 4e-6
+    assert np.hypot(*(g._drift - [0.0, flow_um_s * 1e-6])) < 0.2e-6
 
 
 def test_the_first_heading_is_turn_rate_limited():

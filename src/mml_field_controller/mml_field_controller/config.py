@@ -145,8 +145,11 @@ class ControllerConfig:
                                  "integrated cross-track error, which rejects a background "
                                  "flow; 0 = none", 0.0, 1e6)
     hold_station: bool = param(True, "after the last waypoint, hold station there: the field "
-                               "off while the head is within 0.6 x tolerance_m, on again to come "
-                               "back when it drifts out (false: the field stays off)")
+                               "off while the head rests near it, on again to come back when it "
+                               "drifts out of tolerance_m and keeps going; in a flow (the drift "
+                               "measured while the field is off) facing upstream, in pulses of "
+                               "the field whenever the head is 0.6 x tolerance_m downstream "
+                               "(false: the field stays off)")
     max_reapproaches: int = param(2, "a missed waypoint (the head came close, then receded by "
                                   "a tolerance) is approached again this often, then skipped",
                                   0, 100)

@@ -61,8 +61,7 @@ class GuidanceSettings:
     flow_time_s: float = 0.0          # corner law: time constant of an estimate of the
     #                                   background flow, crabbed into (0 = none: it helps on
     #                                   the zig-zag and the figure eight, costs the square)
-    hold: bool = True                 # hold station at the last waypoint (field off while
-    #                                   within 0.6 x tolerance)
+    hold: bool = True                 # hold station at the last waypoint (see _hold)
     max_reapproaches: int = 2         # a missed waypoint is approached again this often,
     #                                   then skipped
 
@@ -176,6 +175,11 @@ class Guidance:
         self._holding = False          # station keeping: the field on to come back
         self._hold_dmin = math.inf     # ... closest it came while on
         self._hold_d_off = math.inf    # ... closest it came while off
+        self._off_s = 0.0              # ... how long the field has been off
+        self._on_s = 0.0               # ... how long it has been on
+        self._drift = np.zeros(2)      # ... the head's drift while passive (m/s): the flow
+        self._drift_s = 0.0            # ... over how long it was measured
+        self._hold_prev = None         # ... the averaged head at the last update
 
     @property
     def done(self) -> bool:
@@ -393,16 +397,23 @@ class Guidance:
     def _hold(self, p, q, dt: float):
         """Station keeping at the last waypoint.  On arrival the field goes
         off at once (the generator's lead and 2 s fade carry the swimmer on
-        by about the tolerance, onto the waypoint); it comes on again only
-        when the head has drifted out of tolerance and is not coming back,
-        swimming straight on while the waypoint is ahead, turning to it only
-        from further than twice the tolerance (a turn swings the head by
-        offset x angle)."""
+        by about the tolerance, onto the waypoint).  Without a flow (a drift
+        below HOLD_DRIFT_M_S once measured) it comes on again only when the
+        head has drifted out of tolerance and is not coming back, swimming
+        straight on while the waypoint is ahead, turning to it only from
+        further than twice the tolerance (a turn swings the head by offset x
+        angle); in a flow, :meth:`_hold_in_flow`."""
         if not self.s.hold or len(self.waypoints) == 0:
             return None
         w = self.waypoints[-1]
         d = float(np.hypot(*(w - p)))
         tol = self.s.tolerance_m
+        self._measure_drift(p, dt)
+        up = self._upstream()
+        if up is not None and d <= 2 * tol and abs(self._off_upstream(p, q, up)) <= 0.5:
+            return self._hold_in_flow(p, q, dt, w, up)
+        if self._drift_s < self.HOLD_MEASURE_S and not self._holding and d < 2 * tol:
+            return None                    # first measure the drift (a flow?), unless far
         h = self.heading if self.heading is not None else math.atan2(*(q - p)[::-1])
         e = np.array([math.cos(h), math.sin(h)])
         ahead = float((w - p) @ e)
@@ -426,6 +437,74 @@ class Guidance:
             e = u                          # behind or aside and far: turn to it
         target = w + self.s.pivot_offset_m * e
         return self._turn_to(math.atan2(target[1] - q[1], target[0] - q[0]), p, q, dt)
+
+    # Station keeping in a flow.  With the field off the swimmer is passive
+    # and its averaged head moves with the flow, so the drift measured then
+    # (from HOLD_SETTLE_S after the field went off: the generator's lead and
+    # fade) says where upstream is.  Within twice the tolerance and facing
+    # upstream (within 0.5 rad) it holds in pulses: the field on when the head
+    # has drifted HOLD_ON x tolerance downstream of the waypoint, off again
+    # after at least HOLD_MIN_ON_S once it is within HOLD_OFF x tolerance
+    # (the 2 s fade carries it on by about a tolerance, across the waypoint),
+    # the heading the body's own: a turn would swing the head about the
+    # pivot.  Square, 1 and 2 um/s against the last leg: within tolerance
+    # 99 % of the time (tests/test_steering.py).  Otherwise (far, or the
+    # body across the flow or with it) the rule without a flow applies: a
+    # turn to face upstream swings the head by up to twice the pivot offset,
+    # and coming back onto the waypoint from downstream with the body
+    # upstream needs a re-approach that is not built yet.
+    HOLD_SETTLE_S = 2.4
+    HOLD_MEASURE_S = 0.5
+    HOLD_DRIFT_M_S = 0.3e-6           # a drift below this is no flow
+    HOLD_ON = 0.6
+    HOLD_OFF = 0.5
+    HOLD_MIN_ON_S = 0.25
+
+    def _measure_drift(self, p, dt: float) -> None:
+        if self._holding:
+            self._off_s = 0.0
+            self._on_s += dt
+        else:
+            self._on_s = 0.0
+            self._off_s += dt
+            if self._hold_prev is not None and dt > 0 and self._off_s >= self.HOLD_SETTLE_S:
+                v = (p - self._hold_prev) / dt
+                k = min(1.0, dt / 2.0) if self._drift_s > 0 else 1.0
+                self._drift += k * (v - self._drift)
+                self._drift_s += dt
+        self._hold_prev = p.copy()
+
+    def _upstream(self):
+        """The unit vector against the measured drift, or None (no flow)."""
+        if self._drift_s < self.HOLD_MEASURE_S:
+            return None
+        v = float(np.hypot(*self._drift))
+        return None if v < self.HOLD_DRIFT_M_S else -self._drift / v
+
+    @staticmethod
+    def _off_upstream(p, q, up) -> float:
+        """The angle from the averaged body's direction to upstream (rad)."""
+        return math.remainder(math.atan2(up[1], up[0]) - math.atan2(q[1] - p[1], q[0] - p[0]),
+                              2 * math.pi)
+
+    def _hold_in_flow(self, p, q, dt: float, w, up):
+        tol = self.s.tolerance_m
+        down = float((p - w) @ -up)            # how far downstream of the waypoint
+        side = float((p - w) @ np.array([-up[1], up[0]]))
+        b = math.atan2(q[1] - p[1], q[0] - p[0])
+        off_axis = self._off_upstream(p, q, up)
+        if self._holding:
+            if down <= self.HOLD_OFF * tol and self._on_s >= self.HOLD_MIN_ON_S:
+                self._holding = False
+        elif down >= self.HOLD_ON * tol:
+            self._holding = True
+        if not self._holding:
+            return None
+        # the body's own direction, drawn slowly upstream.  A heading a little
+        # off the body swings the head about the pivot by offset x angle,
+        # sideways: that cancels a sideways offset.
+        lean = max(-0.15, min(0.15, side / max(self.s.pivot_offset_m, 1e-6)))
+        return self._turn_to(b + 0.3 * off_axis + lean, p, q, dt)
 
     def _plan(self, t, p, q, xy, yaw):
         """mpc law: the planner's heading (None, field off, without one)."""

@@ -238,10 +238,10 @@ def test_a_law_runs_the_same_in_the_environment_and_in_the_rig(ros):
     assert ctl.core.law_errors == 0
 
 
-@pytest.mark.parametrize("law", ["python:test_learning.raising_law",
-                                 "python:test_learning.nan_law",
-                                 "python:test_learning.too_far_law"])
-def test_a_law_that_fails_turns_the_field_off_and_the_node_lives(ros, law):
+def _controller_fed(ros, law: str, n_odometry: int):
+    """A controller node with ``law`` and one waypoint, fed ``n_odometry``
+    odometry messages 10 ms apart at rest; (the node, the headings it
+    answered)."""
     ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
         Parameter("law", value=law), Parameter("waypoints", value=[100e-6, 0.0])]))
     n = ros.node("probe")
@@ -249,9 +249,17 @@ def test_a_law_that_fails_turns_the_field_off_and_the_node_lives(ros, law):
     n.create_subscription(Float64, names.HEADING, lambda m: headings.append(m.data), qos.COMMAND)
     op = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
     assert ros.spin_until(lambda: op.get_subscription_count() > 0)
-    for k in range(20):
+    for k in range(n_odometry):
         op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10**7)))
-    assert ros.spin_until(lambda: len(headings) >= 20)
+    assert ros.spin_until(lambda: len(headings) >= n_odometry)
+    return ctl, headings
+
+
+@pytest.mark.parametrize("law", ["python:test_learning.raising_law",
+                                 "python:test_learning.nan_law",
+                                 "python:test_learning.too_far_law"])
+def test_a_law_that_fails_turns_the_field_off_and_the_node_lives(ros, law):
+    ctl, headings = _controller_fed(ros, law, 20)
     assert all(math.isnan(h) for h in headings)              # the safe state, every time
     assert ctl.core.law_errors >= 19 and ctl.core.level()[0] == 2     # ERROR
     assert ctl.core.state == "following"                          # alive, and still asking
@@ -261,17 +269,7 @@ def test_a_law_of_two_arguments_gets_time_step_and_reset(ros):
     """law(obs, info): the controller passes the odometry's time, the time
     since the law's last call and reset=True on a path's first call only."""
     INFOS.clear()
-    ctl = ros.add(ControllerNode(context=ros.context, parameter_overrides=[
-        Parameter("law", value="python:test_learning.info_law"),
-        Parameter("waypoints", value=[100e-6, 0.0])]))
-    n = ros.node("probe")
-    headings = []
-    n.create_subscription(Float64, names.HEADING, lambda m: headings.append(m.data), qos.COMMAND)
-    op = n.create_publisher(Odometry, names.HEAD_ODOM, qos.STATE)
-    assert ros.spin_until(lambda: op.get_subscription_count() > 0)
-    for k in range(10):
-        op.publish(make_odometry([5e-6, 0.0], 0.0, [0, 0], 0.0, stamp=ns_to_time(k * 10**7)))
-    assert ros.spin_until(lambda: len(headings) >= 10)
+    ctl, headings = _controller_fed(ros, "python:test_learning.info_law", 10)
     assert len(INFOS) == 10 and ctl.core.law_errors == 0
     assert [i["reset"] for i in INFOS] == [True] + [False] * 9
     assert [i["t_s"] for i in INFOS] == pytest.approx([k * 0.01 for k in range(10)])

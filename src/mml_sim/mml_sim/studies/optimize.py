@@ -262,12 +262,10 @@ def optimise(space: Space, seed: int = 1, budget: int = 3000, jobs: int | None =
     KKT check, history and counts."""
     t0 = time.perf_counter()
     with given_or_new(study, jobs=jobs) as st:
-        st.note(planned={"optimize.objective": de_plan(space, budget)[2]})
-        de = global_stage(space, seed, budget, rtol, log, st)
-        starts = [de["population"][k] for k in _local_starts(de, local_starts)]
-        locals_ = local_stage(st, space, starts, local_rtol, local_budget) \
-            if local_budget > 0 else []
-    return _assemble(de, locals_, time.perf_counter() - t0)
+        run = multistart(space, [seed], budget, rtol, log, st, local_starts, local_budget,
+                         local_rtol)["runs"][0]
+    run["wall_s"] = time.perf_counter() - t0
+    return run
 
 
 def _assemble(de: dict, locals_: list, wall_s: float) -> dict:
@@ -351,23 +349,22 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
             elif name not in ("coat",) and not name[1:].isdigit():
                 xx[i] *= scale
             d = decode(xx, space)
-            over = False
+            over, layers = False, None
             if name == "coat":                      # the coating itself, scaled
                 c = d0.coat_m * scale
                 over = not space.coat_min_m <= c <= space.coat_max_m
-                d = replace(d, params=build_layers(d0.thickness_m, c, d0.uncoated,
-                                                   float(d0.params.lengths[1:].sum())),
-                            violation=thickness_violation(space, d0.thickness_m, c,
-                                                          d0.uncoated))
+                layers = (d0.thickness_m, c)
             elif name.startswith("t") and name[1:].isdigit():   # one profile point, scaled
                 k = int(name[1:])
                 prof = np.array([x[j] for j in range(space.profile_points)]) * space.t_max_m
                 prof[k] *= scale
                 over = prof[k] > space.t_max_m
-                t = segment_profile(prof, d0.thickness_m.size)
-                d = replace(d, params=build_layers(t, d0.coat_m, d0.uncoated,
+                layers = (segment_profile(prof, d0.thickness_m.size), d0.coat_m)
+            if layers is not None:                  # built as they are, bounds or not
+                t, c = layers
+                d = replace(d, params=build_layers(t, c, d0.uncoated,
                                                    float(d0.params.lengths[1:].sum())),
-                            violation=thickness_violation(space, t, d0.coat_m, d0.uncoated))
+                            violation=thickness_violation(space, t, c, d0.uncoated))
             row[key + "_outside"] = bool(over or d.violation > 1e-3)
             r = evaluate(space.medium(d.params), d.frequency_hz, d.bx_t, d.by_t, rtol)
             row[key] = (r["speed_m_s"] - base) / base if base else math.nan

@@ -410,8 +410,11 @@ class Guidance:
         tol = self.s.tolerance_m
         self._measure_drift(p, dt)
         up = self._upstream()
-        if up is not None and d <= 2 * tol and abs(self._off_upstream(p, q, up)) <= 0.5:
-            return self._hold_in_flow(p, q, dt, w, up)
+        if up is not None and d <= 2 * tol:
+            b = math.atan2(q[1] - p[1], q[0] - p[0])       # the averaged body's direction
+            off_axis = math.remainder(math.atan2(up[1], up[0]) - b, 2 * math.pi)
+            if abs(off_axis) <= 0.5:
+                return self._hold_in_flow(p, q, dt, w, up, b, off_axis)
         if self._drift_s < self.HOLD_MEASURE_S and not self._holding and d < 2 * tol:
             return None                    # first measure the drift (a flow?), unless far
         h = self.heading if self.heading is not None else math.atan2(*(q - p)[::-1])
@@ -481,18 +484,12 @@ class Guidance:
         v = float(np.hypot(*self._drift))
         return None if v < self.HOLD_DRIFT_M_S else -self._drift / v
 
-    @staticmethod
-    def _off_upstream(p, q, up) -> float:
-        """The angle from the averaged body's direction to upstream (rad)."""
-        return math.remainder(math.atan2(up[1], up[0]) - math.atan2(q[1] - p[1], q[0] - p[0]),
-                              2 * math.pi)
-
-    def _hold_in_flow(self, p, q, dt: float, w, up):
+    def _hold_in_flow(self, p, q, dt: float, w, up, b: float, off_axis: float):
+        """The pulses (see above); ``b``: the averaged body's direction,
+        ``off_axis``: the angle from it to upstream (rad)."""
         tol = self.s.tolerance_m
         down = float((p - w) @ -up)            # how far downstream of the waypoint
         side = float((p - w) @ np.array([-up[1], up[0]]))
-        b = math.atan2(q[1] - p[1], q[0] - p[0])
-        off_axis = self._off_upstream(p, q, up)
         if self._holding:
             if down <= self.HOLD_OFF * tol and self._on_s >= self.HOLD_MIN_ON_S:
                 self._holding = False

@@ -24,7 +24,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from mml_sim.fields import Oscillating
+from mml_sim.fields import LinearGradient, Oscillating
 from mml_sim.model import ChainModel, LiteralEq10, integrate
 from mml_sim.model.params import table1
 
@@ -68,6 +68,40 @@ def ros(p, rtol):
 
 def numpy_newton(p, rtol):
     return ours(p, rtol, kernel=False)
+
+
+# a field that varies in space: eq. 11 plus a constant gradient about the
+# origin (an eMNS near its centre; 2 T/m moves Table 1 by ~1 um per period)
+WG = LinearGradient(W, [[2.0, 0.5], [0.5, -2.0]])
+
+
+def spatial(method):
+    def run_one(p, rtol):
+        m = ChainModel(p)
+
+        def run():
+            sol = integrate(m, WG, (0, NP * T), t_eval=np.arange(NP + 1) * T,
+                            breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
+                            method=method)
+            return steady(sol.y[:, 0]), sol.nsteps / NP
+        (d, n), w = best_of(run)
+        return d, w, n
+    return run_one
+
+
+def lsoda(p, rtol):
+    """scipy's LSODA on the same reduced model (ChainModel.fun, its own
+    Jacobian ChainModel.jac): the best general-purpose scipy code here."""
+    m = ChainModel(p)
+    y0 = m.straight_state()
+
+    def run():
+        sol = solve_ivp(m.fun, (0, NP * T), y0, method="LSODA", rtol=rtol, atol=rtol * 1e-2 * np.r_[
+            m.units.L, m.units.L, np.ones(m.n_state - 2)], t_eval=np.arange(NP + 1) * T,
+            args=(W,), jac=lambda t, y, f: m.jac(t, y, f))
+        return steady(sol.y[0]), 0
+    (d, n), w = best_of(run)
+    return d, w, n
 
 
 def baseline(p, rtol):
@@ -117,6 +151,8 @@ def main():
     q = loosest(numpy_newton, p, ref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print("node path (banded reduced model, ROS34PW2):")
     r = loosest(ros, p, ref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9])
+    print("scipy LSODA on the same reduced model (ChainModel.fun and .jac):")
+    ls = loosest(lsoda, p, ref, [1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8])
     print("baseline (literal eq. 10, scipy Radau, finite-difference Jacobian):")
     b = loosest(baseline, p, ref, [1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print()
@@ -124,10 +160,24 @@ def main():
           f"numpy iteration {q[2] * 1e3:.2f}), "
           f"ROS34PW2 {r[2] * 1e3:.2f} ms/period (rtol {r[0]:.0e}), "
           f"baseline {b[2] * 1e3:.1f} ms/period (rtol {b[0]:.0e})")
+    print(f"  against LSODA on the reduced model (rtol {ls[0]:.0e}, {ls[2] * 1e3:.2f} ms/period, "
+          f"the same run): Radau IIA x{ls[2] / o[2]:.1f}")
     print(f"  speed-up vs baseline: Radau IIA x{b[2] / o[2]:.1f} (numpy iteration "
           f"x{b[2] / q[2]:.1f}), ROS34PW2 x{b[2] / r[2]:.1f}")
     print(f"  real-time factor at 8 Hz: Radau IIA {T / o[2]:.1f}, ROS34PW2 {T / r[2]:.1f}, "
           f"baseline {T / b[2]:.2f}\n")
+    print("a field gradient (eq. 11 + [[2, 0.5], [0.5, -2]] T/m about the origin), the same "
+          "drift accuracy:")
+    REPEAT = 1
+    gref, _, _ = spatial("radau")(p, 1e-11)
+    REPEAT = max(1, a.repeat)
+    print(f"  reference (Radau IIA, rtol 1e-11): {gref * 1e6:.7f} um per cycle")
+    print("  Radau IIA (the numpy attempt with the spatial forces):")
+    gr = loosest(spatial("radau"), p, gref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+    print("  ROS34PW2:")
+    gw = loosest(spatial("ros34pw2"), p, gref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9])
+    print(f"  Radau IIA {gr[2] * 1e3:.2f} ms/period (x{gr[2] / o[2]:.1f} the uniform field's), "
+          f"ROS34PW2 {gw[2] * 1e3:.1f} ms/period: Radau x{gw[2] / gr[2]:.1f} faster\n")
     print(f"cost per simulated period against N (Table 1 geometry refined, Radau IIA, rtol {o[0]:.0e}):")
     print(f"{'N':>5} {'ms/period':>10} {'steps/period':>13} {'ms/step':>8} {'disp (um)':>10}")
     rows = []

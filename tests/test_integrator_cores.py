@@ -33,10 +33,11 @@ CORES = {
 
 def test_the_core_is_chosen_in_one_place():
     assert isinstance(make_core(MODEL), RadauCore)
-    assert isinstance(make_core(MODEL, spatial=True), RosenbrockCore)
+    assert isinstance(make_core(MODEL, spatial=True), RadauCore)
+    assert isinstance(make_core(MODEL, "ros34pw2", spatial=True), RosenbrockCore)
     assert isinstance(make_core(MODEL, "ros34pw2"), RosenbrockCore)
     assert isinstance(make_core(_dense_model()), DenseCore)
-    for bad in ({"method": "euler"}, {"method": "radau", "spatial": True},
+    for bad in ({"method": "euler"}, {"method": "radau", "spatial": True, "kernel": True},
                 {"method": "ros34pw2", "fixed_step": 1e-3}, {"method": "ros34pw2", "kernel": True}):
         with pytest.raises(ValueError):
             make_core(MODEL, **bad)

@@ -135,3 +135,88 @@ def test_integrate_selects_the_iteration():
     assert np.abs(m.to_internal(a.y[-1]) - m.to_internal(b.y[-1])).max() < 1e-9
     with pytest.raises(ValueError, match="kernel"):
         integrate(m, F8, (0, 0.01), method="ros34pw2", kernel=True)
+
+
+def _attempt_inputs(m, core, restart, h=4e-3, t=0.1):
+    """What step_to hands an attempt: a state 0.1 s into the stroke, the
+    field at the stage times and the midpoint, and (continuing) the
+    polynomial of a step of 3 ms that ended there."""
+    M = core.M
+    y = m.to_internal(integrate(m, F8, (0, t), rtol=1e-8, method="ros34pw2").y[-1])
+    ts = t + M.c_mid * h
+    ts[M.s - 1] = np.nextafter(t + h, -np.inf)
+    Bs = F8.values(ts)
+    if restart:
+        return y, Bs, None, None
+    h0 = 3e-3
+    prev = RadauCore(m, 1e-9, 1e-11, np.inf, None, stages=M.s, kernel=False)
+    nodes = []
+    prev.step_to(t - h0, m.to_internal(integrate(m, F8, (0, t - h0), rtol=1e-8,
+                                                 method="ros34pw2").y[-1]), t, F8,
+                 on_step=lambda t0, t1, d: nodes.append((t0, t1, d)))
+    t0, t1, dense = nodes[-1]
+    core._prev = (t0, t1, t1 - t0, dense)
+    return dense.nodes[-1], Bs, dense, m.velocity_internal(dense.nodes[-1], F8(t))
+
+
+@pytest.mark.parametrize("params", GEOMETRIES, ids=IDS)
+@pytest.mark.parametrize("s", [3, 5])
+@pytest.mark.parametrize("restart", [True, False], ids=["restart", "continuing"])
+def test_one_whole_attempt_matches_numpy(params, s, restart):
+    """The compiled attempt (prediction, Newton matrix and its shape
+    derivative, the banded factorisations, simplified Newton, the error
+    estimate) against the numpy path it replaces: the same iterations, the
+    same stages, error and velocity to rounding."""
+    m = ChainModel(params)
+    out = {}
+    for kernel in (True, False):
+        core = RadauCore(m, 1e-6, 1e-8, np.inf, None, stages=s, kernel=kernel)
+        y, Bs, poly, g = _attempt_inputs(m, core, restart)
+        ok, K, nodes, en, g0 = core._attempt(0.1, y, 4e-3, Bs, poly, g, F8)
+        out[kernel] = ok, K, nodes, en, g0, core._nit, core._eta
+    (okc, Kc, Nc, enc, gc, itc, etac), (okn, Kn, Nn, enn, gn, itn, etan) = out[True], out[False]
+    assert okc and okn and itc == itn >= 2
+    assert np.abs(Nc - Nn).max() <= 1e-11 * np.abs(Nn).max()
+    assert np.abs(Kc - Kn).max() <= 1e-8 * np.abs(Kn).max()
+    assert np.abs(gc - gn).max() <= 1e-9 * np.abs(gn).max()
+    # (the estimate and the rate are differences of nearly equal numbers:
+    # rounding shows in their 6th digit)
+    assert enc == pytest.approx(enn, rel=1e-4) and enn > 0   # (> 1 at s = 3: the second estimate)
+    assert etac == pytest.approx(etan, rel=1e-4)
+
+
+def test_a_failed_attempt_is_reported_as_numpy_reports_it():
+    """A step far too long for the Newton iteration: both paths give up
+    after the same number of iterations; the core then halves the step."""
+    m = ChainModel(table1())
+    res = []
+    for kernel in (True, False):
+        core = RadauCore(m, 1e-6, 1e-8, np.inf, None, kernel=kernel)
+        y, Bs, poly, g = _attempt_inputs(m, core, True, h=0.1)
+        ok, *_ = core._attempt(0.1, y, 0.1, Bs, poly, g, F8)
+        res.append((ok, core._nit))
+    assert res[0] == res[1] and res[0][0] is False
+
+
+def test_bad_step_buffers_are_refused():
+    m = ChainModel(table1())
+    core = RadauCore(m, 1e-6, 1e-8, np.inf, None)
+    y, Bs, _, _ = _attempt_inputs(m, core, True)
+    s, ns = core.M.s, m.n_state
+    Bst = np.ascontiguousarray(Bs[:, 0] + 1j * Bs[:, 1])
+
+    def call(**kw):
+        a = dict(ictx=core._ictx, ctx=core._ctx, sint=core._sint, sdbl=core._sdbl, y=y,
+                 h=4e-3, Bs=Bst, B0=complex(*F8(0.1)), prev=np.empty(0), ratio=1.0, g=np.empty(ns),
+                 flags=6, eta=1.0, max_newton=7, K=np.empty((s, ns)), Q=np.empty((s, ns)))
+        a.update(kw)
+        return radau._kernel.radau_attempt(*a.values())
+
+    assert call()[0] == 0
+    bad_sint = core._sint.copy()
+    bad_sint[2] = 10 ** 6                   # a storage position outside the matrix
+    for kw in ({"y": y[:-1]}, {"Bs": Bst[:-1]}, {"sdbl": core._sdbl[:-1]},
+               {"sint": bad_sint}, {"K": np.empty((s - 1, ns))}, {"h": -1.0},
+               {"flags": 4}):                # continuing without the polynomial
+        with pytest.raises(ValueError):
+            call(**kw)

@@ -93,13 +93,14 @@ def test_the_node_swims_along_a_side_wall_as_offline(ros):
 
 def test_a_field_gradient_in_the_node(ros):
     """gradient_axial_t_per_m: each segment feels B + G x and the gradient
-    force; the node picks the Rosenbrock-W core and matches it offline."""
+    force; the node keeps its integrator (Radau IIA by default, its numpy
+    attempt with the spatial forces) and matches it offline, bit for bit."""
     sw, _, t = _stepped(ros, gradient_axial_t_per_m=50.0)
     G = np.array([[50.0, 0.0], [0.0, -50.0]])
-    assert sw.rig.sim.stepper.method == "ros34pw2"
-    y = _offline(build(table1()), t, method="ros34pw2", gradient=G)
+    assert sw.rig.sim.stepper.method == "radau"
+    y = _offline(build(table1()), t, gradient=G)
     assert np.array_equal(sw.rig.sim.stepper.y, y)
-    assert np.abs(y - _offline(build(table1()), t, method="ros34pw2")).max() > 1e-9
+    assert np.abs(y - _offline(build(table1()), t)).max() > 1e-9
 
 
 def test_the_node_runs_the_hydrodynamic_interactions(ros):

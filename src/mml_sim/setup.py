@@ -23,11 +23,14 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    # the compiled Newton iteration of the Radau IIA core (plain C99 and the
-    # Python C API; no numpy headers).  It is required: the numpy reference
-    # remains in the code, but the speed targets are measured with this.
+    # the compiled step of the Radau IIA core (plain C99 and the Python C
+    # API; no numpy headers).  It is required: the numpy reference remains
+    # in the code, but the speed targets are measured with this.  Complex
+    # products and quotients without C99's inf/nan recovery
+    # (-fcx-limited-range): the chain's numbers are finite and far from
+    # overflow, and the library calls of the full rules cost ~10 % of a step.
     ext_modules=[Extension("mml_sim.model._kernel", ["mml_sim/model/_kernel.c"],
-                           extra_compile_args=["-O2", "-std=c99"])],
+                           extra_compile_args=["-O2", "-std=c99", "-fcx-limited-range"])],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -98,7 +98,11 @@ class Oscillating(Waveform):
 
     def values(self, ts):
         ts = np.asarray(ts, dtype=float)
-        return np.stack([np.full(ts.shape, self.Bx), self.By * np.sin(self.omega * ts + self.phase)], -1)
+        out = np.empty(ts.shape + (2,))
+        out[..., 0] = self.Bx
+        out[..., 1] = np.sin(self.omega * ts + self.phase)
+        out[..., 1] *= self.By
+        return out
 
 
 def circle_heading(t: float, T_max: float) -> float:

@@ -153,3 +153,21 @@ class ImplicitForms:
         velocities in the solution, the body-frame drag constants al, be,
         dw)."""
         return self._n, self._w_index, self._be, self._al, self._dw
+
+    def step_constants(self):
+        """What the compiled whole step (``_kernel.radau_attempt``) takes of
+        the chain to assemble A0 and C0 itself (the layout is at read_step in
+        _kernel.c): int32 index tables and the float constants (the
+        template of constant entries, the coefficient table, the springs'
+        diagonal)."""
+        nb = self.n_bodies
+        dpos = np.empty(nb, dtype=np.int64)
+        dpos[self._body_diag] = self._flat_diag
+        ints = np.concatenate([[self._n, self._sel.size], self._flat_vary,
+                               self._sel // nb, self._sel % nb, self._rows_vary,
+                               self._cols_vary, self._flat_dcol, dpos, self._flat_low,
+                               self._flat_up]).astype(np.int32)
+        floats = np.concatenate([self._tmpl.ravel(order="F"), self._coef.ravel(),
+                                 self._kmat_diag]).astype(float)
+        return ints, floats
+

@@ -65,3 +65,19 @@ class SpatialForms:
         cs = (np.cos(th), np.sin(th))
         g = self.applied(yi)
         return self._solve(th, force + g[:2], tq + self._kmat @ th + g[2:], cs, yi)
+
+    def residual_spatial(self, Q: np.ndarray, K: np.ndarray, field, ts) -> np.ndarray:
+        """R(Q) K - f(Q, t) at the stages (s, n) at times ``ts`` in a field
+        that varies in space: the drag of :meth:`residual_c` minus the
+        generalised forces of :meth:`spatial_forces`, the springs (eq. 2)
+        and any ``forcing`` terms (what :meth:`velocity_spatial` solves for,
+        so that it is zero exactly when K = dQ/dt)."""
+        r = self.residual_c(Q, K, None)
+        for i, q in enumerate(Q):
+            force, tq = self.spatial_forces(q, field, float(ts[i]))
+            r[i, :2] -= force
+            r[i, 2:] -= tq + self._kmat @ q[2:]
+        if self.forcing:
+            r -= self.applied(Q)
+        return r
+

@@ -4,7 +4,9 @@ Three cores advance a swimmer's internal state (positions in units of the
 segment length, see ChainModel.to_internal):
 
 * ``RadauCore`` (:mod:`.radau`): Radau IIA collocation on the banded chain,
-  with the compiled Newton iteration; the offline default.
+  each attempted step one call of the compiled kernel; the default, also
+  for a field that varies in space (its numpy attempt with the spatial
+  forces: ~10x fewer steps than ROS34PW2 at the same accuracy).
 * ``RosenbrockCore``: the Rosenbrock-W method ROS34PW2 (Rang & Angermann
   2005: 4 stages, order 3, embedded order 2, L-stable, stiffly accurate).
   A W-method keeps its order with *any* matrix in place of the Jacobian,
@@ -16,8 +18,8 @@ segment length, see ChainModel.to_internal):
   magnetic and elastic torques (tridiagonal): the stiff part of the ODE
   R(q) q' = f(q, t) is exactly this; the variation of R with the shape is
   not stiff.  Each step costs 4 banded velocity solves and one banded
-  factorisation, O(N), and no Newton iteration.  The only core for a field
-  that varies in space.
+  factorisation, O(N), and no Newton iteration (a cheap step, but order 3:
+  ~50x the steps of Radau IIA at the drift's 1e-4).
 * ``DenseCore``: scipy's Radau IIA for a model with a dense resistance
   (the hydrodynamic interactions of :mod:`.hydro`).
 
@@ -328,11 +330,11 @@ def make_core(model, method: str | None = None, rtol: float = 1e-6, atol=1e-9,
               fixed_step: float | None = None, kernel: bool | None = None):
     """The core for ``model`` (the one place a core is chosen): DenseCore for
     a dense (hydrodynamic) model, otherwise ``method`` -- "radau" (the
-    default for a uniform field) or "ros34pw2" (the default, and the only
-    choice, for a field that varies in space: ``spatial``).  ``stages``,
+    default) or "ros34pw2"; a field that varies in space (``spatial``)
+    takes either, Radau IIA through its numpy attempt.  ``stages``,
     ``fixed_step`` and ``kernel`` are Radau IIA's (see integrate())."""
     if method is None:
-        method = "ros34pw2" if spatial else "radau"
+        method = "radau"
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     if getattr(model, "dense", False):
@@ -340,9 +342,10 @@ def make_core(model, method: str | None = None, rtol: float = 1e-6, atol=1e-9,
             raise ValueError("a dense (hydrodynamic) model integrates with scipy's Radau: "
                              "uniform field, method='radau', no fixed_step or kernel")
         return DenseCore(model, rtol, atol, max_step, None)
-    if spatial and method != "ros34pw2":
-        raise ValueError("a field that varies in space (fields.SpatialField) integrates with "
-                         "method='ros34pw2' (the compiled Radau kernel takes a uniform field)")
+    if spatial and kernel:
+        raise ValueError("kernel: the compiled kernel takes a uniform field; a field that "
+                         "varies in space integrates with the numpy Radau IIA attempt "
+                         "(kernel=None or False) or method='ros34pw2'")
     if method == "radau":
         from .radau import RadauCore
         return RadauCore(model, rtol, atol, max_step, None, stages, fixed_step, kernel)

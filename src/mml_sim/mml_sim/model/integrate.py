@@ -6,12 +6,12 @@ dense output at requested times, counters: ``integrate``; piecewise input
 for a node or a loop: ``Stepper``) over the cores of :mod:`.cores`, which
 says their contract and chooses one:
 
-* ``method="radau"`` (the default for a uniform field): Radau IIA
+* ``method="radau"`` (the default): Radau IIA
   collocation with 5 stages on the banded chain (:mod:`.radau`).  High
   order, so a period takes ~10 steps at the 1e-4 accuracy the drift
   measurements need.
 * ``method="ros34pw2"``: the Rosenbrock-W method ROS34PW2, O(N) a step and
-  no Newton iteration; the only core for a field that varies in space.
+  no Newton iteration, order 3.  Both take a field that varies in space.
 * a dense (hydrodynamic) model always takes scipy's Radau IIA.
 
 Jumps of the input (a new field command each ROS tick) are handled by
@@ -99,10 +99,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
         scipy's solve_ivp takes it
     max_step : s
     breakpoints : times where the input jumps or values must be exact
-    method : "radau" (Radau IIA, order 2 stages - 1; the default for a
-        uniform field) or "ros34pw2" (the Rosenbrock-W method the node's
-        Stepper uses; the default, and the only choice, for a field that
-        varies in space, :class:`mml_sim.fields.SpatialField`)
+    method : "radau" (Radau IIA, order 2 stages - 1; the default, also for
+        a field that varies in space, :class:`mml_sim.fields.SpatialField`,
+        through its numpy attempt) or "ros34pw2" (Rosenbrock-W, order 3)
     stages : Radau IIA stages, odd (3: order 5, 5: order 9, 7: order 13)
     fixed_step : Radau IIA only: steps of exactly this size (s), no error
         control (the Newton iteration still converges to rtol); for

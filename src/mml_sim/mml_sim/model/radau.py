@@ -37,11 +37,16 @@ iteration's convergence (the tail turns by up to ~0.5 rad within a step),
 so the controller also steers towards ~4 iterations per step.
 
 At small N an iteration in numpy is ~45 array operations whose call
-overhead is the whole cost, so one iteration and the error filter are also
-written in C (``_kernel.c``, built with the package): the same arithmetic in
-one call each.  ``RadauCore._iterate_numpy`` / ``_filter_numpy`` stay as
-the reference the tests hold the kernel to, and serve
-when the kernel is not built (``kernel=False`` chooses them).
+overhead is the whole cost, so the compiled kernel (``_kernel.c``, built
+with the package) does one whole attempted step in one call: the
+prediction, the Newton matrix and its shape derivative, the banded
+factorisations (the real shift in real arithmetic), the simplified Newton
+iteration and the error estimate.  Python keeps the step-size control and
+the dense output, so both paths share every decision.  The numpy attempt
+(``RadauCore._attempt_numpy`` with ``_iterate_numpy`` / ``_filter_numpy``)
+stays the reference the tests hold the kernel to, and serves when the
+kernel is not built or the model is outside it (``kernel=False`` chooses
+it).
 """
 
 from __future__ import annotations
@@ -183,8 +188,16 @@ class RadauCore:
         if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
             self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
+            self._sint, m_floats = model.step_constants()
+            kappa = max(self.KAPPA, 10 * np.finfo(float).eps / rtol)
+            M = self.M
+            self._sdbl = np.concatenate([m_floats, M.A.ravel(), M.Ainv.ravel(),
+                                         M.dense_coef.ravel(), M.c_mid, M.e, [M.gamma0],
+                                         M.shifts.real, M.shifts.imag, [kappa]])
+            self._attempt = self._attempt_kernel
         else:
             self._iterate, self._filter = self._iterate_numpy, self._filter_numpy
+            self._attempt = self._attempt_numpy
         self.nsteps = 0
         self.nrejected = 0
         self.nnewton = 0
@@ -239,17 +252,20 @@ class RadauCore:
         ``max_steps``: SolverError after that many attempted steps in this
         call (a solver that no longer advances is a failure).
         """
-        m, M = self.m, self.M
+        M = self.M
         s = M.s
         h_min = 1e-14 * max(1.0, abs(t_end))
+        # a field that varies in space: the numpy attempt with its forces
+        # (the compiled one takes a uniform field)
+        self._spatial = getattr(field, "at", None) is not None
+        attempt = self._attempt_numpy if self._spatial else self._attempt
         # a Newton failure on the first attempt may be an undeclared jump
         entry = jump is None
         attempts = 0
         if jump:
             self._prev = None
         if self.h is None:
-            g0 = m.velocity_internal(y, np.asarray(field(t), dtype=float))
-            self.h = self._first_step(g0)
+            self.h = self._first_step(self._velocity(y, field, t))
         if jump is None and self._poly(t) is not None:
             # the input jumps here: extrapolating across it predicts nothing
             # (a smooth field changes by ~1e-17 T over one ulp of t)
@@ -257,7 +273,7 @@ class RadauCore:
             after = np.asarray(field(t), dtype=float)
             if np.abs(after - before).max() > 1e-9 * np.abs(after).max() + 1e-15:
                 self._prev = None
-                self.h = min(self.h, self._first_step(m.velocity_internal(y, after)))
+                self.h = min(self.h, self._first_step(self._velocity(y, field, t)))
         self.t_reached = t
         while t < t_end:
             attempts += 1
@@ -272,31 +288,11 @@ class RadauCore:
             ts = t + M.c_mid * h
             ts[s - 1] = np.nextafter(t + h, -np.inf)
             Bs = _field_values(field, ts)
-            Bc = (Bs[:s, 0] + 1j * Bs[:s, 1])[:, None]
             poly = self._poly(t)
             try:
-                if poly is None:
-                    # a restart: the velocity at t from the right, the Newton
-                    # matrix at the step's start, a constant first guess
-                    g0, A0, C0 = m.newton_setup(y, np.asarray(field(t), dtype=float))
-                    yJ = y
-                    K = np.tile(g0, (s, 1))
-                else:
-                    # continuing: f(t, y) is the last stage velocity (FSAL) but
-                    # at the start of a call (the input may have jumped at t),
-                    # and the Newton matrix is taken at the predicted
-                    # midpoint, which halves its distance to the stages' own
-                    g0 = g if g is not None else m.velocity_internal(
-                        y, np.asarray(field(t), dtype=float))
-                    g = g0
-                    pred = poly(1.0 + M.c_mid * (h / self._prev[2]))
-                    K = (M.Ainv @ (pred[:-1] - y)) / h
-                    yJ = pred[-1]
-                    _, A0, C0 = m.newton_setup(yJ, Bs[s])
-                fac = m.factor_shifted(A0, C0, h * M.shifts)
+                ok, K, nodes, en, g = attempt(t, y, h, Bs, poly, g, field)
             except np.linalg.LinAlgError as exc:
                 raise SolverError(str(exc)) from None
-            ok, K, Q = self._newton(y, h, K, Bc, fac)
             if not ok and self.fixed is not None:
                 raise SolverError(f"Newton failure with the fixed step {h:.3g} s at t={t:.6g} s")
             if not ok:
@@ -307,14 +303,10 @@ class RadauCore:
                 if self.h < h_min:
                     raise SolverError(f"Newton failure / step size underflow at t={t:.6g} s")
                 continue
-            y_new = Q[-1]
-            if self.fixed is not None:
-                en = 0.0                  # no error control: a convergence study
-            else:
-                en = self._estimate(fac, y, yJ, h, g0, K, poly is None, field, t)
+            y_new = nodes[-1]
             if en <= 1.0:
                 t_new = t_end if last else t + h
-                dense = _Dense(M, y, Q)
+                dense = _Dense(M, nodes)
                 if on_step is not None:
                     on_step(t, t_new, dense)
                 self._prev = (t, t_new, t_new - t, dense)
@@ -331,19 +323,109 @@ class RadauCore:
                 if self.h < h_min:
                     raise SolverError(f"step size underflow at t={t:.6g} s")
         if g is None:
-            g = m.velocity_internal(y, np.asarray(field(np.nextafter(t, -np.inf)), dtype=float))
+            g = self._velocity(y, field, np.nextafter(t, -np.inf))
         return y, g
+
+    def _velocity(self, y, field, t):
+        """The velocity at (t, y) (internal units), in a uniform field or one
+        that varies in space."""
+        if getattr(field, "at", None) is not None:
+            return self.m.velocity_spatial(y, field, t)
+        return self.m.velocity_internal(y, np.asarray(field(t), dtype=float))
+
+    def _attempt_numpy(self, t, y, h, Bs, poly, g, field):
+        """One attempted step from (t, y) with step h: the prediction (or a
+        restart), the Newton matrix, simplified Newton and the error
+        estimate.  Returns (converged, K, the nodes (y, Q_1..Q_s) of the
+        collocation polynomial, scaled error, the velocity at (t, y)).  ``Bs``: the field at the stage times and the midpoint;
+        ``poly``: the previous step's polynomial ending at t, or None.  The
+        reference for the compiled ``_attempt_kernel``."""
+        m, M = self.m, self.M
+        s = M.s
+        spatial = getattr(field, "at", None) is not None
+        if poly is None:
+            # a restart: the velocity at t from the right, the Newton
+            # matrix at the step's start, a constant first guess
+            g0, A0, C0 = m.newton_setup(
+                y, self._matrix_field(field, t, y, np.asarray(field(t), dtype=float)))
+            if spatial:
+                g0 = m.velocity_spatial(y, field, t)
+            yJ = y
+            K = np.tile(g0, (s, 1))
+        else:
+            # continuing: f(t, y) is the last stage velocity (FSAL) but
+            # at the start of a call (the input may have jumped at t),
+            # and the Newton matrix is taken at the predicted
+            # midpoint, which halves its distance to the stages' own
+            g0 = g if g is not None else self._velocity(y, field, t)
+            pred = poly(1.0 + M.c_mid * (h / self._prev[2]))
+            K = (M.Ainv @ (pred[:-1] - y)) / h
+            yJ = pred[-1]
+            _, A0, C0 = m.newton_setup(yJ, self._matrix_field(field, t + h / 2, yJ, Bs[s]))
+        fac = m.factor_shifted(A0, C0, h * M.shifts)
+        if spatial:
+            ts = t + M.c[:s] * h
+            ts[s - 1] = np.nextafter(t + h, -np.inf)
+            Bc = _SpatialStages(field, ts)
+        else:
+            Bc = (Bs[:s, 0] + 1j * Bs[:s, 1])[:, None]
+        ok, K, Q = self._newton(y, h, K, Bc, fac)
+        en = 0.0
+        if ok and self.fixed is None:         # (a fixed step: no error control)
+            en = self._estimate(fac, y, yJ, h, g0, K, poly is None, field, t)
+        return ok, K, np.vstack([y, Q]), en, g0
+
+    def _matrix_field(self, field, t, y, B):
+        """The uniform field the Newton matrix is taken in: B itself, or for
+        a field that varies in space the field at the chain's first end
+        (its torque Jacobian then leaves out the gradient: an approximate
+        Newton matrix, which changes the iteration's rate, not its result)."""
+        if getattr(field, "at", None) is None:
+            return B
+        Bx, _ = field.at(t, (y[:2] * self.m.units.L).reshape(1, 2))
+        return np.asarray(Bx[0], dtype=float)
+
+    def _attempt_kernel(self, t, y, h, Bs, poly, g, field):
+        """:meth:`_attempt_numpy` in one call of the compiled kernel."""
+        m, M = self.m, self.M
+        s, ns = M.s, m.n_state
+        restart = poly is None
+        flags = ((0 if g is None else 1) | (2 if restart else 0)
+                 | (4 if self.fixed is None else 0))
+        B0 = 0j
+        if restart or g is None:
+            b = field(t)
+            B0 = complex(float(b[0]), float(b[1]))
+        gb = np.empty(ns) if g is None else np.array(g, dtype=float)
+        K = np.empty((s, ns))
+        nodes = np.empty((s + 1, ns))
+        nodes[0] = y
+        prev = _EMPTY if restart else poly.nodes
+        ratio = 1.0 if restart else h / self._prev[2]
+        status, en, nit, eta, nsolve = _kernel.radau_attempt(
+            self._ictx, self._ctx, self._sint, self._sdbl, y, h,
+            np.ascontiguousarray(Bs[:, 0] + 1j * Bs[:, 1]), B0, prev, ratio, gb, flags,
+            self._eta, self.max_newton, K, nodes[1:])
+        self.nnewton += nit
+        self._nit = nit
+        m.nfev += nsolve
+        if status == 2:
+            raise np.linalg.LinAlgError("Newton matrix is singular (banded LU)")
+        m.nlu += 1
+        if status == 0:
+            self._eta = eta
+        return status == 0, K, nodes, en, gb
 
     def _estimate(self, fac, y, yJ, h, g0, K, restart, field, t) -> float:
         """Scaled norm of the embedded error estimate (1 = at the tolerance)."""
-        m, M = self.m, self.M
+        M = self.M
         err_raw = (h * M.gamma0) * g0 + h * (M.e @ K)
         err = self._filter(fac, yJ, err_raw)
         en = self._norm(err)
         if en > 1.0 and restart:
             # RADAU5's second estimate where the first may be spoiled by a
             # stiff transient: re-evaluate f at y0 + err.
-            g1 = m.velocity_internal(y + err, np.asarray(field(t), dtype=float))
+            g1 = self._velocity(y + err, field, t)
             err_raw = (h * M.gamma0) * g1 + h * (M.e @ K)
             en = self._norm(self._filter(fac, yJ, err_raw))
         return en if np.isfinite(en) else 1e10
@@ -378,8 +460,9 @@ class RadauCore:
         kappa = max(self.KAPPA, 10 * np.finfo(float).eps / self.rtol)
         Q = y + hA @ K
         K = np.array(K, dtype=float, order="C")    # both updated in place
+        iterate = self._iterate_numpy if isinstance(Bc, _SpatialStages) else self._iterate
         for it in range(self.max_newton):
-            dn = self._iterate(Q, K, hA, Bc, fac)
+            dn = iterate(Q, K, hA, Bc, fac)
             self.nnewton += 1
             self._nit = it + 1
             if not np.isfinite(dn):
@@ -405,7 +488,10 @@ class RadauCore:
         """One Newton iteration: K += dK, Q += hA dK in place; the scaled
         RMS of hA dK.  The reference for the compiled ``_kernel``."""
         m, M = self.m, self.M
-        r = m.residual_c(Q, K, Bc)
+        if isinstance(Bc, _SpatialStages):
+            r = m.residual_spatial(Q, K, Bc.field, Bc.ts)
+        else:
+            r = m.residual_c(Q, K, Bc)
         # transformed corrections: one per real eigenvalue and complex pair
         # (real matrix products only: a complex BLAS product here was
         # measured to slow the next LAPACK call five-fold)
@@ -437,6 +523,19 @@ def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
     return ictx, ctx
 
 
+_EMPTY = np.empty(0)
+
+
+class _SpatialStages:
+    """The stage field of a field that varies in space: the field and the
+    stage times (the residual evaluates it at every segment)."""
+
+    __slots__ = ("field", "ts")
+
+    def __init__(self, field, ts):
+        self.field, self.ts = field, ts
+
+
 def _field_values(field, ts) -> np.ndarray:
     """B at the times ts, (len(ts), 2): one vectorised call where offered."""
     values = getattr(field, "values", None)
@@ -446,13 +545,14 @@ def _field_values(field, ts) -> np.ndarray:
 
 
 class _Dense:
-    """The collocation polynomial of one step, evaluated at fractions tau."""
+    """The collocation polynomial of one step, evaluated at fractions tau;
+    ``nodes``: its values at 0 and the stage nodes, (s + 1, n)."""
 
     __slots__ = ("M", "nodes")
 
-    def __init__(self, M: RadauIIA, q0, Q):
+    def __init__(self, M: RadauIIA, nodes):
         self.M = M
-        self.nodes = np.vstack([q0, Q])
+        self.nodes = nodes
 
     def __call__(self, tau):
         return self.M.basis(tau) @ self.nodes

@@ -109,8 +109,9 @@ class SwimmerConfig:
                                               read_only=True)
     gradient_axial_t_per_m: float = param(0.0, "a field gradient about the origin: dBx/dx = "
                                           "-dBy/dy (T/m); each magnetic segment feels B where it "
-                                          "is and the force grad(m.B); takes integrator "
-                                          "ros34pw2", -1e3, 1e3, read_only=True)
+                                          "is and the force grad(m.B) (either integrator; "
+                                          "not with hydro stokeslet)", -1e3, 1e3,
+                                          read_only=True)
     gradient_shear_t_per_m: float = param(0.0, "the gradient's dBx/dy = dBy/dx (T/m)", -1e3,
                                           1e3, read_only=True)
     swimmers: list = param([""], "more swimmers under the same field, each "

@@ -110,13 +110,13 @@ class SwimmerSim:
             raise ValueError(f"publish_period_ns: must be > 0, got {publish_period_ns!r}")
         # a field gradient about the origin (the coil centre): the input is
         # then B(t) + G x, each magnetic segment feels it where it is
-        # (fields.LinearGradient; the Rosenbrock-W core takes such fields)
+        # (fields.LinearGradient; either core of a chain model takes it)
         self.gradient = None
         if gradient_t_per_m is not None and np.any(np.asarray(gradient_t_per_m) != 0):
             LinearGradient(Constant(0.0), gradient_t_per_m)      # checks it
-            if method != "ros34pw2" or getattr(model, "dense", False):
-                raise ValueError("a field gradient integrates with method='ros34pw2' on a "
-                                 "chain model")
+            if getattr(model, "dense", False):
+                raise ValueError("a field gradient integrates on a chain model (not with the "
+                                 "hydrodynamic interactions)")
             self.gradient = np.array(gradient_t_per_m, dtype=float)
         self._gfield = (None, None)
         self.model = model

@@ -78,11 +78,6 @@ class Swimmers:
             self.model = StokesletGroup([self.body_model] + group)
         self.gradient = gradient_of(cfg)
         self.method = cfg.integrator
-        if np.any(self.gradient != 0) and self.method != "ros34pw2":
-            if notes is not None:
-                notes.append("a field gradient: integrator ros34pw2 (the Rosenbrock-W core "
-                             "takes fields that vary in space)")
-            self.method = "ros34pw2"
         self.members = [Member(name, p, pose, group[k] if self.coupled else build_model(cfg, p),
                                k + 1, entry)
                         for k, (name, p, pose, entry) in enumerate(entries)]

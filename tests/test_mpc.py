@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from mml_field_controller.mpc import MPCSettings, Shadow, gauss_newton, straight_speed
+from mml_field_controller.mpc import MPCSettings, Shadow, gauss_newton, rotated, straight_speed
 from mml_field_controller.paths import Polyline
 from mml_sim import fields
 from mml_sim.model import ChainModel
@@ -110,6 +110,42 @@ def test_the_shadow_anchored_to_measurements_predicts_the_core():
     assert err.max() < 0.5e-6, err.max()
     # and the turn is real: the averaged head moved ~20 um, off the straight line
     assert np.hypot(*(true[-1] - true[0])) > 15e-6
+
+
+def test_a_turned_plan_is_the_turned_rollout():
+    """What a decision's Jacobian and trial steps use instead of rollouts:
+    the base rollout with its increments turned by the change of the
+    field's axis.  Against full rollouts of plans that turn 0.05 rad (a
+    finite-difference step) and 0.6 rad (a whole turn-rate-limited trial)
+    more over 8 s: the period-averaged heads agree within 0.05 um (0.05
+    rad; measured 0.017) and 0.5 um (0.6 rad; measured 0.20) while the
+    turned plans' heads are 1.4 and 16 um from the base's; the base itself
+    is returned to rounding."""
+    lat = 0.16
+    sh = Shadow(MODEL, 0.01, 0.01, 8.0, lat)
+    sh.start(0.0, np.zeros(2), 0.2)
+    for t in np.arange(0.0, 1.0, 0.04):
+        sh.command(t, 0.2)
+    sh.advance(1.0)
+    knots = 1.0 + np.array([0.0, 2.6, 5.2, 7.8])
+    hk = np.array([0.2, 0.5, 0.5, 0.1])
+    te = np.linspace(1.0, 1.0 + 64 * 0.125, 64 * 16 + 1)
+    heads, pivots = sh.rollout(knots, hk, te[-1], te)
+    base = {"hk": hk, "heads": heads, "pivots": pivots}
+    h0, p0 = rotated(base, np.zeros(te.size))
+    assert np.abs(h0 - heads).max() < 1e-18 and np.abs(p0 - pivots).max() < 1e-18
+
+    def means(x):
+        c = np.cumsum(np.vstack([[0, 0], (x[1:] + x[:-1]) / 2]), 0)
+        return (c[16::8] - c[:-16:8][:len(c[16::8])]) / 16
+
+    for dh, tol, moved in ((np.array([0.0, 0.0, 0.05, 0.05]), 0.05e-6, 1e-6),
+                           (np.array([0.0, 0.6, 0.6, 0.6]), 0.5e-6, 10e-6)):
+        full, _ = sh.rollout(knots, hk + dh, te[-1], te)
+        turned, _ = rotated(base, np.interp(te, knots + lat, dh))
+        err = np.hypot(*(means(turned) - means(full)).T).max()
+        assert err < tol, err
+        assert np.hypot(*(means(full) - means(heads)).T).max() > moved
 
 
 def test_mpc_meets_the_tracking_targets_on_the_square():

@@ -259,9 +259,10 @@ def test_a_dead_pool_worker_is_replaced_and_a_killer_recorded_lost(tmp_path):
 
 
 def test_an_evaluation_past_its_time_budget_is_recorded_as_timed_out(tmp_path):
-    # 3 Hz over 400 periods at rtol 1e-9 takes ~4 s here, over 4 periods at
-    # rtol 1e-5 0.013 s: a 1 s budget parts them at any load
-    slow = ["--freqs", "3", "--periods", "400", "--steady", "2", "--rtol", "1e-9"]
+    # 3 Hz over 4000 periods at rtol 1e-9 would take ~10 s here, over 4
+    # periods at rtol 1e-5 ~5 ms: a 1 s budget parts them at any load (and
+    # stops the slow one after 1 s)
+    slow = ["--freqs", "3", "--periods", "4000", "--steady", "2", "--rtol", "1e-9"]
     r = _run("mml-sweep", *slow, "--time-budget", "1", "--json", "--jobs", "1",
              "--out", str(tmp_path))
     assert r.returncode == 1
@@ -273,14 +274,14 @@ def test_an_evaluation_past_its_time_budget_is_recorded_as_timed_out(tmp_path):
     # the library: the fast point's result stands beside the slow one's failure
     spec = [[preset("table1").to_dict(), [0.0, 0.0]]]
     pts = [{"specs": spec, "f": 3.0, "bx": 0.01, "by": 0.01, "rtol": rt, "periods": per,
-            "hydro": {"hydro": "rft"}} for rt, per in ((1e-9, [400, 2]), (1e-5, [4, 2]))]
+            "hydro": {"hydro": "rft"}} for rt, per in ((1e-9, [4000, 2]), (1e-5, [4, 2]))]
     with Study(jobs=2, budget_s=1.0, quiet=True) as st:
         recs = st.map("sweep.point", sweep_mod.point, pts)
     assert [r.status for r in recs] == ["timeout", "ok"]
     assert recs[1].outputs == sweep_mod.point(**pts[1])
     with pytest.raises(sweep_mod.StudyFailed) as e:
         with Study(jobs=1, budget_s=0.2, quiet=True) as s2:
-            sweep_mod.sweep(preset("table1"), [3.0], rtol=1e-9, periods=(400, 2), study=s2)
+            sweep_mod.sweep(preset("table1"), [3.0], rtol=1e-9, periods=(4000, 2), study=s2)
     assert e.value.failures[0]["status"] == "timeout" and e.value.rows == []
 
 

@@ -176,9 +176,14 @@ class CoilLimits:
         self.b_max, self.slew = float(b_max_t), float(slew_t_per_s)
 
     def apply(self, B_cmd, dt: float) -> np.ndarray:
-        B, over = clamp_norm(B_cmd, self.b_max)
-        if over:
-            self.clamped += 1
+        B = np.array(B_cmd, dtype=float)
+        # (the common case, a finite field inside the limit, without the
+        # general clamp's array work: the same result, it changes nothing)
+        if not (B.shape == (2,) and math.isfinite(n := math.hypot(B[0], B[1]))
+                and n <= self.b_max):
+            B, over = clamp_norm(B_cmd, self.b_max)
+            if over:
+                self.clamped += 1
         if math.isfinite(self.slew) and dt > 0:
             d = B - self.B
             step = float(np.hypot(*d))
@@ -312,7 +317,8 @@ class SampleEmitter:
             B[i] = got
             # the waveform's own rate where the coils follow it; where a
             # limit acted, the chord from the previous sample
-            dB[i] = self.source.rate(t) if np.array_equal(got, want) else (got - before) / dt
+            same = got.shape == want.shape and bool((got == want).all())
+            dB[i] = self.source.rate(t) if same else (got - before) / dt
         self.sent_ns = int(times[-1])
         # split on the batch grid: each batch ends at a multiple of batch_ns
         # (or at the newest sample), and each end is a frame of the swimmer

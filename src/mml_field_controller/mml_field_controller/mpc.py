@@ -18,8 +18,12 @@ parts of the horizon (the heading is piecewise linear in time), bounded by
 the turn-rate limit.  A decision is one Gauss-Newton (Levenberg-Marquardt)
 step with a finite-difference Jacobian from the previous plan shifted in
 time -- a real-time iteration: the iterations accumulate over decisions --
-so its cost is fixed: 5 to 7 rollouts of the horizon (one 8 s rollout is
-~0.1 s on this machine).
+so its cost is fixed.  It takes one rollout of the horizon on the model;
+the finite-difference Jacobian and the trial steps turn that rollout
+instead of repeating it (:func:`rotated`: the model is invariant under
+rotations, so a field axis turned by a slowly changing angle turns the
+motion's increments by it), which makes a decision one rollout (~25 ms)
+instead of 5 to 7 (``rotated_trials=False`` keeps them all full rollouts).
 
 The horizon must be long.  The head trails the pivot by ~40 um, so a turn
 begun now shows its benefit for the head only after the swimmer has covered
@@ -80,6 +84,10 @@ class MPCSettings:
     tolerance_m: float = 5e-6       # the arrival tolerance (the controller's)
     iterations: int = 1             # Gauss-Newton iterations per decision
     rtol: float = 1e-3              # integrator tolerance of the rollouts
+    # the Jacobian's and the trial's rollouts as the base rollout turned
+    # (:func:`rotated`): one rollout of the model per decision instead of
+    # 5 to 7; False: every one a rollout of the model
+    rotated_trials: bool = True
 
     def __post_init__(self):
         for name in ("horizon_m", "horizon_s", "step_s", "cross_weight", "progress_weight", "rtol"):
@@ -151,7 +159,8 @@ class Shadow:
 
     # ----------------------------------------------------------- physics
     def _field(self, tk, hk):
-        return fields.Steered(_heading_fn(tk, hk), self.b_par, self.b_perp, self.f)
+        return fields.Steered(_heading_fn(tk, hk), self.b_par, self.b_perp, self.f,
+                              headings=lambda ts: np.interp(ts, tk, hk))
 
     def _applied(self):
         """Knots of the heading the coils apply: the commands, ``latency`` later."""
@@ -216,6 +225,29 @@ class Shadow:
         return self.head_and_pivot(ys)
 
     rtol_rollout = 1e-3
+
+
+def rotated(base: dict, dphi: np.ndarray):
+    """(heads, pivots) of a rollout whose field axis turns by ``dphi`` (at
+    each sample, rad) more than the base rollout's: the base's motion with
+    every pivot increment, and the head about its pivot, turned by that
+    much.  Exact for the base itself, and to first order in how fast dphi
+    changes against the swimmer's alignment (~27 ms for Table 1) for any
+    size of turn: the swimmer's stroke in a turned field is the turned
+    stroke (the model is invariant under rotations)."""
+    heads, pivots = base["heads"], base["pivots"]
+    mid = 0.5 * (dphi[1:] + dphi[:-1])
+    d = np.diff(pivots, axis=0)
+    c, s = np.cos(mid), np.sin(mid)
+    inc = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], -1)
+    p = np.empty_like(pivots)
+    p[0] = pivots[0]
+    np.cumsum(inc, axis=0, out=p[1:])
+    p[1:] += pivots[0]
+    r = heads - pivots
+    c, s = np.cos(dphi), np.sin(dphi)
+    h = p + np.stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1]], -1)
+    return h, p
 
 
 def straight_speed(model: ChainModel, b_par_t, b_perp_t, frequency_hz) -> float:
@@ -371,9 +403,15 @@ class MPC:
         # (the head against its current leg and the next: a fast swimmer's
         # horizon can reach past the next corner, and a point near a later
         # leg is not on the path)
+        base = {}
+
         def residuals(x):
             hk = h0 + np.r_[0.0, np.cumsum(x)]
-            heads, pivots = sh.rollout(knots, hk, t_end, te)
+            if not base or not s.rotated_trials:
+                heads, pivots = sh.rollout(knots, hk, t_end, te)
+                base.update(hk=hk, heads=heads, pivots=pivots)
+            else:
+                heads, pivots = rotated(base, np.interp(te, knots + sh.latency, hk - base["hk"]))
             ah = period_means(heads)
             dist, sh_ = self.path.project(ah, leg, leg + 2)
             dq, sk = pp.project(period_means(pivots), lo, hi)

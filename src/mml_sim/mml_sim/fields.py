@@ -118,14 +118,19 @@ def turn_heading(t: float, T_max: float) -> float:
 class Steered(Waveform):
     """Eq. 13: B = B_par e_theta(t) + B_perp sin(omega t) e_theta(t)^perp.
 
-    ``heading`` is a function theta(t) (rad).
+    ``heading`` is a function theta(t) (rad); ``headings``, if given, the
+    same function of an array of times (then :meth:`values` is vectorised).
     """
 
     def __init__(self, heading: Callable[[float], float], B_par: float = 0.01,
-                 B_perp: float = 0.01, frequency_hz: float = 8.0, phase: float = 0.0):
+                 B_perp: float = 0.01, frequency_hz: float = 8.0, phase: float = 0.0,
+                 headings: Callable | None = None):
         if not callable(heading):
             raise ValueError("heading: must be callable theta(t)")
+        if headings is not None and not callable(headings):
+            raise ValueError("headings: must be callable theta(ts) on an array of times")
         self.heading = heading
+        self.headings = headings
         self.B_par = _finite("B_par", B_par)
         self.B_perp = _finite("B_perp", B_perp)
         self.f = _positive("frequency_hz", frequency_hz)
@@ -137,6 +142,15 @@ class Steered(Waveform):
         c, s = math.cos(th), math.sin(th)
         osc = self.B_perp * math.sin(self.omega * t + self.phase)
         return np.array([self.B_par * c - osc * s, self.B_par * s + osc * c])
+
+    def values(self, ts):
+        if self.headings is None:
+            return super().values(ts)
+        ts = np.asarray(ts, dtype=float)
+        th = np.asarray(self.headings(ts), dtype=float)
+        c, s = np.cos(th), np.sin(th)
+        osc = self.B_perp * np.sin(self.omega * ts + self.phase)
+        return np.stack([self.B_par * c - osc * s, self.B_par * s + osc * c], -1)
 
     def heading_rate(self, t: float) -> float:
         d = 1e-6
@@ -379,8 +393,10 @@ class SampleTrack(Waveform):
             return np.zeros((ts.size, 2))
         if n == 1:
             return np.repeat(self.B[:1], ts.size, axis=0)
-        i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, n - 2)
-        u = np.clip((ts - self.t[i]) * self._inv_h[i], 0.0, 1.0)[:, None]
+        # (np.minimum / np.maximum: the same numbers as np.clip, without its
+        # wrapper's cost, which was a third of a call)
+        i = np.minimum(np.maximum(np.searchsorted(self.t, ts, side="right") - 1, 0), n - 2)
+        u = np.minimum(np.maximum((ts - self.t[i]) * self._inv_h[i], 0.0), 1.0)[:, None]
         c = self._coef[i]
         return c[:, 0] + u * (c[:, 1] + u * (c[:, 2] + u * c[:, 3]))
 

@@ -148,7 +148,9 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     else:
         T, Y = np.array(ts), np.array(ys)
     Y = model.to_si(Y)
-    Bs = np.array([np.asarray(field(tt), dtype=float) for tt in T]).reshape(-1, 2)
+    values = getattr(field, "values", None)
+    Bs = (np.asarray(values(T), dtype=float) if values is not None else
+          np.array([np.asarray(field(tt), dtype=float) for tt in T])).reshape(-1, 2)
     return Solution(T, Y, Bs, core.nsteps, core.nrejected, model.nfev - nfev0,
                     model.nlu - nlu0, model)
 
@@ -211,15 +213,21 @@ def _dense_eval(steps, te, y0):
         return out
     tb = np.array([s[1] for s in steps])
     idx = np.clip(np.searchsorted(tb, te, side="left"), 0, len(steps) - 1)
-    for n, (tt, i) in enumerate(zip(te, idx)):
-        ta, tB, poly = steps[i]
-        if tt <= ta:
-            tau = 0.0
-        elif tt >= tB:
-            tau = 1.0
-        else:
-            tau = (tt - ta) / (tB - ta)
-        out[n] = poly(tau)[0]
+    M = getattr(steps[0][2], "M", None)
+    if M is not None and all(getattr(p, "M", None) is M for _, _, p in steps):
+        # Radau IIA's collocation polynomials: every time in one product
+        # with the Lagrange weights of its step
+        ta = np.array([s[0] for s in steps])
+        tau = np.clip((te - ta[idx]) / (tb[idx] - ta[idx]), 0.0, 1.0)
+        nodes = np.stack([p.nodes for _, _, p in steps])
+        return np.einsum("pk,pkn->pn", M.basis(tau), nodes[idx])
+    # one call of a step's interpolant for all the times in it (te is
+    # sorted, so they are one run of consecutive indices)
+    cuts = np.flatnonzero(np.diff(idx)) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, te.size]):
+        ta, tB, poly = steps[idx[lo]]
+        tau = np.clip((te[lo:hi] - ta) / (tB - ta), 0.0, 1.0)
+        out[lo:hi] = poly(tau)
     return out
 
 

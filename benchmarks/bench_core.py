@@ -75,14 +75,14 @@ def numpy_newton(p, rtol):
 WG = LinearGradient(W, [[2.0, 0.5], [0.5, -2.0]])
 
 
-def spatial(method):
+def spatial(method, kernel=None):
     def run_one(p, rtol):
         m = ChainModel(p)
 
         def run():
             sol = integrate(m, WG, (0, NP * T), t_eval=np.arange(NP + 1) * T,
                             breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
-                            method=method)
+                            method=method, kernel=kernel)
             return steady(sol.y[:, 0]), sol.nsteps / NP
         (d, n), w = best_of(run)
         return d, w, n
@@ -172,12 +172,15 @@ def main():
     gref, _, _ = spatial("radau")(p, 1e-11)
     REPEAT = max(1, a.repeat)
     print(f"  reference (Radau IIA, rtol 1e-11): {gref * 1e6:.7f} um per cycle")
-    print("  Radau IIA (the numpy attempt with the spatial forces):")
+    print("  Radau IIA, the compiled step (a field linear in space):")
     gr = loosest(spatial("radau"), p, gref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+    print("  Radau IIA, the numpy attempt with ChainModel.spatial_forces (any such field):")
+    gn = loosest(spatial("radau", False), p, gref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
     print("  ROS34PW2:")
     gw = loosest(spatial("ros34pw2"), p, gref, [1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9])
-    print(f"  Radau IIA {gr[2] * 1e3:.2f} ms/period (x{gr[2] / o[2]:.1f} the uniform field's), "
-          f"ROS34PW2 {gw[2] * 1e3:.1f} ms/period: Radau x{gw[2] / gr[2]:.1f} faster\n")
+    print(f"  Radau IIA {gr[2] * 1e3:.2f} ms/period (x{gr[2] / o[2]:.2f} the uniform field's; "
+          f"numpy attempt {gn[2] * 1e3:.1f}), ROS34PW2 {gw[2] * 1e3:.1f} ms/period: "
+          f"x{gw[2] / gr[2]:.0f}\n")
     print(f"cost per simulated period against N (Table 1 geometry refined, Radau IIA, rtol {o[0]:.0e}):")
     print(f"{'N':>5} {'ms/period':>10} {'steps/period':>13} {'ms/step':>8} {'disp (um)':>10}")
     rows = []

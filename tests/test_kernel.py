@@ -208,7 +208,8 @@ def test_bad_step_buffers_are_refused():
     def call(**kw):
         a = dict(ictx=core._ictx, ctx=core._ctx, sint=core._sint, sdbl=core._sdbl, y=y,
                  h=4e-3, Bs=Bst, B0=complex(*F8(0.1)), prev=np.empty(0), ratio=1.0, g=np.empty(ns),
-                 flags=6, eta=1.0, max_newton=7, K=np.empty((s, ns)), Q=np.empty((s, ns)))
+                 flags=6, eta=1.0, max_newton=7, K=np.empty((s, ns)), Q=np.empty((s, ns)),
+                 spc=np.empty(0))
         a.update(kw)
         return radau._kernel.radau_attempt(*a.values())
 

@@ -12,6 +12,7 @@ from mml_sim import fields
 from mml_sim.model import ChainModel, SwimmerParams
 from mml_sim.model.integrate import integrate
 from mml_sim.model.params import table1
+from mml_sim.model.radau import RadauCore
 
 N, L_SEG = 10, 10e-6
 M = 8e5 * 0.1e-6 * 1e-6             # Table 1's M = Ms t w (A m)
@@ -130,3 +131,25 @@ def test_a_zero_gradient_on_radau_is_the_uniform_path():
     b = integrate(m, fields.LinearGradient(w, np.zeros((2, 2))), (0.0, 0.5), rtol=1e-6)
     assert a.nsteps == b.nsteps
     assert np.abs(m.to_internal(a.y[-1]) - m.to_internal(b.y[-1])).max() < 1e-9
+
+
+@pytest.mark.parametrize("params", [table1(), table1(40)], ids=["table1", "table1_N40"])
+def test_the_compiled_gradient_step_is_the_numpy_one(params):
+    """A field linear in space on the compiled Radau step (the kernel's
+    segment table) against the numpy attempt with ChainModel.spatial_forces:
+    the same steps and Newton iterations, states to rounding, off the origin
+    in a gradient that moves the swimmer."""
+    m = ChainModel(params)
+    f = fields.LinearGradient(fields.Oscillating(0.01, 0.01, 8.0),
+                              np.array([[20.0, 5.0], [5.0, -20.0]]), origin_m=(5e-6, -8e-6))
+    y0 = m.to_internal(m.straight_state(20e-6, -10e-6, 0.3))
+    runs = []
+    for kernel in (None, False):
+        core = RadauCore(m, 1e-6, 1e-8, np.inf, None, kernel=kernel)
+        y, g = core.step_to(0.0, y0, 0.3, f)
+        runs.append((y, g, core.nsteps, core.nnewton, core.nrejected))
+    (yc, gc, *nc), (yn, gn, *nn) = runs
+    assert nc == nn
+    assert np.abs(yc - yn).max() < 1e-10
+    assert np.abs(gc - gn).max() < 1e-8 * np.abs(gn).max()
+    assert np.abs(m.to_si(yc)[:2] - m.straight_state(20e-6, -10e-6)[:2]).max() > 5e-6

@@ -138,6 +138,7 @@ class Guidance:
         self.leg_t0 = None
         self.heading = None
         self._hist: collections.deque = collections.deque()
+        self._mean = None              # _window_mean of the history as it is (None: not yet)
         self.reached: list[tuple[int, float, float]] = []   # (index, time, miss distance)
         self.skipped: list[int] = []
         self.last_t = None
@@ -224,7 +225,10 @@ class Guidance:
         h = self._hist
         if not h:
             return None
-        return trailing_mean([e[0] for e in h], [(e[1], e[2]) for e in h], self.s.average_s)
+        if self._mean is None:           # (computed once per measurement)
+            self._mean = trailing_mean([e[0] for e in h], [(e[1], e[2]) for e in h],
+                                       self.s.average_s)
+        return self._mean.copy()
 
     def update(self, t: float, xy, yaw: float = 0.0) -> float | None:
         """Feed a measurement (time s, head position m, head angle rad);
@@ -232,6 +236,7 @@ class Guidance:
         xy = np.asarray(xy, dtype=float)
         piv = xy + self.s.pivot_offset_m * np.array([math.cos(yaw), math.sin(yaw)])
         self._hist.append((t, xy, piv))
+        self._mean = None
         # keep one sample at or before the window's start (for interpolation)
         while len(self._hist) > 1 and self._hist[1][0] <= t - self.s.average_s:
             self._hist.popleft()

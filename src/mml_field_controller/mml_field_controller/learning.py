@@ -245,12 +245,22 @@ def linear_episode(weights: list, path: str = "square", seed: int = 0,
     return rollout(env, lambda o: linear_action(w, o), seed=seed)
 
 
+def _single_threaded(make, kwargs):
+    """In a worker process: its BLAS on one thread (the copies already use
+    every core; OpenBLAS's own threads would spin against them), then the
+    environment."""
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=1)
+    return make(**kwargs)
+
+
 def make_vector_env(n: int, asynchronous: bool = False, **kwargs) -> gym.vector.VectorEnv:
     """``n`` copies in one vector environment: synchronous (one process) or
     asynchronous (one worker process per copy, so copies use the cores)."""
     fns = [lambda: SwimmerTrackEnv(**kwargs) for _ in range(n)]
     if asynchronous:
-        return gym.vector.AsyncVectorEnv(fns, context="spawn")
+        return gym.vector.AsyncVectorEnv([lambda: _single_threaded(SwimmerTrackEnv, kwargs)
+                                          for _ in range(n)], context="spawn")
     return gym.vector.SyncVectorEnv(fns)
 
 

@@ -149,8 +149,12 @@ class Steered(Waveform):
         ts = np.asarray(ts, dtype=float)
         th = np.asarray(self.headings(ts), dtype=float)
         c, s = np.cos(th), np.sin(th)
-        osc = self.B_perp * np.sin(self.omega * ts + self.phase)
-        return np.stack([self.B_par * c - osc * s, self.B_par * s + osc * c], -1)
+        osc = np.sin(self.omega * ts + self.phase)
+        osc *= self.B_perp
+        out = np.empty(ts.shape + (2,))
+        out[..., 0] = self.B_par * c - osc * s
+        out[..., 1] = self.B_par * s + osc * c
+        return out
 
     def heading_rate(self, t: float) -> float:
         d = 1e-6
@@ -440,10 +444,19 @@ class LinearGradient(SpatialField):
         self.origin = np.asarray(origin_m, dtype=float).reshape(2)
         self.period = getattr(base, "period", None)
 
+    linear = True     # B0(t) + G x: the compiled Radau step takes it (RadauCore)
+
     def at(self, t, X):
         X = np.asarray(X, dtype=float).reshape(-1, 2)
         B = np.asarray(self.base(t), dtype=float) + (X - self.origin) @ self.G.T
         return B, np.broadcast_to(self.G, (len(X), 2, 2))
+
+    def values(self, ts):
+        """The field at the origin at the times ts (K, 2)."""
+        values = getattr(self.base, "values", None)
+        base = (np.asarray(values(ts), dtype=float) if values is not None
+                else np.array([np.asarray(self.base(float(t)), dtype=float) for t in ts]))
+        return base + (-self.origin) @ self.G.T
 
     def rate(self, t):
         return np.asarray(self.base.rate(t), dtype=float) if hasattr(self.base, "rate") \

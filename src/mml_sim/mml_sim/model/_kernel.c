@@ -336,7 +336,10 @@ done:
  *   Newton      RadauCore._newton around newton_iteration's arithmetic;
  *   estimate    RadauCore._estimate with the filter of filtered_drag.
  * The step-size control stays in Python (RadauCore.step_to), so one call is
- * one attempt and both paths share every decision.
+ * one attempt and both paths share every decision.  The field is uniform,
+ * or linear in space (spc, read_spatial: then the stage residuals and the
+ * velocities take each segment's field and gradient force, and the Newton
+ * matrix the field at the first end, as RadauCore._matrix_field).
  *
  * The assembly is driven by index tables that ChainModel builds
  * (ChainModel.step_constants, layout there and in read_step below).
@@ -591,6 +594,93 @@ static void torques(const dims *d, const double *th, cplx B, double *tq)
     }
 }
 
+/* A field B(x) = B0 + G x that varies linearly in space (fields.LinearGradient,
+ * B0 its value at the origin): the generalised forces of
+ * ChainModel.spatial_forces.  Each magnetic segment i, moment m_i e_i, feels
+ * B_i at its midpoint p_i: the torque m_i e_i x B_i on its body and the
+ * force F_i = G m_i e_i (grad(m.B), G symmetric), whose generalised force
+ * is F_i on (x_1, y_1) and F_i . dp_i/dtheta_k on each body angle (virtual
+ * work: d p_i / d theta_k = c_ik n_k, c_ik = the length of body k for the
+ * bodies before segment i's, its offset in its body plus half its length for
+ * its own).  The segment table spc (float64): nseg, G00, G01, G10, G11, L
+ * (m per internal length), then per segment body, length, offset (internal
+ * lengths), m / (Z L^3) and m / (Z L^2) (torque and force in internal units). */
+typedef struct {
+    int nseg;
+    double G[4], L;
+    const double *seg;
+} spatial;
+
+static int read_spatial(spatial *sp, const dims *d, Py_buffer *b)
+{
+    const double *c = (const double *)b->buf;
+    sp->nseg = 0;
+    if (b->len == 0) return 1;
+    if (b->len < 6 * 8 || c[0] < 1 || c[0] > 1e6 || b->len != (Py_ssize_t)(6 + 5 * (Py_ssize_t)c[0]) * 8) {
+        PyErr_SetString(PyExc_ValueError, "spc: inconsistent sizes");
+        return 0;
+    }
+    sp->nseg = (int)c[0];
+    for (int j = 0; j < 4; j++) sp->G[j] = c[1 + j];
+    sp->L = c[5];
+    sp->seg = c + 6;
+    for (int i = 0; i < sp->nseg; i++) {
+        double bb = sp->seg[5 * i];
+        if (!(bb >= 0 && bb < d->nb) || (i > 0 && bb < sp->seg[5 * (i - 1)])) {
+            PyErr_SetString(PyExc_ValueError, "spc: segment bodies out of range or order");
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* force (2) and torques (nb) of the field at state q (internal units: a
+ * force in Z L^2 times an internal length is a torque in Z L^3); acc: 2 nb
+ * scratch (the force on each body) */
+static void spatial_loads(const dims *d, const spatial *sp, const double *q, cplx B0,
+                          double *force, double *tq, double *acc)
+{
+    const int nb = d->nb;
+    const double *th = q + 2, *G = sp->G;
+    double *bfx = acc, *bfy = acc + nb;
+    double px = q[0], py = q[1];              /* the current segment's first end */
+    double fx = 0.0, fy = 0.0;
+    for (int b = 0; b < nb; b++) { tq[b] = 0.0; bfx[b] = 0.0; bfy[b] = 0.0; }
+    for (int i = 0; i < sp->nseg; i++) {
+        const double *sg = sp->seg + 5 * i;
+        const int b = (int)sg[0];
+        const double l = sg[1], off = sg[2], mt = sg[3], mf = sg[4];
+        const double c = cos(th[b]), s = sin(th[b]);
+        const double mx = px + 0.5 * l * c, my = py + 0.5 * l * s;     /* midpoint */
+        const double Bx = creal(B0) + sp->L * (G[0] * mx + G[1] * my);
+        const double By = cimag(B0) + sp->L * (G[2] * mx + G[3] * my);
+        tq[b] += mt * (c * By - s * Bx);                                /* e x B */
+        const double Fx = mf * (G[0] * c + G[2] * s);                   /* G^T m */
+        const double Fy = mf * (G[1] * c + G[3] * s);
+        fx += Fx; fy += Fy;
+        tq[b] += (off + 0.5 * l) * (-s * Fx + c * Fy);   /* its own body's lever */
+        bfx[b] += Fx; bfy[b] += Fy;
+        px += l * c; py += l * s;
+    }
+    force[0] = fx; force[1] = fy;
+    /* the bodies after k pull body k's angle by Lb_k n_k . (their force) */
+    double ax = 0.0, ay = 0.0;
+    for (int k = nb - 1; k >= 0; k--) {
+        tq[k] += d->ch.Lb[k] * (-sin(th[k]) * ax + cos(th[k]) * ay);
+        ax += bfx[k]; ay += bfy[k];
+    }
+}
+
+/* the springs' torques on the bodies (eq. 2), added to tq */
+static void add_springs(const dims *d, const double *th, double *tq)
+{
+    for (int b = 0; b < d->nb - 1; b++) {
+        double kd = d->ch.kap[b] * (th[b + 1] - th[b]);
+        tq[b] += kd;
+        tq[b + 1] -= kd;
+    }
+}
+
 /* A0 at angles th (ChainModel._assemble) into ab (ldab*n, real), and the
  * solution u of A0 u = (0, 0, torques at B) (ChainModel._gbsv); lu, piv,
  * bas: scratch.  Returns 0, or the gbtrf info of a singular matrix. */
@@ -610,6 +700,35 @@ static int setup_solve(const dims *d, const stepc *t, const double *th, cplx B,
     for (int b = 0; b < nb; b++) u[d->w_index[b]] = tq[b];
     band_solve_d(n, d->kl, d->ku, d->ldab, lu, piv, u);
     return 0;
+}
+
+/* the uniform field the Newton matrix is taken in (RadauCore._matrix_field):
+ * B itself, or in a field that varies in space B0 + G x at the first end */
+static cplx matrix_field(const spatial *sp, cplx B0, const double *q)
+{
+    if (!sp->nseg) return B0;
+    const double *G = sp->G;
+    return B0 + sp->L * (G[0] * q[0] + G[1] * q[1]) + I * sp->L * (G[2] * q[0] + G[3] * q[1]);
+}
+
+/* the velocity g at q in a field that varies in space (ChainModel.
+ * velocity_spatial), with the factors lu, piv of the Newton-Euler matrix at
+ * q (setup_solve); ld: 3 nb + 2 scratch */
+static void spatial_velocity(const dims *d, const spatial *sp, const double *q, cplx B0,
+                             const double *lu, const int *piv, double *ld, double *u,
+                             double *g)
+{
+    const int nb = d->nb, n = d->nne;
+    double *tq = ld + 2;
+    spatial_loads(d, sp, q, B0, ld, tq, ld + 2 + nb);
+    add_springs(d, q + 2, tq);
+    /* the Newton-Euler system for these loads (u: n scratch) */
+    memset(u, 0, (size_t)n * sizeof(double));
+    u[0] = ld[0]; u[1] = ld[1];
+    for (int b = 0; b < nb; b++) u[d->w_index[b]] = tq[b];
+    band_solve_d(n, d->kl, d->ku, d->ldab, lu, piv, u);
+    g[0] = u[0]; g[1] = u[1];
+    for (int b = 0; b < nb; b++) g[2 + b] = u[d->w_index[b]];
 }
 
 /* C0 (ChainModel._shape_jacobian) at angles th, solution u, field B */
@@ -644,14 +763,26 @@ typedef struct {
 
 /* one Newton iteration (newton_iteration's arithmetic, the real block in
  * real numbers); returns the scaled RMS of hA dK */
-static double iterate(const dims *d, double *Q, double *K, const cplx *Bc,
-                      const double *hA, const factors *f, cplx *rhs, double *x0,
-                      cplx *e, cplx *C, double *r, double *dK)
+static double iterate(const dims *d, const spatial *sp, double *Q, double *K,
+                      const cplx *Bc, const double *hA, const factors *f, cplx *rhs,
+                      double *x0, cplx *e, cplx *C, double *r, double *dK, double *ld)
 {
     const int nb = d->nb, s = d->s, k = d->k, n = d->nne, ns = d->ns;
     const int size = d->ldab * n;
-    for (int i = 0; i < s; i++)
-        stage_residual(nb, &d->ch, Q + i * ns, K + i * ns, 1, Bc[i], e, C, r + i * ns);
+    for (int i = 0; i < s; i++) {
+        double *ri = r + i * ns;
+        if (!sp->nseg) {
+            stage_residual(nb, &d->ch, Q + i * ns, K + i * ns, 1, Bc[i], e, C, ri);
+            continue;
+        }
+        /* ChainModel.residual_spatial: the drag, minus the field's and the
+           springs' generalised forces (ld: force, torques, 2 nb scratch) */
+        stage_residual(nb, &d->ch, Q + i * ns, K + i * ns, 0, 0.0, e, C, ri);
+        spatial_loads(d, sp, Q + i * ns, Bc[i], ld, ld + 2, ld + 2 + nb);
+        add_springs(d, Q + i * ns + 2, ld + 2);
+        ri[0] -= ld[0]; ri[1] -= ld[1];
+        for (int b = 0; b < nb; b++) ri[2 + b] -= ld[2 + b];
+    }
     memset(x0, 0, (size_t)n * sizeof(double));
     for (int m = 0; m < ns; m++) {
         double z = 0.0;
@@ -721,18 +852,20 @@ static double scaled(const dims *d, const double *x)
 
 static PyObject *radau_attempt(PyObject *self, PyObject *args)
 {
-    Py_buffer bi, bc, bs, bd, by, bb, bp, bg, bk, bq;
+    Py_buffer bi, bc, bs, bd, by, bb, bp, bg, bk, bq, bx;
     double h, ratio, eta;
     Py_complex B0c;
     int flags, max_newton;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*dy*Dy*dw*idiw*w*", &bi, &bc, &bs, &bd, &by, &h,
-                          &bb, &B0c, &bp, &ratio, &bg, &flags, &eta, &max_newton, &bk, &bq))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*dy*Dy*dw*idiw*w*y*", &bi, &bc, &bs, &bd, &by, &h,
+                          &bb, &B0c, &bp, &ratio, &bg, &flags, &eta, &max_newton, &bk, &bq,
+                          &bx))
         return NULL;
     PyObject *result = NULL;
     void *work = NULL;
     dims d;
     stepc t;
-    if (!read_core(&d, &bi, &bc) || !read_step(&t, &d, &bs, &bd))
+    spatial sp;
+    if (!read_core(&d, &bi, &bc) || !read_step(&t, &d, &bs, &bd) || !read_spatial(&sp, &d, &bx))
         goto done;
     const int nb = d.nb, s = d.s, k = d.k, n = d.nne, ns = d.ns;
     const int ldab = d.ldab, size = ldab * n;
@@ -755,7 +888,7 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
 
     /* scratch */
     size_t nd = 5 * (size_t)size + 10 * nb + 4 * (size_t)n + 4 * (size_t)s * ns + 4 * ns +
-                (size_t)s * s + (size_t)(s + 1) * ns;
+                (size_t)s * s + (size_t)(s + 1) * ns + 3 * (size_t)nb + 2;
     size_t nz = (size_t)(k - 1) * (size + 2 * (size_t)n) + 2 * nb;
     size_t ni = (size_t)k * n + n;
     work = malloc(nz * sizeof(cplx) + nd * sizeof(double) + ni * sizeof(int));
@@ -772,8 +905,9 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
     f.i0 = f.d0 + size;
     double *u = f.i0 + n, *gw = u + n, *x0 = gw + n, *r = x0 + n, *dK = r + (size_t)s * ns;
     double *yJ = dK + (size_t)s * ns, *err = yJ + ns, *tmp = err + ns, *g1 = tmp + ns;
-    double *hA = g1 + ns;
-    f.p0 = (int *)(hA + (size_t)s * s + (size_t)(s + 1) * ns);
+    double *hA = g1 + ns;                          /* then P, (s + 1) ns */
+    double *ld = hA + (size_t)s * s + (size_t)(s + 1) * ns;   /* loads, 3 nb + 2 */
+    f.p0 = (int *)(ld + 3 * (size_t)nb + 2);
     f.pz = f.p0 + n;
     int *dpiv = f.pz + (size_t)(k - 1) * n;
     int status = 0, nit = 0, info = 0, nsolve = 0;
@@ -781,18 +915,22 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
 
     /* the velocity at (t, y), if not given */
     if (!(flags & HAVE_G) || restart) {
-        info = setup_solve(&d, &t, y + 2, B0, A0, dlu, dpiv, bas, u);
+        info = setup_solve(&d, &t, y + 2, matrix_field(&sp, B0, y), A0, dlu, dpiv, bas, u);
         nsolve++;
         if (info) { status = 2; goto out; }
-        g[0] = u[0]; g[1] = u[1];
-        for (int b = 0; b < nb; b++) g[2 + b] = u[d.w_index[b]];
+        if (sp.nseg)
+            spatial_velocity(&d, &sp, y, B0, dlu, dpiv, ld, gw, g);
+        else {
+            g[0] = u[0]; g[1] = u[1];
+            for (int b = 0; b < nb; b++) g[2 + b] = u[d.w_index[b]];
+        }
     }
     /* the stage guesses and the state of the Newton matrix */
     cplx Bj;
     if (restart) {
         for (int i = 0; i < s; i++) memcpy(K + i * ns, g, (size_t)ns * sizeof(double));
         memcpy(yJ, y, (size_t)ns * sizeof(double));
-        Bj = B0;                          /* and A0, u are at (y, B0) already */
+        Bj = matrix_field(&sp, B0, y);    /* and A0, u are at (y, Bj) already */
     } else {
         const double *prev = (const double *)bp.buf;
         double *P = hA + (size_t)s * s;
@@ -817,7 +955,7 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
                 K[i * ns + m] = acc / h;
             }
         memcpy(yJ, P + s * ns, (size_t)ns * sizeof(double));
-        Bj = Bs[s];
+        Bj = matrix_field(&sp, Bs[s], yJ);
         info = setup_solve(&d, &t, yJ + 2, Bj, A0, dlu, dpiv, bas, u);
         nsolve++;
         if (info) { status = 2; goto out; }
@@ -851,7 +989,7 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
     double dns[64], et = pow(eta > 1e-10 ? eta : 1e-10, 0.8);
     int ok = 0;
     for (int it = 0; it < max_newton; it++) {
-        double dn = iterate(&d, Q, K, Bs, hA, &f, rhs, x0, e, C, r, dK);
+        double dn = iterate(&d, &sp, Q, K, Bs, hA, &f, rhs, x0, e, C, r, dK, ld);
         nit = it + 1;
         if (!isfinite(dn)) break;
         dns[it] = dn;
@@ -882,11 +1020,16 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
             if (!(en > 1.0 && restart) || pass == 1) break;
             /* RADAU5's second estimate after a restart: f at y0 + err */
             for (int m = 0; m < ns; m++) tmp[m] = y[m] + err[m];
-            info = setup_solve(&d, &t, tmp + 2, B0, A0, dlu, dpiv, bas, u);
+            info = setup_solve(&d, &t, tmp + 2, matrix_field(&sp, B0, tmp), A0, dlu, dpiv,
+                               bas, u);
             nsolve++;
             if (info) { en = INFINITY; break; }
-            g1[0] = u[0]; g1[1] = u[1];
-            for (int b = 0; b < nb; b++) g1[2 + b] = u[d.w_index[b]];
+            if (sp.nseg)
+                spatial_velocity(&d, &sp, tmp, B0, dlu, dpiv, ld, gw, g1);
+            else {
+                g1[0] = u[0]; g1[1] = u[1];
+                for (int b = 0; b < nb; b++) g1[2 + b] = u[d.w_index[b]];
+            }
         }
         if (!isfinite(en)) en = 1e10;
     }
@@ -897,7 +1040,7 @@ done:
     PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&bs);
     PyBuffer_Release(&bd); PyBuffer_Release(&by); PyBuffer_Release(&bb);
     PyBuffer_Release(&bp); PyBuffer_Release(&bg); PyBuffer_Release(&bk);
-    PyBuffer_Release(&bq);
+    PyBuffer_Release(&bq); PyBuffer_Release(&bx);
     return result;
 }
 
@@ -911,7 +1054,7 @@ static PyMethodDef methods[] = {
      "the filter of the Radau error estimate."},
     {"radau_attempt", radau_attempt, METH_VARARGS,
      "radau_attempt(ictx, ctx, sint, sdbl, y, h, Bs, B0, prev, ratio, g, flags, eta,\n"
-     "max_newton, K, Q) -> (status, en, newton_iterations, eta, velocity_solves).\n"
+     "max_newton, K, Q, spc) -> (status, en, newton_iterations, eta, velocity_solves).\n"
      "One attempted Radau IIA step (see the module source); status 0 converged,\n"
      "1 Newton failed, 2 a singular matrix.  g, K and Q are written."},
     {NULL, NULL, 0, NULL}};

@@ -81,3 +81,16 @@ class SpatialForms:
             r -= self.applied(Q)
         return r
 
+    def gradient_table(self, G) -> np.ndarray:
+        """What the compiled Radau step takes of a field B0 + G x (layout at
+        read_spatial in _kernel.c): the gradient, the length unit and each
+        segment's body, length and offset in its body (internal lengths) and
+        moment in internal torque and force units."""
+        p, u = self.params, self.units
+        m_seg = p.magnetization * p.lengths
+        seg = np.stack([self.body_of_segment.astype(float), p.lengths / u.L,
+                        self.segment_offset / u.L, m_seg / u.torque,
+                        m_seg / (u.Z * u.L ** 2)], 1)
+        return np.concatenate([[p.n_segments], np.asarray(G, dtype=float).reshape(4), [u.L],
+                               seg.ravel()])
+

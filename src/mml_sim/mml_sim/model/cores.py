@@ -5,8 +5,9 @@ segment length, see ChainModel.to_internal):
 
 * ``RadauCore`` (:mod:`.radau`): Radau IIA collocation on the banded chain,
   each attempted step one call of the compiled kernel; the default, also
-  for a field that varies in space (its numpy attempt with the spatial
-  forces: ~10x fewer steps than ROS34PW2 at the same accuracy).
+  for a field that varies in space (compiled for one linear in space, the
+  numpy attempt with the spatial forces for any other: ~10x fewer steps
+  than ROS34PW2 at the same accuracy).
 * ``RosenbrockCore``: the Rosenbrock-W method ROS34PW2 (Rang & Angermann
   2005: 4 stages, order 3, embedded order 2, L-stable, stiffly accurate).
   A W-method keeps its order with *any* matrix in place of the Jacobian,

@@ -41,7 +41,9 @@ overhead is the whole cost, so the compiled kernel (``_kernel.c``, built
 with the package) does one whole attempted step in one call: the
 prediction, the Newton matrix and its shape derivative, the banded
 factorisations (the real shift in real arithmetic), the simplified Newton
-iteration and the error estimate.  Python keeps the step-size control and
+iteration and the error estimate -- in a uniform field or one linear in
+space (``fields.LinearGradient``: the kernel evaluates each segment's field,
+torque and gradient force).  Python keeps the step-size control and
 the dense output, so both paths share every decision.  The numpy attempt
 (``RadauCore._attempt_numpy`` with ``_iterate_numpy`` / ``_filter_numpy``)
 stays the reference the tests hold the kernel to, and serves when the
@@ -205,6 +207,7 @@ class RadauCore:
         self._nit = 0          # Newton iterations of the last attempt
         self._hacc = self._eacc = None   # last accepted step and its error
         self._prev = None      # (t0, t1, h, dense) of the last accepted step
+        self._spc = _EMPTY     # the kernel's segment table of a linear gradient
 
     def _norm(self, x) -> float:
         return scaled_rms(x, self.sc)
@@ -258,7 +261,15 @@ class RadauCore:
         # a field that varies in space: the numpy attempt with its forces
         # (the compiled one takes a uniform field)
         self._spatial = getattr(field, "at", None) is not None
-        attempt = self._attempt_numpy if self._spatial else self._attempt
+        attempt = self._attempt
+        self._spc = _EMPTY
+        if self._spatial:
+            # a field linear in space on the compiled step (its segment
+            # table), any other on the numpy attempt with its forces
+            if self.kernel and getattr(field, "linear", False):
+                self._spc = self.m.gradient_table(field.G)
+            else:
+                attempt = self._attempt_numpy
         # a Newton failure on the first attempt may be an undeclared jump
         entry = jump is None
         attempts = 0
@@ -404,8 +415,9 @@ class RadauCore:
         ratio = 1.0 if restart else h / self._prev[2]
         status, en, nit, eta, nsolve = _kernel.radau_attempt(
             self._ictx, self._ctx, self._sint, self._sdbl, y, h,
-            np.ascontiguousarray(Bs[:, 0] + 1j * Bs[:, 1]), B0, prev, ratio, gb, flags,
-            self._eta, self.max_newton, K, nodes[1:])
+            # (B (s + 1, 2) C-ordered is the complex Bx + i By the kernel reads)
+            np.ascontiguousarray(Bs, dtype=float), B0, prev, ratio, gb, flags,
+            self._eta, self.max_newton, K, nodes[1:], self._spc)
         self.nnewton += nit
         self._nit = nit
         m.nfev += nsolve

@@ -119,15 +119,19 @@ class FieldSource:
         ph = self._phase0
         since_mode = self._t_phase - self._t_mode     # tau of the mode's start, negated
         if s.mode == "oscillating":
-            return fields.Steered(lambda tau: s.heading_rad, s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
+            return fields.Steered(lambda tau: s.heading_rad, s.b_par_t, s.b_perp_t, s.frequency_hz, ph,
+                                  headings=lambda tau: np.full(np.shape(tau), s.heading_rad))
         if s.mode == "rotating":
             return fields.Steered(lambda tau: fields.circle_heading(tau + since_mode, s.t_max_s),
-                                  s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
+                                  s.b_par_t, s.b_perp_t, s.frequency_hz, ph,
+                                  headings=lambda tau: fields.circle_heading(
+                                      np.asarray(tau) + since_mode, s.t_max_s))
         if s.mode == "turn":
             return fields.Steered(lambda tau: fields.turn_heading(tau + since_mode, s.t_max_s),
                                   s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "steer":
-            return fields.Steered(lambda tau: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
+            return fields.Steered(lambda tau: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, ph,
+                                  headings=lambda tau: np.full(np.shape(tau), self.heading))
         if s.mode == "constant":
             c, sn = math.cos(s.heading_rad), math.sin(s.heading_rad)
             return fields.Constant(s.b_par_t * c - s.b_perp_t * sn, s.b_par_t * sn + s.b_perp_t * c)
@@ -141,6 +145,21 @@ class FieldSource:
             r, _, wave = f
             return r * np.asarray(wave(t - self._t_phase), dtype=float)
         return np.asarray(self._wave(t - self._t_phase), dtype=float)
+
+    def batch(self, ts):
+        """(B (K, 2), dB/dt (K, 2)) at the times ts in one vectorised
+        evaluation where the mode's waveform offers it (the heading held, no
+        fade under way), else None (then call and rate per time)."""
+        if self.s.mode == "steer" and not math.isfinite(self.heading):
+            return None
+        rates = getattr(self._wave, "rates", None)
+        if rates is None:
+            return None
+        tau = np.asarray(ts, dtype=float) - self._t_phase
+        dB = rates(tau)
+        if dB is None:
+            return None
+        return self._wave.values(tau), dB
 
     def rate(self, t: float) -> np.ndarray:
         """dB/dt (T/s) of the current mode at t (the heading held)."""
@@ -174,6 +193,21 @@ class CoilLimits:
         if not (slew_t_per_s > 0):
             raise ValueError(f"slew_t_per_s: must be > 0, got {slew_t_per_s!r}")
         self.b_max, self.slew = float(b_max_t), float(slew_t_per_s)
+
+    def within(self, Bs: np.ndarray, dt: float, first: bool = False) -> bool:
+        """Whether :meth:`apply` would pass every row of Bs (K, 2), one every
+        dt from the field now, unchanged (``first``: the first row is the
+        very first sample, which the slew rate does not limit)."""
+        n = np.hypot(Bs[:, 0], Bs[:, 1])
+        if not bool(np.all(n <= self.b_max)):      # (NaN: not within)
+            return False
+        if not math.isfinite(self.slew):
+            return True
+        d = np.diff(np.vstack([self.B.reshape(1, 2), Bs]), axis=0)
+        step = np.hypot(d[:, 0], d[:, 1])
+        if first:
+            step = step[1:]
+        return bool(np.all(step <= self.slew * dt))
 
     def apply(self, B_cmd, dt: float) -> np.ndarray:
         B = np.array(B_cmd, dtype=float)
@@ -309,7 +343,16 @@ class SampleEmitter:
         B = np.empty((times.size, 2))
         dB = np.empty((times.size, 2))
         dt = self.period * 1e-9
-        for i, tn in enumerate(times):
+        # the common case in one evaluation: ideal coils, and neither limit
+        # acts on any sample of the batch (|B| <= b_max, each change within
+        # the slew rate), so each sample is the waveform's value and rate
+        fast = self.source.batch(times * 1e-9) if type(self.coils) is CoilLimits else None
+        times_loop = times
+        if fast is not None and self.coils.within(fast[0], dt, first=self.sent_ns < 0):
+            B[:], dB[:] = fast
+            self.coils.B = B[-1].copy()
+            times_loop = ()
+        for i, tn in enumerate(times_loop):
             t = tn * 1e-9
             want = self.source(t)
             before = self.coils.B.copy()

@@ -160,6 +160,26 @@ class Steered(Waveform):
         d = 1e-6
         return (self.heading(t + d) - self.heading(t - d)) / (2 * d)
 
+    def rates(self, ts) -> np.ndarray | None:
+        """dB/dt at the times ts (K, 2), vectorised like :meth:`values`
+        (the heading's rate by the same central difference); None without
+        ``headings``."""
+        if self.headings is None:
+            return None
+        ts = np.asarray(ts, dtype=float)
+        d = 1e-6
+        th = np.asarray(self.headings(ts), dtype=float)
+        dth = (np.asarray(self.headings(ts + d), dtype=float)
+               - np.asarray(self.headings(ts - d), dtype=float)) / (2 * d)
+        c, s = np.cos(th), np.sin(th)
+        ph = self.omega * ts + self.phase
+        osc = self.B_perp * np.sin(ph)
+        dosc = self.B_perp * self.omega * np.cos(ph)
+        out = np.empty(ts.shape + (2,))
+        out[..., 0] = -self.B_par * dth * s - dosc * s - osc * dth * c
+        out[..., 1] = self.B_par * dth * c + dosc * c - osc * dth * s
+        return out
+
     def rate(self, t):
         th, dth = self.heading(t), self.heading_rate(t)
         c, s = math.cos(th), math.sin(th)

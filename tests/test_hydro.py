@@ -188,3 +188,38 @@ def test_the_default_discretisation_is_within_its_stated_error():
                        periods=4, steady=1, rtol=1e-4)
     assert abs(d8 - d16) <= STATED_ERROR[DEFAULT_POINTS] * abs(d16), (d8, d16)
     assert STATED_ERROR[4] > STATED_ERROR[DEFAULT_POINTS]
+
+
+def test_the_stokeslet_matrix_is_the_blake_tensor():
+    """stokeslet_matrix writes model.blake.stokeslet's tensor straight into
+    the (3P, 3P) layout: the same matrix to rounding."""
+    from mml_sim.model.blake import stokeslet
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(40, 3)) * 1e-5
+    e = rng.uniform(1e-7, 3e-7, 40)
+    G = stokeslet(X, X, (e[:, None] + e[None, :]) / 2)
+    ref = G.transpose(0, 2, 1, 3).reshape(120, 120) / (8 * math.pi * 5e-3)
+    S = stokeslet_matrix(X, e, 5e-3)
+    assert np.abs(S - ref).max() <= 1e-14 * np.abs(ref).max()
+
+
+def test_the_frozen_resistance_jacobian_keeps_the_result():
+    """The dense core's Newton iteration with the resistance frozen
+    (StokesletSwimmer.newton_jacobian) against scipy's finite-difference
+    Jacobian: the same trajectory within the tolerance, in fewer
+    evaluations of the model."""
+    from mml_sim.fields import Oscillating
+    from mml_sim.model import integrate
+    f = Oscillating(0.01, 0.01, 8.0)
+    sw = StokesletSwimmer(table1(), points_per_segment=2, head_points=24)
+    out = []
+    for frozen in (True, False):
+        if not frozen:
+            sw.newton_jacobian = None          # (the core then takes scipy's)
+        sw.nfev = 0
+        sol = integrate(sw, f, (0.0, f.period), rtol=1e-6, atol=1e-8)
+        out.append((sol.y[-1], sw.nfev))
+    (ya, na), (yb, nb) = out
+    assert np.abs(ya[:2] - yb[:2]).max() < 1e-6 * 100e-6 * 10      # m
+    assert np.abs(ya[2:] - yb[2:]).max() < 1e-5                    # rad
+    assert na < nb

@@ -184,3 +184,29 @@ def test_posearray_cdr_is_the_message_serialized():
                 assert p.position == q.position
                 assert abs(p.orientation.z - q.orientation.z) < 1e-15
                 assert abs(p.orientation.w - q.orientation.w) < 1e-15
+
+
+def test_a_node_runs_blas_on_one_thread_unless_asked(monkeypatch):
+    """run_node's first step: BLAS on one thread (OpenBLAS's idle threads
+    spin against the other nodes on a 2-core machine); MML_BLAS_THREADS=N
+    asks for N, 0 keeps the library's own; a bad value is one thread."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from mml_msgs_py.node_utils import one_blas_thread
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    with threadpool_limits(limits=2, user_api="blas"):    # restored on leaving
+        for value, want in (("", 1), ("2", 2), ("x", 1)):
+            threadpool_limits(limits=2, user_api="blas")
+            if value:
+                monkeypatch.setenv("MML_BLAS_THREADS", value)
+            else:
+                monkeypatch.delenv("MML_BLAS_THREADS", raising=False)
+            one_blas_thread()
+            assert blas_threads() and all(n == want for n in blas_threads()), (value, blas_threads())
+        monkeypatch.setenv("MML_BLAS_THREADS", "0")
+        threadpool_limits(limits=2, user_api="blas")
+        one_blas_thread()                     # the library's own: left alone
+        assert all(n == 2 for n in blas_threads())

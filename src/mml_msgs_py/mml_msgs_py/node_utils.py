@@ -206,6 +206,27 @@ class _OrderlyStop:
             self.gc.trigger()
 
 
+def one_blas_thread() -> None:
+    """BLAS on one thread in this process.  A node's matrices are small, and
+    OpenBLAS's worker threads busy-wait after each call: with the rig's four
+    processes on a 2-core machine they took the cores from the other nodes
+    (the learning environment ran 900-1700 steps/s with them, a steady 1700
+    without).  ``MML_BLAS_THREADS=N`` asks for N instead (0: the library's
+    default), e.g. for a swimmer with the hydrodynamic interactions on a
+    machine with cores to spare.  A no-op without threadpoolctl."""
+    import os
+    try:
+        n = int(os.environ.get("MML_BLAS_THREADS", "1"))
+    except ValueError:
+        n = 1
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:            # pragma: no cover - pinned in requirements.txt
+        return
+    if n > 0:
+        threadpool_limits(limits=n)
+
+
 def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
              prog: str | None = None, about: str = "") -> int:
     """The one ``main`` of every mml node (the pattern of ros2/demos' talker).
@@ -236,6 +257,7 @@ def run_node(factory, args=None, on_exit=None, specs: dict | None = None,
     if specs is not None and _wants_help(argv):
         print(usage(prog, specs, about))
         return 0
+    one_blas_thread()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args

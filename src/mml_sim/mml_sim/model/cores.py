@@ -254,7 +254,8 @@ def _dense_scale(model, rtol: float, atol) -> np.ndarray:
 class DenseCore:
     """The core for a model with a dense resistance (``model.dense``: the
     hydrodynamic interactions of :mod:`.hydro`): scipy's Radau IIA (order 5)
-    with its finite-difference Jacobian on ``model.fun_internal``, the same
+    on ``model.fun_internal``, with the model's ``newton_jacobian`` where it
+    has one (the resistance frozen) or scipy's finite differences, the same
     absolute error scale as the banded cores and the module's contract.  A call
     starts the scipy solver afresh with the last step size, except where it
     goes on with a stretch a deadline cut (the same solver, the same steps)."""
@@ -287,9 +288,11 @@ class DenseCore:
             solver = live[2]
         else:
             h0 = None if self.h is None else min(self.h, t_end - t)
+            nj = getattr(self.m, "newton_jacobian", None)
+            jac = None if nj is None else (lambda tt, yy: nj(min(tt, left), yy, field))
             solver = Radau(fun, t, np.asarray(y, dtype=float), t_end, rtol=1e-12,
                            atol=self.sc, max_step=self.max_step,
-                           first_step=h0 if h0 and h0 > 0 else None)
+                           first_step=h0 if h0 and h0 > 0 else None, jac=jac)
         attempts = 0
         self.t_reached = t
         while solver.status == "running":

@@ -76,8 +76,26 @@ def stokeslet_matrix(X: np.ndarray, eps, mu: float) -> np.ndarray:
     X = np.asarray(X, dtype=float)
     P = len(X)
     e = np.broadcast_to(np.asarray(eps, dtype=float), (P,))
-    G = stokeslet(X, X, (e[:, None] + e[None, :]) / 2)
-    return G.transpose(0, 2, 1, 3).reshape(3 * P, 3 * P) / (8 * math.pi * mu)
+    # blake.stokeslet's tensor, written straight into the (3P, 3P) layout
+    # with its scale folded in (the same numbers to rounding; 3x faster)
+    ep = (e[:, None] + e[None, :]) / 2
+    ep *= ep
+    r = [X[:, None, k] - X[None, :, k] for k in range(3)]        # (P, P) each
+    r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    inv = r2 + ep
+    inv = 1.0 / (inv * np.sqrt(inv) * (8 * math.pi * mu))        # 1 / (8 pi mu d^3)
+    diag = (r2 + 2 * ep) * inv
+    S = np.empty((P, 3, P, 3))
+    for i in range(3):
+        ri = r[i] * inv
+        for j in range(i, 3):
+            v = ri * r[j]
+            if i == j:
+                v += diag
+            S[:, i, :, j] = v
+            if j != i:
+                S[:, j, :, i] = v
+    return S.reshape(3 * P, 3 * P)
 
 
 def sphere_drag(n: int, radius: float, mu: float, blob: float = 0.3) -> float:
@@ -124,7 +142,8 @@ def _resistance(X, J, eps, mu, pieces=None) -> np.ndarray:
     if pieces is not None:
         piece = np.repeat(pieces, 3)
         S = np.where(piece[:, None] == piece[None, :], S, 0.0)
-    return J.T @ scipy.linalg.solve(S, J, assume_a="pos")
+    return J.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=False), J,
+                                        check_finite=False)
 
 
 class StokesletSwimmer:
@@ -238,6 +257,26 @@ class StokesletSwimmer:
     def fun_internal(self, t: float, yi: np.ndarray, field) -> np.ndarray:
         m = self.model
         return m.to_internal(self.fun(t, m.to_si(yi), field))
+
+    def newton_jacobian(self, t: float, yi: np.ndarray, field) -> np.ndarray:
+        """The Jacobian the dense core's Newton iteration takes (internal
+        units): R(q)^-1 dQ/dq with the resistance frozen at q -- the stiff
+        part, the springs' and the magnetic torque's, exact; the slow
+        change of R with the shape left out (it changes the iteration's
+        rate, not its result).  One resistance instead of the 2 n + 1 of a
+        finite-difference Jacobian: ~1.4x fewer evaluations per period."""
+        m = self.model
+        jd, jl, ju = m.torque_jacobian(yi, np.asarray(field(t), dtype=float))
+        n = m.n_state
+        dQ = np.zeros((n, n))
+        k = np.arange(n - 2)
+        dQ[2 + k, 2 + k] = jd
+        dQ[3 + k[:-1], 2 + k[:-1]] = jl
+        dQ[2 + k[:-1], 3 + k[:-1]] = ju
+        dQ *= m.units.torque
+        J = np.linalg.solve(self.resistance(m.to_si(yi)), dQ)
+        J[:2] /= m.units.L
+        return J
 
     def jac(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """d fun / d y (SI) by central differences (1e-7 of a body length / rad)."""

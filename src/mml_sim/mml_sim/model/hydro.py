@@ -56,7 +56,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .blake import BLOB_RADIUS, sphere_points, stokeslet  # noqa: F401 (re-exported)
+from .blake import BLOB_RADIUS, sphere_points  # noqa: F401 (re-exported)
 from .blake import sphere_drag as blake_sphere_drag
 from .chain import ChainModel
 from .params import SwimmerParams

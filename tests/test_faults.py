@@ -305,6 +305,10 @@ def test_signals_to_real_processes(ros, lockstep, coils, victim, sig):
         assert ros.spin_until(lambda: probe.on(0.0) and heard(), 60), "the rig never came on"
         t0 = time.monotonic()
         if sig == signal.SIGKILL:
+            # held still while its shared-memory files are noted, so that it
+            # cannot open one more between the note and the kill (a file
+            # left that way failed a CI run's leak check once)
+            os.kill(procs[victim].pid, signal.SIGSTOP)
             killed_shm(procs[victim].pid)
         os.kill(procs[victim].pid, sig)
         assert ros.spin_until(lambda: probe.zero(coils != "ideal"), TIMEOUT + MARGIN + 1.0), \

@@ -285,8 +285,9 @@ def test_sigkill_then_recover_loses_at_most_the_flush_period(ros, tmp_path):
         while (not out.exists() or out.stat().st_size < 20000) and time.monotonic() - t0 < 30:
             time.sleep(0.05)
         time.sleep(1.2)
-        leftovers = killed_shm(p.pid)
         t_kill = time.time_ns()
+        p.send_signal(signal.SIGSTOP)        # (still while its files are noted)
+        leftovers = killed_shm(p.pid)
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=10)
         talker.communicate(timeout=60)

@@ -50,11 +50,11 @@ def best_of(fn):
     return out, best / NP
 
 
-def ours(p, rtol, method="radau", kernel=None):
+def ours(p, rtol, method="radau", kernel=None, field=W):
     m = ChainModel(p)
 
     def run():
-        sol = integrate(m, W, (0, NP * T), t_eval=np.arange(NP + 1) * T,
+        sol = integrate(m, field, (0, NP * T), t_eval=np.arange(NP + 1) * T,
                         breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
                         method=method, kernel=kernel)
         return steady(sol.y[:, 0]), sol.nsteps / NP
@@ -76,17 +76,7 @@ WG = LinearGradient(W, [[2.0, 0.5], [0.5, -2.0]])
 
 
 def spatial(method, kernel=None):
-    def run_one(p, rtol):
-        m = ChainModel(p)
-
-        def run():
-            sol = integrate(m, WG, (0, NP * T), t_eval=np.arange(NP + 1) * T,
-                            breakpoints=np.arange(1, NP) * T, rtol=rtol, atol=rtol * 1e-2,
-                            method=method, kernel=kernel)
-            return steady(sol.y[:, 0]), sol.nsteps / NP
-        (d, n), w = best_of(run)
-        return d, w, n
-    return run_one
+    return lambda p, rtol: ours(p, rtol, method, kernel, WG)
 
 
 def lsoda(p, rtol):

@@ -26,6 +26,7 @@ from scipy.integrate import solve_ivp
 
 from mml_sim.fields import LinearGradient, Oscillating
 from mml_sim.model import ChainModel, LiteralEq10, integrate
+from mml_sim.model.forces import SideWall, UniformFlow
 from mml_sim.model.params import table1
 
 W = Oscillating(0.01, 0.01, 8.0)
@@ -50,8 +51,8 @@ def best_of(fn):
     return out, best / NP
 
 
-def ours(p, rtol, method="radau", kernel=None, field=W):
-    m = ChainModel(p)
+def ours(p, rtol, method="radau", kernel=None, field=W, make=ChainModel):
+    m = make(p)
 
     def run():
         sol = integrate(m, field, (0, NP * T), t_eval=np.arange(NP + 1) * T,
@@ -77,6 +78,22 @@ WG = LinearGradient(W, [[2.0, 0.5], [0.5, -2.0]])
 
 def spatial(method, kernel=None):
     return lambda p, rtol: ours(p, rtol, method, kernel, WG)
+
+
+# a drag that depends on position: a channel side 45 um below the swimmer's
+# axis (SideWall, the wall study's nearest distances), and a uniform flow of
+# 1 um/s across the stroke (UniformFlow, the disturbance the steering
+# benchmark rejects)
+def walled(p):
+    return ChainModel(p, drag=SideWall(p, wall_y_m=-45e-6))
+
+
+def flowing(p):
+    return ChainModel(p, forcing=[UniformFlow([0.0, 1e-6])])
+
+
+def loaded(make, kernel=None):
+    return lambda p, rtol: ours(p, rtol, kernel=kernel, make=make)
 
 
 def lsoda(p, rtol):
@@ -171,6 +188,19 @@ def main():
     print(f"  Radau IIA {gr[2] * 1e3:.2f} ms/period (x{gr[2] / o[2]:.2f} the uniform field's; "
           f"numpy attempt {gn[2] * 1e3:.1f}), ROS34PW2 {gw[2] * 1e3:.1f} ms/period: "
           f"x{gw[2] / gr[2]:.0f}\n")
+    for label, make in (("a side wall 45 um from the axis (SideWall)", walled),
+                        ("a uniform flow of 1 um/s across the stroke (UniformFlow)", flowing)):
+        print(f"{label}, the same drift accuracy:")
+        REPEAT = 1
+        wref, _, _ = loaded(make)(p, 1e-11)
+        REPEAT = max(1, a.repeat)
+        print(f"  reference (Radau IIA, rtol 1e-11): {wref * 1e6:.7f} um per cycle")
+        print("  Radau IIA, the compiled step:")
+        wc = loosest(loaded(make), p, wref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+        print("  Radau IIA, the numpy attempt (its reference):")
+        wn = loosest(loaded(make, False), p, wref, [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6])
+        print(f"  Radau IIA {wc[2] * 1e3:.2f} ms/period (x{wc[2] / o[2]:.2f} the free "
+              f"swimmer's; numpy attempt {wn[2] * 1e3:.1f} ms/period, x{wn[2] / wc[2]:.0f})\n")
     print(f"cost per simulated period against N (Table 1 geometry refined, Radau IIA, rtol {o[0]:.0e}):")
     print(f"{'N':>5} {'ms/period':>10} {'steps/period':>13} {'ms/step':>8} {'disp (um)':>10}")
     rows = []

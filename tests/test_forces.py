@@ -244,8 +244,8 @@ def test_touching_the_side_wall_is_an_error():
 def test_swimming_along_a_side_wall_both_methods_agree():
     """Table 1 swimming along a side wall 45 um from its axis (its tail tip
     sweeps +-35 um, so it comes within ~10 um): the Radau core (its Newton
-    matrix freezes the wall's dependence on position; numpy iteration) and
-    ROS34PW2 agree on the state after 2 periods (1e-4 of the distance
+    matrix freezes the wall's dependence on position; the compiled step)
+    and ROS34PW2 agree on the state after 2 periods (1e-4 of the distance
     swum), and the wall moves the swimmer sideways measurably (0.094 um;
     > 0.05 um)."""
     p = table1()
@@ -259,8 +259,7 @@ def test_swimming_along_a_side_wall_both_methods_agree():
     assert np.abs(a.y[-1, :2] - b.y[-1, :2]).max() < 1e-4 * dist
     free = integrate(ChainModel(p), F8, (0, T), rtol=1e-6, atol=1e-10)
     assert abs(a.y[-1, 1] - free.y[-1, 1]) > 0.05e-6
-    with pytest.raises(ValueError, match="kernel"):
-        RadauCore(m, 1e-6, 1e-8, np.inf, None, kernel=True)
+    assert RadauCore(m, 1e-6, 1e-8, np.inf, None).kernel
 
 
 def test_pivot_offset_comes_from_the_drag_law():
@@ -303,7 +302,7 @@ def test_a_forcing_term_a_force_at_the_head():
     """forcing=[HeadForce(F)]: a rigid straight swimmer pulled along its axis
     translates at F / sum(xi l) without turning (1e-12); on a bent chain the
     velocity is the dense virtual-work solve with the head's Jacobian
-    (1e-11); it runs on the numpy Radau iteration and agrees with ROS34PW2."""
+    (1e-11); it runs on the compiled Radau step and agrees with ROS34PW2."""
     from mml_sim.model.forces import HeadForce
     p = table1()
     F = np.array([2e-12, 0.0])
@@ -323,7 +322,7 @@ def test_a_forcing_term_a_force_at_the_head():
     tq = m.torques(m.to_internal(y), Bf) * m.units.torque
     dense = np.linalg.solve(R, J.T @ G + np.r_[0.0, 0.0, tq])
     assert np.abs(m.fun(0.0, y, lambda t: Bf) - dense).max() < 1e-11 * np.abs(dense).max()
-    assert not m.kernel_ok
+    assert m.kernel_ok
     a = integrate(m, F8, (0, 0.25), rtol=1e-7, atol=1e-10)
     b = integrate(m, F8, (0, 0.25), rtol=1e-8, atol=1e-12, method="ros34pw2")
     free = integrate(ChainModel(p), F8, (0, 0.25), rtol=1e-7, atol=1e-10)

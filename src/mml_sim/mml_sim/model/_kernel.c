@@ -681,22 +681,330 @@ static void add_springs(const dims *d, const double *th, double *tq)
     }
 }
 
-/* A0 at angles th (ChainModel._assemble) into ab (ldab*n, real), and the
- * solution u of A0 u = (0, 0, torques at B) (ChainModel._gbsv); lu, piv,
- * bas: scratch.  Returns 0, or the gbtrf info of a singular matrix. */
-static int setup_solve(const dims *d, const stepc *t, const double *th, cplx B,
-                       double *ab, double *lu, int *piv, double *bas, double *u)
+/* ------------------------------------------------------------------------
+ * A drag that depends on position, and further loads (beyond the paper).
+ *
+ * The side wall (forces.SideWall): the resistance density at each of a
+ * segment's three Gauss points depends on the point's distance d to the wall
+ * y = wall_y (side +1: the fluid at y > wall_y).
+ *   tail points  the paper's xi, eta scaled by the whole tail's wall factors
+ *                (walls.FilamentTable: cubic Hermite in ln d over a table, 1
+ *                beyond its last node): K = f_t xi e e^T +
+ *                eta (f_n n_x^2 + f_w n_y^2) n n^T, n the segment's normal;
+ *   head points  a sphere's factors parallel to the wall (walls.
+ *                sphere_parallel: lubrication joined to Faxen's series) and
+ *                towards it (walls.sphere_normal: Brenner's series):
+ *                K = xi diag(f_par, f_nor).
+ * The quadrature into each body's body-frame resistance about its first end
+ * is forces.body_resistance (eqs. 3-5); the constants from it are
+ * ChainModel._drag_constants.  A point too close to the wall is an error
+ * (status 3), as SideWall.tensor raises.
+ *
+ * The loads (forces.HeadForce, forces.UniformFlow): a constant force F at
+ * the head's centre (lever l_0 / 2 on body 0's angle) and a uniform flow U,
+ * whose load is each body's resistance applied to (U, 0) in its frame, taken
+ * to the generalised coordinates by virtual work (UniformFlow.generalised).
+ *
+ * The drag table dlt (float64; empty: the constant drag of ctx):
+ *   nseg, ntab, wall_y, side, a_tail, a_head (m), L (m per internal length),
+ *   Z (the drag unit, N s m^-2), join_lo, join_hi (the gaps over the radius
+ *   of walls.JOIN_GAPS), Gauss nodes[3] and weights[3] on [0, 1],
+ *   x[ntab] (ln d), f[ntab*3], df[ntab*3] (slopes per unit ln d),
+ *   then per segment: body, offset in its body (m), length (m), head (0/1),
+ *   xi, eta.
+ * The loads frc (float64; empty: none): Fx, Fy (internal force units), the
+ * lever (internal length), Ux, Uy (internal lengths per second).
+ * ------------------------------------------------------------------------ */
+#define DLT_HEAD 16
+typedef struct {
+    int nseg, ntab;
+    double wall_y, side, a, ahead, L, Z, jlo, jhi;
+    const double *gn, *gw, *tx, *tf, *tdf, *seg;
+    int loads;
+    double F[2], lever, U[2];
+} dragc;
+
+static int read_drag(dragc *w, const dims *d, Py_buffer *bt, Py_buffer *bf)
+{
+    const double *c = (const double *)bt->buf;
+    w->nseg = 0;
+    w->loads = 0;
+    if (bt->len) {
+        if (bt->len < DLT_HEAD * 8 || !(c[0] >= 1 && c[0] <= 1e6) || !(c[1] >= 2 && c[1] <= 1e6) ||
+            bt->len != (Py_ssize_t)(DLT_HEAD + 7 * (Py_ssize_t)c[1] + 6 * (Py_ssize_t)c[0]) * 8) {
+            PyErr_SetString(PyExc_ValueError, "dlt: inconsistent sizes");
+            return 0;
+        }
+        w->nseg = (int)c[0]; w->ntab = (int)c[1];
+        w->wall_y = c[2]; w->side = c[3]; w->a = c[4]; w->ahead = c[5];
+        w->L = c[6]; w->Z = c[7]; w->jlo = c[8]; w->jhi = c[9];
+        w->gn = c + 10; w->gw = c + 13;
+        w->tx = c + DLT_HEAD; w->tf = w->tx + w->ntab; w->tdf = w->tf + 3 * w->ntab;
+        w->seg = w->tdf + 3 * w->ntab;
+        if (!(w->side == 1.0 || w->side == -1.0) || !(w->a > 0) || !(w->ahead > 0) ||
+            !(w->L > 0) || !(w->Z > 0) || !(w->jlo > 0 && w->jhi > w->jlo) ||
+            !isfinite(w->wall_y)) {
+            PyErr_SetString(PyExc_ValueError, "dlt: a constant out of range");
+            return 0;
+        }
+        for (int i = 1; i < w->ntab; i++)
+            if (!(w->tx[i] > w->tx[i - 1])) {
+                PyErr_SetString(PyExc_ValueError, "dlt: the table's nodes must increase");
+                return 0;
+            }
+        for (int i = 0; i < w->nseg; i++) {
+            double bb = w->seg[6 * i];
+            if (!(bb >= 0 && bb < d->nb) || (i > 0 && bb < w->seg[6 * (i - 1)])) {
+                PyErr_SetString(PyExc_ValueError, "dlt: segment bodies out of range or order");
+                return 0;
+            }
+        }
+    }
+    if (bf->len) {
+        const double *f = (const double *)bf->buf;
+        if (bf->len != 5 * 8) {
+            PyErr_SetString(PyExc_ValueError, "frc: expected 5 float64");
+            return 0;
+        }
+        w->loads = 1;
+        w->F[0] = f[0]; w->F[1] = f[1]; w->lever = f[2]; w->U[0] = f[3]; w->U[1] = f[4];
+    }
+    return 1;
+}
+
+/* the tail's three factors at distance d (walls.FilamentTable.factors) */
+static void tail_factors(const dragc *w, double d, double *f)
+{
+    const int n = w->ntab;
+    const double *xs = w->tx;
+    const double x = log(d);
+    if (x > xs[n - 1]) { f[0] = f[1] = f[2] = 1.0; return; }
+    const double xr = x < xs[0] ? xs[0] : x;
+    int lo = 0, hi = n;                 /* the first node > xr */
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (xs[mid] > xr) hi = mid; else lo = mid + 1;
+    }
+    int i = lo - 1;
+    if (i < 0) i = 0;
+    if (i > n - 2) i = n - 2;
+    const double h = xs[i + 1] - xs[i], t = (x - xs[i]) / h, t2 = t * t, t3 = t2 * t;
+    const double h00 = 2 * t3 - 3 * t2 + 1, h10 = t3 - 2 * t2 + t;
+    const double h01 = -2 * t3 + 3 * t2, h11 = t3 - t2;
+    for (int j = 0; j < 3; j++)
+        f[j] = h00 * w->tf[3 * i + j] + h10 * h * w->tdf[3 * i + j] +
+               h01 * w->tf[3 * (i + 1) + j] + h11 * h * w->tdf[3 * (i + 1) + j];
+}
+
+/* a sphere of radius a at centre distance d: walls.sphere_parallel (each
+ * form evaluated only where its weight is not 0) */
+static double sphere_par(const dragc *w, double a, double d)
+{
+    const double s = a / d, delta = 1.0 / s - 1.0;
+    double wt = 1.0, near = 0.0, far = 0.0;
+    if (delta < w->jhi) {
+        double x = log(delta / w->jlo) / log(w->jhi / w->jlo);
+        x = x < 0 ? 0.0 : x;
+        wt = x * x * (3 - 2 * x);
+        /* lubrication (walls.lubrication_parallel at radius 1, gap dn) */
+        const double sn = 1.0 / (1.0 + delta), dn = 1.0 / sn - 1.0, li = -log(dn);
+        near = 8.0 / 15.0 * li + 0.9588 + 64.0 / 375.0 * dn * li;
+    }
+    if (wt > 0) {
+        /* Faxen's series (walls.faxen_parallel) */
+        const double s2 = s * s, s3 = s2 * s, s4 = s3 * s, s5 = s4 * s;
+        far = 1.0 / (1 - 9.0 / 16.0 * s + s3 / 8 - 45.0 / 256.0 * s4 - s5 / 16);
+    }
+    return (1 - wt) * near + wt * far;
+}
+
+/* the same towards the wall: Brenner's series (walls.brenner_normal),
+ * alpha = arccosh(d / a), up to the same number of terms (a term past
+ * exp(700) is 0: its ratio is 1 there; the sum stops once a term no longer
+ * changes it).  The sinh of the multiples k alpha / 2 and k alpha come from
+ * powers of exp(alpha / 2) and their reciprocals. */
+static double sphere_nor(double a, double d)
+{
+    const double s = a / d, h = 1.0 / s, alpha = acosh(h);
+    int nt = (int)ceil(20.0 / alpha) + 5;
+    if (nt > 20000) nt = 20000;
+    const double sa = sinh(alpha), s2a = sinh(2 * alpha), q = exp(0.5 * alpha);
+    const double q2 = q * q, iq2 = 1.0 / q2;
+    double qk = q * q2, iqk = 1.0 / qk;          /* q^k, q^-k, k = 2n + 1 */
+    double sum = 0.0;
+    for (int n = 1; n <= nt; n++) {
+        const double k = 2.0 * n + 1.0;
+        if (k * alpha >= 700) break;
+        const double sh = 0.5 * (qk - iqk);                     /* sinh(k alpha / 2) */
+        const double sk = 0.5 * (qk * qk - iqk * iqk);          /* sinh(k alpha) */
+        const double num = 2 * sk + k * s2a;
+        const double den = 4 * sh * sh - (k * sa) * (k * sa);
+        const double term = (double)n * (n + 1) * (num - den) /
+                            ((2.0 * n - 1) * (2.0 * n + 3) * den);
+        sum += term;
+        if (fabs(term) < 1e-17 * fabs(sum)) break;
+        qk *= q2;
+        iqk *= iq2;
+    }
+    return 4.0 / 3.0 * sa * sum;
+}
+
+/* each body's body-frame resistance at internal state q, internal units:
+ * D[9 b + 3 i + j] (forces.body_resistance of SideWall); returns 1 when a
+ * point is too close to the wall (nothing is defined then) */
+static int wall_drag(const dims *d, const dragc *w, const double *q, double *D)
+{
+    const int nb = d->nb;
+    memset(D, 0, (size_t)9 * nb * sizeof(double));
+    double px = q[0] * w->L, py = q[1] * w->L;          /* the segment's start, m */
+    for (int i = 0; i < w->nseg; i++) {
+        const double *sg = w->seg + 6 * i;
+        const int b = (int)sg[0], head = sg[3] != 0.0;
+        const double off0 = sg[1], l = sg[2], xi = sg[4], eta = sg[5];
+        const double c = cos(q[2 + b]), s = sin(q[2 + b]);
+        double *Db = D + 9 * b;
+        for (int g = 0; g < 3; g++) {
+            const double sl = l * w->gn[g];
+            const double dist = w->side * (py + sl * s - w->wall_y);
+            /* the density in the body frame (e, n) */
+            double kee, knn, ken;
+            if (head) {
+                /* xi diag(f_par, f_nor) in the world frame, turned */
+                if (!(dist > 1.05 * w->ahead)) return 1;
+                const double kx = xi * sphere_par(w, w->ahead, dist);
+                const double ky = xi * sphere_nor(w->ahead, dist);
+                kee = c * c * kx + s * s * ky;
+                knn = s * s * kx + c * c * ky;
+                ken = c * s * (ky - kx);
+            } else {
+                /* already diagonal in the body frame: along e and along n,
+                   n = (-s, c) split along the wall and towards it */
+                if (!(dist >= 2 * w->a)) return 1;
+                double f[3];
+                tail_factors(w, dist, f);
+                kee = xi * f[0];
+                knn = eta * (f[1] * s * s + f[2] * c * c);
+                ken = 0.0;
+            }
+            /* the lever of the point about x_b */
+            const double o = off0 + sl, wt = l * w->gw[g];
+            Db[0] += wt * kee; Db[1] += wt * ken; Db[2] += wt * ken * o;
+            Db[4] += wt * knn; Db[5] += wt * knn * o; Db[8] += wt * knn * o * o;
+        }
+        px += l * c;
+        py += l * s;
+    }
+    const double f1 = w->Z * w->L, f2 = f1 * w->L, f3 = f2 * w->L;
+    for (int b = 0; b < nb; b++) {
+        double *Db = D + 9 * b;
+        Db[0] /= f1; Db[1] /= f1; Db[4] /= f1;
+        Db[2] /= f2; Db[5] /= f2; Db[8] /= f3;
+        Db[3] = Db[1]; Db[6] = Db[2]; Db[7] = Db[5];
+    }
+    return 0;
+}
+
+/* the drag constants of ChainModel._drag_constants from body-frame
+ * resistances D: cb = al, be_re, be_im, dw_re, dw_im, dww (nb each) and,
+ * with coef, the assembly's five drag kinds over the basis (cc, ss, cs, s, c) */
+static void set_drag(int nb, const double *D, double *cb, double *coef)
+{
+    for (int b = 0; b < nb; b++) {
+        const double *Db = D + 9 * b;
+        const double ee = Db[0], en = Db[1], ew = Db[2], nn = Db[4], nw = Db[5];
+        cb[b] = (ee + nn) / 2; cb[nb + b] = (ee - nn) / 2; cb[2 * nb + b] = en;
+        cb[3 * nb + b] = ew; cb[4 * nb + b] = nw; cb[5 * nb + b] = Db[8];
+        if (!coef) continue;
+        const double row[5][5] = {{ee, nn, -2 * en, 0, 0},      /* xx */
+                                  {en, -en, ee - nn, 0, 0},     /* xy */
+                                  {0, 0, 0, -nw, ew},           /* x-w */
+                                  {nn, ee, 2 * en, 0, 0},       /* yy */
+                                  {0, 0, 0, ew, nw}};           /* y-w */
+        for (int kd = 0; kd < 5; kd++)
+            for (int j = 0; j < 5; j++) coef[(kd * 5 + j) * nb + b] = row[kd][j];
+    }
+}
+
+/* the chain with the drag constants cb (set_drag) */
+static void chain_view(const dims *d, const double *cb, chain *cw)
+{
+    const int nb = d->nb;
+    *cw = d->ch;
+    cw->al = cb; cw->be_re = cb + nb; cw->be_im = cb + 2 * nb;
+    cw->dw_re = cb + 3 * nb; cw->dw_im = cb + 4 * nb; cw->dww = cb + 5 * nb;
+}
+
+/* the chain at state q: the constant one, or the wall's drag there (D: 9 nb
+ * scratch, cb: 6 nb); returns 1 when q touches the wall */
+static int chain_at(const dims *d, const dragc *w, const double *q, double *D, double *cb,
+                    double *coef, chain *cw)
+{
+    if (!w->nseg) { *cw = d->ch; return 0; }
+    if (wall_drag(d, w, q, D)) return 1;
+    set_drag(d->nb, D, cb, coef);
+    chain_view(d, cb, cw);
+    return 0;
+}
+
+/* the loads' generalised forces at q with the chain's drag c, added to
+ * force (2) and tq (nb) */
+static void add_loads(const dims *d, const dragc *w, const chain *c, const double *q,
+                      double *force, double *tq)
+{
+    if (!w->loads) return;
+    const int nb = d->nb;
+    const double *th = q + 2;
+    force[0] += w->F[0];
+    force[1] += w->F[1];
+    tq[0] += w->lever * (cos(th[0]) * w->F[1] - sin(th[0]) * w->F[0]);
+    if (w->U[0] == 0.0 && w->U[1] == 0.0) return;
+    double ax = 0.0, ay = 0.0;          /* the flow's force on the bodies after b */
+    for (int b = nb - 1; b >= 0; b--) {
+        const double cb = cos(th[b]), sb = sin(th[b]);
+        const double ue = cb * w->U[0] + sb * w->U[1], un = -sb * w->U[0] + cb * w->U[1];
+        const double ee = c->al[b] + c->be_re[b], nn = c->al[b] - c->be_re[b];
+        const double en = c->be_im[b];
+        const double Fe = ee * ue + en * un, Fn = en * ue + nn * un;
+        const double T = c->dw_re[b] * ue + c->dw_im[b] * un;
+        const double Fx = cb * Fe - sb * Fn, Fy = sb * Fe + cb * Fn;
+        tq[b] += T + c->Lb[b] * (cb * ay - sb * ax);
+        ax += Fx;
+        ay += Fy;
+    }
+    force[0] += ax;
+    force[1] += ay;
+}
+
+/* A0 at state q (ChainModel._assemble) into ab (ldab*n, real), and the
+ * solution u of A0 u = the loads at q in the uniform field B (the magnetic
+ * torque, the springs and any further loads: ChainModel._loads,
+ * ChainModel._gbsv); lu, piv, bas: scratch.  The chain at q goes to cw (with
+ * the wall: its constants in wk, the drag kinds of the assembly in coef,
+ * which t->coef must be).  Returns 0, the gbtrf info of a singular matrix,
+ * or -1 when q touches the wall. */
+typedef struct {
+    double *D, *cb, *coef;      /* the wall's scratch: 9 nb, 6 nb, 45 nb (or NULL) */
+} wallwork;
+
+static int setup_solve(const dims *d, const stepc *t, const dragc *w, const wallwork *wk,
+                       const double *q, cplx B, double *ab, double *lu, int *piv,
+                       double *bas, double *u, chain *cw)
 {
     const int nb = d->nb, n = t->n, size = d->ldab * n;
+    const double *th = q + 2;
+    if (chain_at(d, w, q, wk->D, wk->cb, wk->coef, cw)) return -1;
     memcpy(ab, t->tmpl, (size_t)size * sizeof(double));
     basis(nb, th, bas, NULL);
     for (int i = 0; i < t->nvary; i++) ab[t->fv[i]] = entry(t, nb, i, bas);
+    if (w->nseg)
+        for (int b = 0; b < nb; b++) ab[t->dpos[b]] = cw->dww[b];
     memcpy(lu, ab, (size_t)size * sizeof(double));
     int info = band_factor_d(n, d->kl, d->ku, d->ldab, lu, piv);
     if (info) return info;
     double *tq = bas;                   /* (the basis is no longer needed) */
     torques(d, th, B, tq);
     memset(u, 0, (size_t)n * sizeof(double));
+    add_loads(d, w, cw, q, u, tq);
     for (int b = 0; b < nb; b++) u[d->w_index[b]] = tq[b];
     band_solve_d(n, d->kl, d->ku, d->ldab, lu, piv, u);
     return 0;
@@ -713,15 +1021,16 @@ static cplx matrix_field(const spatial *sp, cplx B0, const double *q)
 
 /* the velocity g at q in a field that varies in space (ChainModel.
  * velocity_spatial), with the factors lu, piv of the Newton-Euler matrix at
- * q (setup_solve); ld: 3 nb + 2 scratch */
-static void spatial_velocity(const dims *d, const spatial *sp, const double *q, cplx B0,
-                             const double *lu, const int *piv, double *ld, double *u,
-                             double *g)
+ * q and the chain there cw (setup_solve); ld: 3 nb + 2 scratch */
+static void spatial_velocity(const dims *d, const spatial *sp, const dragc *w,
+                             const chain *cw, const double *q, cplx B0, const double *lu,
+                             const int *piv, double *ld, double *u, double *g)
 {
     const int nb = d->nb, n = d->nne;
     double *tq = ld + 2;
     spatial_loads(d, sp, q, B0, ld, tq, ld + 2 + nb);
     add_springs(d, q + 2, tq);
+    add_loads(d, w, cw, q, ld, tq);
     /* the Newton-Euler system for these loads (u: n scratch) */
     memset(u, 0, (size_t)n * sizeof(double));
     u[0] = ld[0]; u[1] = ld[1];
@@ -762,26 +1071,38 @@ typedef struct {
 } factors;
 
 /* one Newton iteration (newton_iteration's arithmetic, the real block in
- * real numbers); returns the scaled RMS of hA dK */
-static double iterate(const dims *d, const spatial *sp, double *Q, double *K,
-                      const cplx *Bc, const double *hA, const factors *f, cplx *rhs,
-                      double *x0, cplx *e, cplx *C, double *r, double *dK, double *ld)
+ * real numbers); returns the scaled RMS of hA dK, or -1 when a stage
+ * touches the wall.  ld: 3 nb + 2 scratch, lf: nb + 2, wk: the wall's. */
+static double iterate(const dims *d, const spatial *sp, const dragc *w, const wallwork *wk,
+                      double *Q, double *K, const cplx *Bc, const double *hA,
+                      const factors *f, cplx *rhs, double *x0, cplx *e, cplx *C, double *r,
+                      double *dK, double *ld, double *lf)
 {
     const int nb = d->nb, s = d->s, k = d->k, n = d->nne, ns = d->ns;
     const int size = d->ldab * n;
     for (int i = 0; i < s; i++) {
         double *ri = r + i * ns;
+        const double *qi = Q + i * ns;
+        chain cw;
+        if (chain_at(d, w, qi, wk->D, wk->cb, NULL, &cw)) return -1.0;
         if (!sp->nseg) {
-            stage_residual(nb, &d->ch, Q + i * ns, K + i * ns, 1, Bc[i], e, C, ri);
-            continue;
+            stage_residual(nb, &cw, qi, K + i * ns, 1, Bc[i], e, C, ri);
+        } else {
+            /* ChainModel.residual_spatial: the drag, minus the field's and
+               the springs' generalised forces (ld: force, torques, 2 nb
+               scratch) */
+            stage_residual(nb, &cw, qi, K + i * ns, 0, 0.0, e, C, ri);
+            spatial_loads(d, sp, qi, Bc[i], ld, ld + 2, ld + 2 + nb);
+            add_springs(d, qi + 2, ld + 2);
+            ri[0] -= ld[0]; ri[1] -= ld[1];
+            for (int b = 0; b < nb; b++) ri[2 + b] -= ld[2 + b];
         }
-        /* ChainModel.residual_spatial: the drag, minus the field's and the
-           springs' generalised forces (ld: force, torques, 2 nb scratch) */
-        stage_residual(nb, &d->ch, Q + i * ns, K + i * ns, 0, 0.0, e, C, ri);
-        spatial_loads(d, sp, Q + i * ns, Bc[i], ld, ld + 2, ld + 2 + nb);
-        add_springs(d, Q + i * ns + 2, ld + 2);
-        ri[0] -= ld[0]; ri[1] -= ld[1];
-        for (int b = 0; b < nb; b++) ri[2 + b] -= ld[2 + b];
+        if (w->loads) {
+            /* minus the further loads (ChainModel.applied) */
+            memset(lf, 0, (size_t)(nb + 2) * sizeof(double));
+            add_loads(d, w, &cw, qi, lf, lf + 2);
+            for (int m = 0; m < ns; m++) ri[m] -= lf[m];
+        }
     }
     memset(x0, 0, (size_t)n * sizeof(double));
     for (int m = 0; m < ns; m++) {
@@ -826,16 +1147,20 @@ static double iterate(const dims *d, const spatial *sp, double *Q, double *K,
 }
 
 /* (A0 + z_0 C0)^-1 R(q) v: the estimate's filter (filtered_drag), on the
- * real block */
-static void filter(const dims *d, const double *q, const double *v, const factors *f,
-                   double *x0, cplx *e, cplx *C, double *r, double *out)
+ * real block, with the drag at q; returns 1 when q touches the wall */
+static int filter(const dims *d, const dragc *w, const wallwork *wk, const double *q,
+                  const double *v, const factors *f, double *x0, cplx *e, cplx *C,
+                  double *r, double *out)
 {
     const int nb = d->nb, ns = d->ns, n = d->nne;
-    stage_residual(nb, &d->ch, q, v, 0, 0.0, e, C, r);
+    chain cw;
+    if (chain_at(d, w, q, wk->D, wk->cb, NULL, &cw)) return 1;
+    stage_residual(nb, &cw, q, v, 0, 0.0, e, C, r);
     memset(x0, 0, (size_t)n * sizeof(double));
     for (int m = 0; m < ns; m++) x0[row_of(d, m)] = r[m];
     band_solve_dr(n, d->kl, d->ku, d->ldab, f->d0, f->p0, f->i0, x0);
     for (int m = 0; m < ns; m++) out[m] = x0[row_of(d, m)];
+    return 0;
 }
 
 static double scaled(const dims *d, const double *x)
@@ -852,20 +1177,22 @@ static double scaled(const dims *d, const double *x)
 
 static PyObject *radau_attempt(PyObject *self, PyObject *args)
 {
-    Py_buffer bi, bc, bs, bd, by, bb, bp, bg, bk, bq, bx;
+    Py_buffer bi, bc, bs, bd, by, bb, bp, bg, bk, bq, bx, bt, bf;
     double h, ratio, eta;
     Py_complex B0c;
     int flags, max_newton;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*dy*Dy*dw*idiw*w*y*", &bi, &bc, &bs, &bd, &by, &h,
-                          &bb, &B0c, &bp, &ratio, &bg, &flags, &eta, &max_newton, &bk, &bq,
-                          &bx))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*dy*Dy*dw*idiw*w*y*y*y*", &bi, &bc, &bs, &bd, &by,
+                          &h, &bb, &B0c, &bp, &ratio, &bg, &flags, &eta, &max_newton, &bk,
+                          &bq, &bx, &bt, &bf))
         return NULL;
     PyObject *result = NULL;
     void *work = NULL;
     dims d;
     stepc t;
     spatial sp;
-    if (!read_core(&d, &bi, &bc) || !read_step(&t, &d, &bs, &bd) || !read_spatial(&sp, &d, &bx))
+    dragc w;
+    if (!read_core(&d, &bi, &bc) || !read_step(&t, &d, &bs, &bd) ||
+        !read_spatial(&sp, &d, &bx) || !read_drag(&w, &d, &bt, &bf))
         goto done;
     const int nb = d.nb, s = d.s, k = d.k, n = d.nne, ns = d.ns;
     const int ldab = d.ldab, size = ldab * n;
@@ -888,7 +1215,8 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
 
     /* scratch */
     size_t nd = 5 * (size_t)size + 10 * nb + 4 * (size_t)n + 4 * (size_t)s * ns + 4 * ns +
-                (size_t)s * s + (size_t)(s + 1) * ns + 3 * (size_t)nb + 2;
+                (size_t)s * s + (size_t)(s + 1) * ns + 3 * (size_t)nb + 2 +
+                (nb + 2) + (w.nseg ? 60 * (size_t)nb : 0);
     size_t nz = (size_t)(k - 1) * (size + 2 * (size_t)n) + 2 * nb;
     size_t ni = (size_t)k * n + n;
     work = malloc(nz * sizeof(cplx) + nd * sizeof(double) + ni * sizeof(int));
@@ -907,7 +1235,18 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
     double *yJ = dK + (size_t)s * ns, *err = yJ + ns, *tmp = err + ns, *g1 = tmp + ns;
     double *hA = g1 + ns;                          /* then P, (s + 1) ns */
     double *ld = hA + (size_t)s * s + (size_t)(s + 1) * ns;   /* loads, 3 nb + 2 */
-    f.p0 = (int *)(ld + 3 * (size_t)nb + 2);
+    double *lf = ld + 3 * (size_t)nb + 2;                    /* further loads, nb + 2 */
+    wallwork wk = {NULL, NULL, NULL};
+    double *wend = lf + nb + 2;
+    if (w.nseg) {
+        wk.D = wend; wk.cb = wk.D + 9 * (size_t)nb; wk.coef = wk.cb + 6 * (size_t)nb;
+        wend = wk.coef + 45 * (size_t)nb;
+        /* the assembly's kinds: the drag's five at each state, the rest fixed */
+        memcpy(wk.coef, t.coef, 45 * (size_t)nb * sizeof(double));
+        t.coef = wk.coef;
+    }
+    chain cw;
+    f.p0 = (int *)wend;
     f.pz = f.p0 + n;
     int *dpiv = f.pz + (size_t)(k - 1) * n;
     int status = 0, nit = 0, info = 0, nsolve = 0;
@@ -915,11 +1254,12 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
 
     /* the velocity at (t, y), if not given */
     if (!(flags & HAVE_G) || restart) {
-        info = setup_solve(&d, &t, y + 2, matrix_field(&sp, B0, y), A0, dlu, dpiv, bas, u);
+        info = setup_solve(&d, &t, &w, &wk, y, matrix_field(&sp, B0, y), A0, dlu, dpiv, bas,
+                           u, &cw);
         nsolve++;
-        if (info) { status = 2; goto out; }
+        if (info) { status = info < 0 ? 3 : 2; goto out; }
         if (sp.nseg)
-            spatial_velocity(&d, &sp, y, B0, dlu, dpiv, ld, gw, g);
+            spatial_velocity(&d, &sp, &w, &cw, y, B0, dlu, dpiv, ld, gw, g);
         else {
             g[0] = u[0]; g[1] = u[1];
             for (int b = 0; b < nb; b++) g[2 + b] = u[d.w_index[b]];
@@ -956,9 +1296,9 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
             }
         memcpy(yJ, P + s * ns, (size_t)ns * sizeof(double));
         Bj = matrix_field(&sp, Bs[s], yJ);
-        info = setup_solve(&d, &t, yJ + 2, Bj, A0, dlu, dpiv, bas, u);
+        info = setup_solve(&d, &t, &w, &wk, yJ, Bj, A0, dlu, dpiv, bas, u, &cw);
         nsolve++;
-        if (info) { status = 2; goto out; }
+        if (info) { status = info < 0 ? 3 : 2; goto out; }
     }
     shape_jacobian(&d, &t, yJ + 2, Bj, u, C0, bas, gw);
     /* the shifted systems: the real one, then each complex one */
@@ -989,8 +1329,9 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
     double dns[64], et = pow(eta > 1e-10 ? eta : 1e-10, 0.8);
     int ok = 0;
     for (int it = 0; it < max_newton; it++) {
-        double dn = iterate(&d, &sp, Q, K, Bs, hA, &f, rhs, x0, e, C, r, dK, ld);
+        double dn = iterate(&d, &sp, &w, &wk, Q, K, Bs, hA, &f, rhs, x0, e, C, r, dK, ld, lf);
         nit = it + 1;
+        if (dn < 0) { status = 3; goto out; }
         if (!isfinite(dn)) break;
         dns[it] = dn;
         if (it >= 1) {
@@ -1015,17 +1356,18 @@ static PyObject *radau_attempt(PyObject *self, PyObject *args)
                 for (int i = 0; i < s; i++) acc += t.e[i] * K[i * ns + m];
                 tmp[m] = (h * t.gamma0) * gg[m] + h * acc;
             }
-            filter(&d, yJ, tmp, &f, x0, e, C, r, err);
+            if (filter(&d, &w, &wk, yJ, tmp, &f, x0, e, C, r, err)) { status = 3; goto out; }
             en = scaled(&d, err);
             if (!(en > 1.0 && restart) || pass == 1) break;
             /* RADAU5's second estimate after a restart: f at y0 + err */
             for (int m = 0; m < ns; m++) tmp[m] = y[m] + err[m];
-            info = setup_solve(&d, &t, tmp + 2, matrix_field(&sp, B0, tmp), A0, dlu, dpiv,
-                               bas, u);
+            info = setup_solve(&d, &t, &w, &wk, tmp, matrix_field(&sp, B0, tmp), A0, dlu,
+                               dpiv, bas, u, &cw);
             nsolve++;
+            if (info < 0) { status = 3; goto out; }
             if (info) { en = INFINITY; break; }
             if (sp.nseg)
-                spatial_velocity(&d, &sp, tmp, B0, dlu, dpiv, ld, gw, g1);
+                spatial_velocity(&d, &sp, &w, &cw, tmp, B0, dlu, dpiv, ld, gw, g1);
             else {
                 g1[0] = u[0]; g1[1] = u[1];
                 for (int b = 0; b < nb; b++) g1[2 + b] = u[d.w_index[b]];
@@ -1040,7 +1382,8 @@ done:
     PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&bs);
     PyBuffer_Release(&bd); PyBuffer_Release(&by); PyBuffer_Release(&bb);
     PyBuffer_Release(&bp); PyBuffer_Release(&bg); PyBuffer_Release(&bk);
-    PyBuffer_Release(&bq); PyBuffer_Release(&bx);
+    PyBuffer_Release(&bq); PyBuffer_Release(&bx); PyBuffer_Release(&bt);
+    PyBuffer_Release(&bf);
     return result;
 }
 
@@ -1054,9 +1397,10 @@ static PyMethodDef methods[] = {
      "the filter of the Radau error estimate."},
     {"radau_attempt", radau_attempt, METH_VARARGS,
      "radau_attempt(ictx, ctx, sint, sdbl, y, h, Bs, B0, prev, ratio, g, flags, eta,\n"
-     "max_newton, K, Q, spc) -> (status, en, newton_iterations, eta, velocity_solves).\n"
-     "One attempted Radau IIA step (see the module source); status 0 converged,\n"
-     "1 Newton failed, 2 a singular matrix.  g, K and Q are written."},
+     "max_newton, K, Q, spc, dlt, frc) -> (status, en, newton_iterations, eta,\n"
+     "velocity_solves).  One attempted Radau IIA step (see the module source);\n"
+     "status 0 converged, 1 Newton failed, 2 a singular matrix, 3 the swimmer\n"
+     "touches the wall.  g, K and Q are written."},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernel",

@@ -124,11 +124,28 @@ class ChainModel(ImplicitForms, WForms, SpatialForms):
         self._set_drag(self._drag_internal(None if not self.position_dependent
                                            else self.to_internal(drag.reference_state(self))))
         self._pattern()
-        # what the compiled kernel takes: the paper's three terms, a constant
-        # body-frame drag, no further loads
-        self.kernel_ok = not self.position_dependent and not self.forcing
+        # what the compiled kernel takes of the drag and the further loads
+        # (None: it has no form of one of them, the numpy path runs)
+        self.kernel_drag = drag.kernel_table(self)
+        self.kernel_loads = self._kernel_loads()
+        self.kernel_ok = self.kernel_drag is not None and self.kernel_loads is not None
         self.nfev = 0      # velocity solves
         self.nlu = 0       # W factorisations
+
+    def _kernel_loads(self):
+        """The compiled kernel's loads (``frc`` at read_drag in _kernel.c):
+        the forcing terms' total head force and flow in internal units, the
+        head's lever; empty without forcing, None when a term has no
+        compiled form."""
+        if not self.forcing:
+            return np.empty(0)
+        loads = [f.kernel_load() for f in self.forcing]
+        if any(x is None for x in loads):
+            return None
+        u = self.units
+        F = sum(np.asarray(x[0], dtype=float) for x in loads) / (u.Z * u.L ** 2)
+        U = sum(np.asarray(x[1], dtype=float) for x in loads) / u.L
+        return np.array([F[0], F[1], self.params.lengths[0] / 2 / u.L, U[0], U[1]])
 
     # ------------------------------------------------------------ the drag
     def _drag_internal(self, yi):

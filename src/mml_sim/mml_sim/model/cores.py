@@ -7,7 +7,9 @@ segment length, see ChainModel.to_internal):
   each attempted step one call of the compiled kernel; the default, also
   for a field that varies in space (compiled for one linear in space, the
   numpy attempt with the spatial forces for any other: ~10x fewer steps
-  than ROS34PW2 at the same accuracy).
+  than ROS34PW2 at the same accuracy), near a side wall and with a flow or
+  a head force (compiled; a drag law or forcing term the kernel has no
+  form of runs on the numpy attempt).
 * ``RosenbrockCore``: the Rosenbrock-W method ROS34PW2 (Rang & Angermann
   2005: 4 stages, order 3, embedded order 2, L-stable, stiffly accurate).
   A W-method keeps its order with *any* matrix in place of the Jacobian,
@@ -335,7 +337,8 @@ def make_core(model, method: str | None = None, rtol: float = 1e-6, atol=1e-9,
     """The core for ``model`` (the one place a core is chosen): DenseCore for
     a dense (hydrodynamic) model, otherwise ``method`` -- "radau" (the
     default) or "ros34pw2"; a field that varies in space (``spatial``)
-    takes either, Radau IIA through its numpy attempt.  ``stages``,
+    takes either (Radau IIA compiled for one linear in space, else
+    through its numpy attempt).  ``stages``,
     ``fixed_step`` and ``kernel`` are Radau IIA's (see integrate())."""
     if method is None:
         method = "radau"

@@ -39,10 +39,13 @@ its forces from three terms, in the spirit of PyElastica's
 The torque Jacobians are derived from the same two functions (complex step;
 the springs' matrix by applying the law to unit vectors), and the field's
 rate term by linearity in B.  The compiled kernel (``_kernel.c``) is the
-compiled twin of the three terms the paper has -- a constant body-frame
-resistance, a uniform magnetic torque and linear springs -- and takes its
-constants from them; the model falls back to the numpy reference for any
-other term (tests hold the two to rounding).
+compiled twin of the paper's three terms -- a constant body-frame
+resistance, a uniform magnetic torque and linear springs -- and of the
+project's own: a field linear in space, the side wall's drag
+(:meth:`Drag.kernel_table`) and the head force and uniform flow
+(:meth:`Forcing.kernel_load`); it takes its constants from them.  The
+model falls back to the numpy reference for any other term (a law written
+outside the project); tests hold the two to rounding.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .params import SwimmerParams
-from .walls import filament_table, sphere_normal, sphere_parallel
+from .walls import JOIN_GAPS, filament_table, sphere_normal, sphere_parallel
 
 __all__ = ["Drag", "RFT", "SideWall", "Forcing", "HeadForce", "UniformFlow", "body_resistance",
            "magnetic_torque", "spring_torques", "GAUSS_NODES", "axis_tensor_3d",
@@ -90,6 +93,14 @@ class Drag:
 
     def describe(self) -> str:
         return self.name
+
+    def kernel_table(self, model):
+        """What the compiled kernel takes of this law on ``model`` (the
+        float64 table ``dlt`` at read_drag in _kernel.c): empty for a drag
+        that does not depend on position (the model's constant body-frame
+        resistances are all it needs), None when the kernel has no form of
+        the law (the numpy path then runs it)."""
+        return None if self.position_dependent else np.empty(0)
 
 
 def _axis_tensor(par, perp, e):
@@ -146,6 +157,8 @@ class SideWall(Drag):
 
     position_dependent = True
     name = "side_wall"
+    TOUCHING = ("side wall: the swimmer touches the wall (a tail point closer "
+                "than two tail radii or the head closer than its radius)")
 
     def __init__(self, params: SwimmerParams, wall_y_m: float, side: int = 1,
                  tail_radius_m: float = 0.5e-6, head_radius_m: float | None = None):
@@ -175,8 +188,7 @@ class SideWall(Drag):
         tail = ~self.head[np.broadcast_to(seg, np.shape(d))]
         if np.any(np.real(d)[tail] < 2 * self.a) or \
                 np.any(np.real(d)[~tail] <= 1.05 * self.head_radius):
-            raise ValueError("side wall: the swimmer touches the wall (a tail point closer "
-                             "than two tail radii or the head closer than its radius)")
+            raise ValueError(self.TOUCHING)
         seg = np.broadcast_to(seg, d.shape)
         f = self.table.factors(np.where(tail, d, 2 * self.a + 0 * d))
         f_t, f_n, f_w = f[..., 0], f[..., 1], f[..., 2]
@@ -193,6 +205,18 @@ class SideWall(Drag):
             H[..., 1, 1] = z * f_nor
             K = np.where(self.head[seg][..., None, None], H, K)
         return K
+
+    def kernel_table(self, model):
+        """The compiled twin's table (layout at read_drag in _kernel.c): the
+        wall, the radii, the units, the joined head law's gaps, the Gauss
+        rule of :func:`body_resistance`, the tail's factor table and each
+        segment's body, offset, length, head flag and coefficients."""
+        p, u, t = model.params, model.units, self.table
+        head = [p.n_segments, len(t.x), self.wall_y, self.side, self.a, self.head_radius,
+                u.L, u.Z, *JOIN_GAPS, *GAUSS_NODES, *GAUSS_WEIGHTS]
+        seg = np.stack([model.body_of_segment.astype(float), model.segment_offset, p.lengths,
+                        self.head.astype(float), self.xi, self.eta], 1)
+        return np.concatenate([head, t.x, t.f.ravel(), t.df.ravel(), seg.ravel()]).astype(float)
 
     def reference_state(self, model) -> np.ndarray:
         """The straight swimmer 1 mm clear of the wall."""
@@ -350,12 +374,17 @@ class Forcing:
     states Y (..., n_state): newtons on (x_1, y_1), newton metres on each
     body angle (virtual work).  Its Jacobian is left out of the Newton
     matrices (approximate matrices change the iteration's rate, not its
-    result); the compiled kernel does not take it (numpy path)."""
+    result)."""
 
     name = "forcing"
 
     def generalised(self, model, Y):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def kernel_load(self):
+        """(force at the head's centre (N), uniform flow (m/s)) when the
+        compiled kernel has this term's form, else None (the numpy path)."""
+        return None
 
 
 def _plane_vector(v, name: str, unit: str) -> np.ndarray:
@@ -385,6 +414,9 @@ class HeadForce(Forcing):
         lever = model.params.lengths[0] / 2       # segment 0 starts at x_1
         out[..., 2] = lever * (np.cos(th) * self.F[1] - np.sin(th) * self.F[0])
         return out
+
+    def kernel_load(self):
+        return self.F, np.zeros(2)
 
 
 class UniformFlow(Forcing):
@@ -430,3 +462,6 @@ class UniformFlow(Forcing):
         L = model.Lb * model.units.L
         out[..., 2:] = T + L * (c * after_y - s * after_x)
         return out
+
+    def kernel_load(self):
+        return np.zeros(2), self.U

@@ -100,15 +100,16 @@ def integrate(model: ChainModel, field, t_span: Sequence[float], y0=None, *,
     max_step : s
     breakpoints : times where the input jumps or values must be exact
     method : "radau" (Radau IIA, order 2 stages - 1; the default, also for
-        a field that varies in space, :class:`mml_sim.fields.SpatialField`,
-        through its numpy attempt) or "ros34pw2" (Rosenbrock-W, order 3)
+        a field that varies in space, :class:`mml_sim.fields.SpatialField`:
+        compiled for a linear one, else through its numpy attempt) or
+        "ros34pw2" (Rosenbrock-W, order 3)
     stages : Radau IIA stages, odd (3: order 5, 5: order 9, 7: order 13)
     fixed_step : Radau IIA only: steps of exactly this size (s), no error
         control (the Newton iteration still converges to rtol); for
         convergence studies
-    kernel : Radau IIA only: the compiled Newton iteration (True; None = when
-        built, the default) or its numpy reference (False); same results
-        to rounding
+    kernel : Radau IIA only: the compiled step (True; None = when built and
+        the model's drag and forcing have a compiled form, the default) or
+        its numpy reference (False); same results to rounding
 
     Returns
     -------

@@ -62,6 +62,7 @@ from numpy.polynomial import Polynomial
 
 from .bands import KL, KU
 from .chain import ChainModel
+from .forces import SideWall
 from .stepping import (SolverError, check_tolerances, error_scale, first_step, out_of_budget,
                        scaled_rms)
 
@@ -183,13 +184,16 @@ class RadauCore:
         # True, when built) or the numpy reference (kernel=False); the same
         # arithmetic either way
         if kernel and not model.kernel_ok:
-            raise ValueError("kernel: the compiled kernel takes a constant body-frame drag and "
-                             "no further forcing; this model has a drag that depends on "
-                             "position or a forcing term (kernel=None or False)")
+            raise ValueError("kernel: the compiled kernel has no form of this model's drag law "
+                             "or of one of its forcing terms (kernel=None or False)")
         self.kernel = kernel is not False and _kernel is not None and model.kernel_ok
+        self._iterate, self._filter = self._iterate_numpy, self._filter_numpy
         if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
-            self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
+            if not model.kernel_drag.size and not model.kernel_loads.size:
+                # (the single iteration and filter take the constant drag
+                # only: with a wall or loads the numpy attempt keeps numpy's)
+                self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
             self._sint, m_floats = model.step_constants()
             kappa = max(self.KAPPA, 10 * np.finfo(float).eps / rtol)
             M = self.M
@@ -198,7 +202,6 @@ class RadauCore:
                                          M.shifts.real, M.shifts.imag, [kappa]])
             self._attempt = self._attempt_kernel
         else:
-            self._iterate, self._filter = self._iterate_numpy, self._filter_numpy
             self._attempt = self._attempt_numpy
         self.nsteps = 0
         self.nrejected = 0
@@ -208,6 +211,7 @@ class RadauCore:
         self._hacc = self._eacc = None   # last accepted step and its error
         self._prev = None      # (t0, t1, h, dense) of the last accepted step
         self._spc = _EMPTY     # the kernel's segment table of a linear gradient
+        self._gtab = None      # (G, its table): the last gradient's
 
     def _norm(self, x) -> float:
         return scaled_rms(x, self.sc)
@@ -258,16 +262,17 @@ class RadauCore:
         M = self.M
         s = M.s
         h_min = 1e-14 * max(1.0, abs(t_end))
-        # a field that varies in space: the numpy attempt with its forces
-        # (the compiled one takes a uniform field)
-        self._spatial = getattr(field, "at", None) is not None
+        # a field that varies in space: a linear one on the compiled step
+        # (its segment table, made once per gradient), any other on the
+        # numpy attempt with its forces
         attempt = self._attempt
         self._spc = _EMPTY
-        if self._spatial:
-            # a field linear in space on the compiled step (its segment
-            # table), any other on the numpy attempt with its forces
+        if getattr(field, "at", None) is not None:
             if self.kernel and getattr(field, "linear", False):
-                self._spc = self.m.gradient_table(field.G)
+                G = np.asarray(field.G, dtype=float)
+                if self._gtab is None or not np.array_equal(self._gtab[0], G):
+                    self._gtab = (G.copy(), self.m.gradient_table(G))
+                self._spc = self._gtab[1]
             else:
                 attempt = self._attempt_numpy
         # a Newton failure on the first attempt may be an undeclared jump
@@ -417,12 +422,14 @@ class RadauCore:
             self._ictx, self._ctx, self._sint, self._sdbl, y, h,
             # (B (s + 1, 2) C-ordered is the complex Bx + i By the kernel reads)
             np.ascontiguousarray(Bs, dtype=float), B0, prev, ratio, gb, flags,
-            self._eta, self.max_newton, K, nodes[1:], self._spc)
+            self._eta, self.max_newton, K, nodes[1:], self._spc, m.kernel_drag, m.kernel_loads)
         self.nnewton += nit
         self._nit = nit
         m.nfev += nsolve
         if status == 2:
             raise np.linalg.LinAlgError("Newton matrix is singular (banded LU)")
+        if status == 3:
+            raise ValueError(SideWall.TOUCHING)
         m.nlu += 1
         if status == 0:
             self._eta = eta

@@ -109,7 +109,9 @@ def brenner_normal(radius_m, height_m):
     with np.errstate(over="ignore", invalid="ignore"):
         num = 2 * np.sinh(k * alpha) + k * np.sinh(2 * alpha)
         den = 4 * np.sinh((n + 0.5) * alpha) ** 2 - (k * np.sinh(alpha)) ** 2
-        ratio = np.where(np.real(k * alpha) < 700, num / den, 0.0)
+        # (past exp(700) both overflow; their ratio tends to 1 there, the
+        # term to 0)
+        ratio = np.where(np.real(k * alpha) < 700, num / den, 1.0)
     terms = n * (n + 1) / ((2 * n - 1) * (2 * n + 3)) * (ratio - 1)
     return 4 / 3 * np.sinh(alpha) * terms.sum(axis=0)
 

@@ -339,7 +339,11 @@ done:
  * one attempt and both paths share every decision.  The field is uniform,
  * or linear in space (spc, read_spatial: then the stage residuals and the
  * velocities take each segment's field and gradient force, and the Newton
- * matrix the field at the first end, as RadauCore._matrix_field).
+ * matrix the field at the first end, as RadauCore._matrix_field).  The drag
+ * is each body's constant resistance (ctx), or the side wall's, evaluated at
+ * every state where the step needs it (dlt, read_drag: the Newton matrix
+ * freezes it at its own state, as ChainModel.newton_setup); further loads
+ * (frc) enter wherever the magnetic and spring torques do.
  *
  * The assembly is driven by index tables that ChainModel builds
  * (ChainModel.step_constants, layout there and in read_step below).

@@ -1,41 +1,36 @@
 /*
- * _kernel: the Radau IIA core's arithmetic in C -- one simplified-Newton
- * iteration and the error filter (newton_iteration, filtered_drag, on
- * LAPACK's factors), and one whole attempted step (radau_attempt, further
- * down: what RadauCore uses).
+ * _kernel: the Radau IIA core's arithmetic in C -- one whole attempted step
+ * (radau_attempt, further down: what RadauCore uses).
  *
- * What it computes is defined by the numpy code in chain.py / radau.py, which
- * stays the reference (and the fallback when this module is not built); the
- * tests check that both agree to rounding.  It exists because at the paper's
- * N = 10 an iteration is ~45 small numpy operations, and their call overhead,
- * not the arithmetic, is what a Radau step costs.
+ * What it computes is defined by the numpy attempt in chain.py / radau.py,
+ * which stays the reference (and the fallback when this module is not
+ * built, or for a law the kernel has no form of); the tests check that both
+ * agree to rounding.  It exists because at the paper's N = 10 a Newton
+ * iteration is ~45 small numpy operations, and their call overhead, not the
+ * arithmetic, is what a Radau step costs.
  *
  * One iteration (RadauCore._newton), for s stages, nb bodies, ns = nb + 2
  * state components and k decoupled shifted systems:
  *   r_i   = R(Q_i) K_i - f(Q_i, B_i)        the collocation residual, eq. 8
  *                                            (ChainModel.residual_c)
  *   z_j   = -(T^-1 r)_j                      eigen-split of A (Tinv negated)
- *   dz_j  = (A0 + h lambda_j C0)^-1 z_j      banded LU of LAPACK's zgbtrf
- *                                            (ChainModel.solve_shifted)
+ *   dz_j  = (A0 + h lambda_j C0)^-1 z_j      banded LU (ChainModel.
+ *                                            solve_shifted)
  *   dK    = T dz  (a complex pair counts as 2 Re)
  *   K += dK,  Q += (h A) dK,  returns the scaled RMS of (h A) dK.
  *
  * Planar vectors are complex numbers x + i y, as in ChainModel.residual_c:
  * e_b = exp(i theta_b) is body b's axis, n_b = i e_b its normal.
  *
- * Arguments (all C-contiguous buffers, float64 unless said; sizes checked):
+ * The chain's constants (all C-contiguous buffers, float64 unless said;
+ * sizes checked):
  *   ictx  int32: nb, s, k, n_ne (Newton-Euler unknowns per system), ldab,
  *                kl, ku, then w_index[nb] (row of body b's torque equation)
  *   ctx   model and method constants, in this order:
  *         Lb[nb], al[nb], be_re[nb], be_im[nb], dw_re[nb], dw_im[nb],
  *         dww[nb], mag[nb], kap[nb-1],
  *         Tinv_re[k*s], Tinv_im[k*s], T_re[s*k], T_im[s*k], sc[ns]
- *   Q, K  (s, ns), updated in place
- *   Bc    complex (s,): the field Bx + i By at each stage
- *   hA    (s, s): h times the Radau matrix
- *   lu    complex (ldab, k*n_ne), Fortran order: zgbtrf's factors of the
- *         block-diagonal matrix diag(A0 + z_j C0)
- *   piv   int32 (k*n_ne,): zgbtrf's 0-based pivots
+ * (the step's own arguments: at radau_attempt).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -98,38 +93,6 @@ static void stage_residual(int nb, const chain *c, const double *q,
     }
 }
 
-/* Solve with zgbtrf's factors (no transpose), as zgbtrs: row interchanges
- * and the unit lower factor, then the upper band (kl + ku superdiagonals). */
-static void band_solve(int n, int kl, int ku, int ldab, const cplx *ab,
-                       const int *piv, cplx *x)
-{
-    const int kd = kl + ku;               /* 0-based row of the diagonal */
-    if (kl > 0) {
-        for (int j = 0; j < n - 1; j++) {
-            int lm = kl < n - 1 - j ? kl : n - 1 - j;
-            int l = piv[j];
-            if (l != j) {
-                cplx t = x[l];
-                x[l] = x[j];
-                x[j] = t;
-            }
-            cplx xj = x[j];
-            const cplx *col = ab + (size_t)j * ldab + kd + 1;
-            for (int i = 0; i < lm; i++)
-                x[j + 1 + i] -= col[i] * xj;
-        }
-    }
-    const int ub = kl + ku;
-    for (int j = n - 1; j >= 0; j--) {
-        const cplx *col = ab + (size_t)j * ldab;
-        x[j] /= col[kd];
-        cplx xj = x[j];
-        int i0 = j - ub > 0 ? j - ub : 0;
-        for (int i = i0; i < j; i++)
-            x[i] -= col[kd + i - j] * xj;
-    }
-}
-
 static int need(Py_buffer *b, Py_ssize_t bytes, const char *name)
 {
     if (b->len != bytes) {
@@ -143,182 +106,13 @@ static int need(Py_buffer *b, Py_ssize_t bytes, const char *name)
 /* The sizes of one call, read from ictx and checked against the buffers. */
 typedef struct {
     int nb, s, k, nne, ldab, kl, ku, ns, ntot;
-    const int *w_index, *piv;
+    const int *w_index;
     chain ch;
     const double *Ti_re, *Ti_im, *T_re, *T_im, *sc;
-    const cplx *lu;
 } dims;
-
-static int read_dims(dims *d, Py_buffer *bi, Py_buffer *bc, Py_buffer *bl,
-                     Py_buffer *bp)
-{
-    const int *ic = (const int *)bi->buf;
-    if (bi->len < 7 * (Py_ssize_t)sizeof(int)) {
-        PyErr_SetString(PyExc_ValueError, "ictx: too short");
-        return 0;
-    }
-    d->nb = ic[0]; d->s = ic[1]; d->k = ic[2]; d->nne = ic[3];
-    d->ldab = ic[4]; d->kl = ic[5]; d->ku = ic[6];
-    d->w_index = ic + 7;
-    d->ns = d->nb + 2;
-    d->ntot = d->k * d->nne;
-    const int nb = d->nb, s = d->s, k = d->k;
-    if (nb < 1 || s < 1 || k < 1 || d->nne < d->ns || d->kl < 0 || d->ku < 0 ||
-        d->ldab != 2 * d->kl + d->ku + 1) {
-        PyErr_SetString(PyExc_ValueError, "ictx: inconsistent sizes");
-        return 0;
-    }
-    const Py_ssize_t nctx = 9 * (Py_ssize_t)nb - 1 + 4 * (Py_ssize_t)k * s + d->ns;
-    if (!need(bi, (7 + (Py_ssize_t)nb) * (Py_ssize_t)sizeof(int), "ictx") ||
-        !need(bc, nctx * 8, "ctx") ||
-        !need(bl, (Py_ssize_t)d->ldab * d->ntot * 16, "lu") ||
-        !need(bp, (Py_ssize_t)d->ntot * (Py_ssize_t)sizeof(int), "piv"))
-        return 0;
-    for (int b = 0; b < nb; b++)
-        if (d->w_index[b] < 2 || d->w_index[b] >= d->nne) {
-            PyErr_SetString(PyExc_ValueError, "ictx: w_index out of range");
-            return 0;
-        }
-    d->piv = (const int *)bp->buf;
-    for (int j = 0; j < d->ntot; j++)
-        if (d->piv[j] < 0 || d->piv[j] >= d->ntot) {
-            PyErr_SetString(PyExc_ValueError, "piv: out of range");
-            return 0;
-        }
-    const double *c = (const double *)bc->buf;
-    chain *ch = &d->ch;
-    ch->Lb = c; ch->al = c + nb; ch->be_re = ch->al + nb; ch->be_im = ch->be_re + nb;
-    ch->dw_re = ch->be_im + nb; ch->dw_im = ch->dw_re + nb; ch->dww = ch->dw_im + nb;
-    ch->mag = ch->dww + nb; ch->kap = ch->mag + nb;
-    d->Ti_re = ch->kap + (nb - 1); d->Ti_im = d->Ti_re + k * s;
-    d->T_re = d->Ti_im + k * s; d->T_im = d->T_re + s * k;
-    d->sc = d->T_im + s * k;
-    d->lu = (const cplx *)bl->buf;
-    return 1;
-}
 
 /* the Newton-Euler row of state component m: the two forces, then torques */
 static inline int row_of(const dims *d, int m) { return m < 2 ? m : d->w_index[m - 2]; }
-
-static PyObject *newton_iteration(PyObject *self, PyObject *args)
-{
-    Py_buffer bi, bc, bq, bk, bb, bh, bl, bp;
-    if (!PyArg_ParseTuple(args, "y*y*w*w*y*y*y*y*", &bi, &bc, &bq, &bk, &bb,
-                          &bh, &bl, &bp))
-        return NULL;
-    PyObject *result = NULL;
-    void *work = NULL;
-    dims d;
-    if (!read_dims(&d, &bi, &bc, &bl, &bp))
-        goto done;
-    const int nb = d.nb, s = d.s, k = d.k, nne = d.nne, ns = d.ns, ntot = d.ntot;
-    if (!need(&bq, (Py_ssize_t)s * ns * 8, "Q") ||
-        !need(&bk, (Py_ssize_t)s * ns * 8, "K") ||
-        !need(&bb, (Py_ssize_t)s * 16, "Bc") ||
-        !need(&bh, (Py_ssize_t)s * s * 8, "hA"))
-        goto done;
-    double *Q = (double *)bq.buf, *K = (double *)bk.buf;
-    const cplx *Bc = (const cplx *)bb.buf;
-    const double *hA = (const double *)bh.buf;
-
-    /* scratch: rhs (ntot complex), e and C (nb complex each), then r and dK
-       (s*ns doubles each) */
-    work = malloc(((size_t)ntot + 2 * nb) * sizeof(cplx) +
-                  (2 * (size_t)s * ns) * sizeof(double));
-    if (!work) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    cplx *rhs = (cplx *)work, *e = rhs + ntot, *C = e + nb;
-    double *r = (double *)(C + nb), *dK = r + (size_t)s * ns;
-
-    for (int i = 0; i < s; i++)
-        stage_residual(nb, &d.ch, Q + i * ns, K + i * ns, 1, Bc[i], e, C, r + i * ns);
-    /* transformed right-hand sides, placed in the force/torque rows */
-    memset(rhs, 0, (size_t)ntot * sizeof(cplx));
-    for (int j = 0; j < k; j++) {
-        cplx *x = rhs + (size_t)j * nne;
-        for (int m = 0; m < ns; m++) {
-            cplx z = 0.0;
-            for (int i = 0; i < s; i++)
-                z += (d.Ti_re[j * s + i] + I * d.Ti_im[j * s + i]) * r[i * ns + m];
-            x[row_of(&d, m)] = z;
-        }
-    }
-    band_solve(ntot, d.kl, d.ku, d.ldab, d.lu, d.piv, rhs);
-    /* back-transform to the stage velocities: dK = T dz */
-    for (int i = 0; i < s; i++)
-        for (int m = 0; m < ns; m++) {
-            double dk = 0.0;
-            for (int j = 0; j < k; j++) {
-                cplx z = rhs[(size_t)j * nne + row_of(&d, m)];
-                dk += d.T_re[i * k + j] * creal(z) - d.T_im[i * k + j] * cimag(z);
-            }
-            dK[i * ns + m] = dk;
-            K[i * ns + m] += dk;
-        }
-    double ss = 0.0;
-    for (int i = 0; i < s; i++)
-        for (int m = 0; m < ns; m++) {
-            double dq = 0.0;
-            for (int j = 0; j < s; j++)
-                dq += hA[i * s + j] * dK[j * ns + m];
-            Q[i * ns + m] += dq;
-            double z = dq / d.sc[m];
-            ss += z * z;
-        }
-    result = PyFloat_FromDouble(sqrt(ss / ((double)s * ns)));
-done:
-    free(work);
-    PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&bq);
-    PyBuffer_Release(&bk); PyBuffer_Release(&bb); PyBuffer_Release(&bh);
-    PyBuffer_Release(&bl); PyBuffer_Release(&bp);
-    return result;
-}
-
-/* out = (A0 + z_0 C0)^-1 R(q) v, real part: the error estimate's filter
- * (RadauCore._filter_numpy: ChainModel.resistance_apply, then the solve), block 0 of the
- * factored system being the real shift h gamma0. */
-static PyObject *filtered_drag(PyObject *self, PyObject *args)
-{
-    Py_buffer bi, bc, bq, bv, bl, bp, bo;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*", &bi, &bc, &bq, &bv, &bl,
-                          &bp, &bo))
-        return NULL;
-    PyObject *result = NULL;
-    void *work = NULL;
-    dims d;
-    if (!read_dims(&d, &bi, &bc, &bl, &bp))
-        goto done;
-    const int nb = d.nb, ns = d.ns, ntot = d.ntot;
-    if (!need(&bq, (Py_ssize_t)ns * 8, "q") || !need(&bv, (Py_ssize_t)ns * 8, "v") ||
-        !need(&bo, (Py_ssize_t)ns * 8, "out"))
-        goto done;
-    work = malloc(((size_t)ntot + 2 * nb) * sizeof(cplx) + ((size_t)ns) * sizeof(double));
-    if (!work) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    cplx *rhs = (cplx *)work, *e = rhs + ntot, *C = e + nb;
-    double *r = (double *)(C + nb);
-    stage_residual(nb, &d.ch, (const double *)bq.buf, (const double *)bv.buf, 0, 0.0,
-                   e, C, r);
-    memset(rhs, 0, (size_t)ntot * sizeof(cplx));
-    for (int m = 0; m < ns; m++)
-        rhs[row_of(&d, m)] = r[m];
-    band_solve(ntot, d.kl, d.ku, d.ldab, d.lu, d.piv, rhs);
-    double *out = (double *)bo.buf;
-    for (int m = 0; m < ns; m++)
-        out[m] = creal(rhs[row_of(&d, m)]);
-    result = Py_None;
-    Py_INCREF(result);
-done:
-    free(work);
-    PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&bq);
-    PyBuffer_Release(&bv); PyBuffer_Release(&bl); PyBuffer_Release(&bp);
-    PyBuffer_Release(&bo);
-    return result;
-}
 
 /* ------------------------------------------------------------------------
  * One whole attempted Radau IIA step (RadauCore._attempt_numpy in C).
@@ -333,8 +127,8 @@ done:
  *               form, where the numpy code takes one complex step);
  *   factor      diag(A0 + z_j C0) for the method's shifts (zgbtrf's
  *               algorithm, unblocked);
- *   Newton      RadauCore._newton around newton_iteration's arithmetic;
- *   estimate    RadauCore._estimate with the filter of filtered_drag.
+ *   Newton      RadauCore._newton with RadauCore._iterate's arithmetic;
+ *   estimate    RadauCore._estimate with RadauCore._filter.
  * The step-size control stays in Python (RadauCore.step_to), so one call is
  * one attempt and both paths share every decision.  The field is uniform,
  * or linear in space (spc, read_spatial: then the stage residuals and the
@@ -1074,7 +868,7 @@ typedef struct {
     cplx *z, *iz;
 } factors;
 
-/* one Newton iteration (newton_iteration's arithmetic, the real block in
+/* one Newton iteration (RadauCore._iterate's arithmetic, the real block in
  * real numbers); returns the scaled RMS of hA dK, or -1 when a stage
  * touches the wall.  ld: 3 nb + 2 scratch, lf: nb + 2, wk: the wall's. */
 static double iterate(const dims *d, const spatial *sp, const dragc *w, const wallwork *wk,
@@ -1150,7 +944,7 @@ static double iterate(const dims *d, const spatial *sp, const dragc *w, const wa
     return sqrt(ss / ((double)s * ns));
 }
 
-/* (A0 + z_0 C0)^-1 R(q) v: the estimate's filter (filtered_drag), on the
+/* (A0 + z_0 C0)^-1 R(q) v: the estimate's filter (RadauCore._filter), on the
  * real block, with the drag at q; returns 1 when q touches the wall */
 static int filter(const dims *d, const dragc *w, const wallwork *wk, const double *q,
                   const double *v, const factors *f, double *x0, cplx *e, cplx *C,
@@ -1392,13 +1186,6 @@ done:
 }
 
 static PyMethodDef methods[] = {
-    {"newton_iteration", newton_iteration, METH_VARARGS,
-     "newton_iteration(ictx, ctx, Q, K, Bc, hA, lu, piv) -> scaled RMS of dQ.\n"
-     "One simplified-Newton iteration of the Radau IIA core; Q and K are\n"
-     "updated in place (see the module source for the layout)."},
-    {"filtered_drag", filtered_drag, METH_VARARGS,
-     "filtered_drag(ictx, ctx, q, v, lu, piv, out): out = Re (A0 + z_0 C0)^-1 R(q) v,\n"
-     "the filter of the Radau error estimate."},
     {"radau_attempt", radau_attempt, METH_VARARGS,
      "radau_attempt(ictx, ctx, sint, sdbl, y, h, Bs, B0, prev, ratio, g, flags, eta,\n"
      "max_newton, K, Q, spc, dlt, frc) -> (status, en, newton_iterations, eta,\n"
@@ -1408,7 +1195,7 @@ static PyMethodDef methods[] = {
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernel",
-                                    "Compiled Newton iteration of the Radau IIA core.",
+                                    "The compiled attempted step of the Radau IIA core.",
                                     -1, methods};
 
 PyMODINIT_FUNC PyInit__kernel(void) { return PyModule_Create(&module); }

@@ -43,9 +43,10 @@ prediction, the Newton matrix and its shape derivative, the banded
 factorisations (the real shift in real arithmetic), the simplified Newton
 iteration and the error estimate -- in a uniform field or one linear in
 space (``fields.LinearGradient``: the kernel evaluates each segment's field,
-torque and gradient force).  Python keeps the step-size control and
-the dense output, so both paths share every decision.  The numpy attempt
-(``RadauCore._attempt_numpy`` with ``_iterate_numpy`` / ``_filter_numpy``)
+torque and gradient force), with the paper's drag or a side wall's, and
+with a uniform flow or a head force.  Python keeps the step-size control
+and the dense output, so both paths share every decision.  The numpy
+attempt (``RadauCore._attempt_numpy`` with ``_iterate`` / ``_filter``)
 stays the reference the tests hold the kernel to, and serves when the
 kernel is not built or the model is outside it (``kernel=False`` chooses
 it).
@@ -187,13 +188,8 @@ class RadauCore:
             raise ValueError("kernel: the compiled kernel has no form of this model's drag law "
                              "or of one of its forcing terms (kernel=None or False)")
         self.kernel = kernel is not False and _kernel is not None and model.kernel_ok
-        self._iterate, self._filter = self._iterate_numpy, self._filter_numpy
         if self.kernel:
             self._ictx, self._ctx = _kernel_context(model, self.M, self.sc)
-            if not model.kernel_drag.size and not model.kernel_loads.size:
-                # (the single iteration and filter take the constant drag
-                # only: with a wall or loads the numpy attempt keeps numpy's)
-                self._iterate, self._filter = self._iterate_kernel, self._filter_kernel
             self._sint, m_floats = model.step_constants()
             kappa = max(self.KAPPA, 10 * np.finfo(float).eps / rtol)
             M = self.M
@@ -449,21 +445,13 @@ class RadauCore:
             en = self._norm(self._filter(fac, yJ, err_raw))
         return en if np.isfinite(en) else 1e10
 
-    def _filter_numpy(self, fac, q, v):
+    def _filter(self, fac, q, v):
         """(R + h gamma0 C)^-1 R(q) v, the real block of the factored system
-        applied to the drag of the raw estimate v.  The reference for the
-        compiled ``_kernel.filtered_drag``."""
+        applied to the drag of the raw estimate v (the compiled attempt's
+        filter is its twin)."""
         rr = np.zeros((len(self.M.shifts), self.m.n_state))
         rr[0] = self.m.resistance_apply(q, v)
         return self.m.solve_shifted(fac, rr)[0].real
-
-    def _filter_kernel(self, fac, q, v):
-        """:meth:`_filter_numpy` in one call of the compiled kernel."""
-        lu, piv, _ = fac
-        out = np.empty(self.m.n_state)
-        _kernel.filtered_drag(self._ictx, self._ctx, np.ascontiguousarray(q, dtype=float),
-                              np.ascontiguousarray(v, dtype=float), lu.T, piv, out)
-        return out
 
     def _newton(self, y, h, K, Bc, fac):
         """Simplified Newton on the collocation equations; (converged, K, Q).
@@ -479,9 +467,8 @@ class RadauCore:
         kappa = max(self.KAPPA, 10 * np.finfo(float).eps / self.rtol)
         Q = y + hA @ K
         K = np.array(K, dtype=float, order="C")    # both updated in place
-        iterate = self._iterate_numpy if isinstance(Bc, _SpatialStages) else self._iterate
         for it in range(self.max_newton):
-            dn = iterate(Q, K, hA, Bc, fac)
+            dn = self._iterate(Q, K, hA, Bc, fac)
             self.nnewton += 1
             self._nit = it + 1
             if not np.isfinite(dn):
@@ -503,9 +490,9 @@ class RadauCore:
                 return True, K, Q
         return False, K, Q
 
-    def _iterate_numpy(self, Q, K, hA, Bc, fac) -> float:
+    def _iterate(self, Q, K, hA, Bc, fac) -> float:
         """One Newton iteration: K += dK, Q += hA dK in place; the scaled
-        RMS of hA dK.  The reference for the compiled ``_kernel``."""
+        RMS of hA dK (the compiled attempt's iterate() is its twin)."""
         m, M = self.m, self.M
         if isinstance(Bc, _SpatialStages):
             r = m.residual_spatial(Q, K, Bc.field, Bc.ts)
@@ -520,12 +507,6 @@ class RadauCore:
         dQ = hA @ dK
         Q += dQ
         return self._norm(dQ)
-
-    def _iterate_kernel(self, Q, K, hA, Bc, fac) -> float:
-        """:meth:`_iterate_numpy` in one call of the compiled kernel."""
-        lu, piv, _ = fac
-        # (lu is Fortran-ordered; its transpose is the same bytes, C-ordered)
-        return _kernel.newton_iteration(self._ictx, self._ctx, Q, K, Bc, hA, lu.T, piv)
 
 
 def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):

@@ -174,13 +174,61 @@ def test_the_optimiser_works_near_a_wall(tmp_path):
     f = tmp_path / "d.json"
     f.write_text(json.dumps(d.params.to_dict()))
     chk = opt.reevaluate_with_sweep(f, 30.0, 0.01, 0.01, tuple(near["periods"]),
-                                    wall_height_m=10e-6)
+                                    hydro=sp.medium())
     assert "--hydro wall" in chk["command"]
     assert chk["speed_m_s"] == pytest.approx(near["speed_m_s"], rel=1e-4)
     pb = constrained.Problem(np.array(x), sp)
     assert pb.value(pb.z0) == pytest.approx(near["speed_m_s"] * 1e6, rel=1e-4)
     with pytest.raises(ValueError, match="clear"):
         opt.Space(wall_height_m=3e-6)
+
+
+def test_the_optimiser_swims_along_a_side_wall_and_with_stokeslets(tmp_path):
+    """Space(hydro=...): every evaluation swims in that medium -- a channel
+    side (SideWall) or the hydrodynamic interactions (StokesletSwimmer) --
+    as model.medium.build makes it; the objective is that model's speed,
+    the constrained stage's too, and mml-sweep re-evaluates the side wall's
+    optimum with the same medium; media that do not exist are refused."""
+    from mml_sim.model.medium import build
+    kw = dict(profile_points=1, coat_max_m=0.0, max_uncoated=0, frequency_hz=(30.0, 30.0))
+    x = [0.8]
+    free = -opt.objective(x, opt.Space(**kw))
+    side = {"hydro": "wall", "side_wall_y_m": -45e-6}
+    sp = opt.Space(hydro=side, **kw)
+    assert sp.medium() == side
+    d = opt.decode(x, sp)
+    m = build(d.params, **side)
+    assert m.drag.position_dependent
+    ref = opt.evaluate(d.params, 30.0, d.bx_t, d.by_t, hydro=side)
+    assert -opt.objective(x, sp) == pytest.approx(ref["speed_m_s"] * 1e6, rel=1e-12)
+    assert abs(-opt.objective(x, sp) - free) > 0.05                          # um/s
+    assert constrained.Problem(np.array(x), sp).value(np.array([0.8])) == \
+        pytest.approx(ref["speed_m_s"] * 1e6, rel=1e-4)
+    f = tmp_path / "d.json"
+    f.write_text(json.dumps(d.params.to_dict()))
+    chk = opt.reevaluate_with_sweep(f, 30.0, 0.01, 0.01, tuple(ref["periods"]), hydro=side)
+    assert "--side-wall" in chk["command"]
+    assert chk["speed_m_s"] == pytest.approx(ref["speed_m_s"], rel=1e-4)
+    # the hydrodynamic interactions, coarse (4 per segment, 48 on the head)
+    hi = {"hydro": "stokeslet", "points_per_segment": 4, "head_points": 48}
+    sh = opt.Space(hydro=hi, **kw)
+    r = opt.evaluate(d.params, 30.0, d.bx_t, d.by_t, hydro=hi, rtol=1e-4)
+    assert r["evaluated"] and r["speed_m_s"] > 0
+    assert -opt.objective(x, sh, rtol=1e-4) == pytest.approx(r["speed_m_s"] * 1e6, rel=1e-12)
+    assert abs(r["speed_m_s"] * 1e6 - free) > 0.5          # the interactions change it
+    assert opt.sweep_options(hi) == ["--hydro", "stokeslet", "--points-per-segment=4",
+                                     "--head-points=48"]
+    for bad in ({"side_wall_y_m": -45e-6},                 # no 'hydro'
+                {"hydro": "stokeslet", "side_wall_y_m": -45e-6},
+                {"hydro": "wall", "wall_height_m": 10e-6}, # the coverslip has its own field
+                {"hydro": "wall", "side_wall_y_m": -3e-6}):   # the head cannot clear it
+        with pytest.raises(ValueError):
+            opt.Space(hydro=bad, **kw)
+    with pytest.raises(ValueError):
+        opt.Space(hydro={"hydro": "stokeslet"}, wall_height_m=10e-6, **kw)
+    assert opt.main(["--out", str(tmp_path / "o"), "--side-wall=-45e-6", "--hydro",
+                     "stokeslet"]) == 2
+    assert opt.main(["--out", str(tmp_path / "o"), "--points-per-segment", "4"]) == 2
 
 
 def test_direction_waveform():

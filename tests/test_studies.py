@@ -61,6 +61,11 @@ def cluster(tmp_path):
         from distributed import Client
         with Client(addr, timeout=30) as c:
             c.wait_for_workers(2, timeout=60)
+            # both workers import the study code before the first task: a
+            # worker still importing on a busy machine would otherwise leave
+            # a short sweep to the other (the tests check both take part)
+            c.run(lambda: [__import__(m) for m in ("mml_sim.studies.sweep",
+                                                   "mml_sim.studies.optimize")] and None)
         yield addr, workers
     finally:
         # the workers first (they tell the scheduler they go), then the scheduler

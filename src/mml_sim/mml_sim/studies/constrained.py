@@ -86,8 +86,9 @@ class Problem:
         if key not in self._cache:
             d = decode(self.full(z), self.space)
             self.nfev += 1
-            self._cache[key] = evaluate(self.space.medium(d.params), d.frequency_hz, d.bx_t, d.by_t, self.rtol,
-                                        max_relaxation_s=10 * self.space.max_relaxation_s)
+            self._cache[key] = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, self.rtol,
+                                        max_relaxation_s=10 * self.space.max_relaxation_s,
+                                        hydro=self.space.medium())
         return self._cache[key]
 
     def value(self, z) -> float:

@@ -41,6 +41,11 @@ class Space:
     # coverslip, model.walls.near_wall), every design and the paper's swim
     # near it; 0: free space
     wall_height_m: float = 0.0
+    # any other medium, as model.medium.build's keywords (every design and
+    # the paper's swim in it): {"hydro": "wall", "side_wall_y_m": Y} (a
+    # channel side), {"hydro": "stokeslet", "points_per_segment": 8,
+    # "head_points": 96} (hydrodynamic interactions); None: free space
+    hydro: dict | None = None
 
     def __post_init__(self):
         if self.objective not in ("speed", "displacement"):
@@ -57,9 +62,22 @@ class Space:
         if not (math.isfinite(self.wall_height_m) and 0.0 <= self.wall_height_m <= 1e-2):
             raise ValueError(f"wall_height_m: 0 (none) or a height up to 1 cm, got "
                              f"{self.wall_height_m!r}")
-        if self.wall_height_m:
+        if self.hydro is not None:
+            if not isinstance(self.hydro, dict) or "wall_height_m" in self.hydro:
+                raise ValueError("hydro: a dict of model.medium.build's keywords (the coverslip "
+                                 "is wall_height_m)")
+            if self.hydro.get("hydro", "rft") == "rft" and len(self.hydro) > 0 and \
+                    set(self.hydro) != {"hydro"}:
+                raise ValueError(f"hydro: keywords {sorted(self.hydro)} need a 'hydro' of "
+                                 "'wall' or 'stokeslet'")
+        if self.wall_height_m or self.hydro:
+            from ..model.medium import build
             from ..model.params import table1
-            self.medium(table1())            # every design has Table 1's head: it must clear
+            # every design has Table 1's head and starts straight at the
+            # origin: it must clear the walls there, and the keywords must
+            # make a medium (a clear error now, not in the search)
+            m = build(table1(), **self.medium())
+            m.fun(0.0, m.straight_state(), lambda t: np.zeros(2))
         if self.ratio_rad[1] >= math.pi / 2:
             raise ValueError("ratio_rad: must stay below pi/2 (Bx > 0)")
 
@@ -90,13 +108,16 @@ class Space:
                 out.append((name, lo, hi, False))
         return out
 
-    def medium(self, params: SwimmerParams) -> SwimmerParams:
-        """The swimmer as it swims in this space's medium: near the wall when
-        there is one (the design itself stays the free-space one)."""
-        if self.wall_height_m == 0.0:
-            return params
-        from ..model.walls import near_wall
-        return near_wall(params, self.wall_height_m)
+    def medium(self) -> dict:
+        """What every design swims in, as the keywords of
+        :func:`mml_sim.model.medium.build` ({}: free space, the paper's
+        RFT); the design itself stays the free-space one."""
+        spec = dict(self.hydro or {})
+        if self.wall_height_m:
+            if spec.get("hydro", "rft") == "rft":
+                spec["hydro"] = "wall"
+            spec["wall_height_m"] = self.wall_height_m     # (refused with Stokeslets)
+        return spec if spec.get("hydro", "rft") != "rft" else {}
 
     def free(self) -> list[str]:
         out = []

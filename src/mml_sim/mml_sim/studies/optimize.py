@@ -112,8 +112,9 @@ def objective_task(x, space: dict, rtol: float) -> float:
 
 
 def evaluate_task(params: dict, frequency_hz: float, bx_t: float, by_t: float,
-                  rtol: float) -> dict:
-    return evaluate(SwimmerParams.from_dict(params), frequency_hz, bx_t, by_t, rtol)
+                  rtol: float, hydro: dict | None = None) -> dict:
+    return evaluate(SwimmerParams.from_dict(params), frequency_hz, bx_t, by_t, rtol,
+                    hydro=hydro)
 
 
 def local_task(x, space: dict, rtol: float, budget: int) -> dict:
@@ -129,8 +130,8 @@ def objective(x, space: Space, rtol: float = 1e-5) -> float:
     displacement per cycle (um), plus penalties for broken constraints."""
     d = decode(x, space)
     pen = 100.0 * d.violation
-    r = evaluate(space.medium(d.params), d.frequency_hz, d.bx_t, d.by_t, rtol,
-                 max_relaxation_s=space.max_relaxation_s)
+    r = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, rtol,
+                 max_relaxation_s=space.max_relaxation_s, hydro=space.medium())
     if not r["evaluated"]:
         return 50.0 + pen + min(50.0, r["relaxation_s"])
     val = r["speed_m_s"] * 1e6 if space.objective == "speed" else abs(r["steady_m"]) * 1e6
@@ -147,19 +148,19 @@ def paper_designs() -> dict:
 
 def best_frequency(params: SwimmerParams, bx_t: float, by_t: float, lo: float, hi: float,
                    objective_name: str = "speed", n_scan: int = 13, rtol: float = 1e-5,
-                   study: Study | None = None) -> dict:
+                   study: Study | None = None, hydro: dict | None = None) -> dict:
     """A design's best frequency in [lo, hi]: a log scan (in parallel), then
     a bounded Brent refinement around the best scan point (one evaluation
     of the study)."""
     pd = params.to_dict()
     fs = np.geomspace(lo, hi, n_scan)
     with given_or_new(study, jobs=1) as st:
-        rows = _evaluations(st, pd, [float(f) for f in fs], bx_t, by_t, rtol)
+        rows = _evaluations(st, pd, [float(f) for f in fs], bx_t, by_t, rtol, hydro)
         k = int(np.argmax([_val(r, objective_name) for r in rows]))
         rec = st.call("optimize.best_frequency", refine_task, {
             "params": pd, "bx_t": bx_t, "by_t": by_t, "lo": float(fs[max(0, k - 1)]),
             "hi": float(fs[min(n_scan - 1, k + 1)]), "objective_name": objective_name,
-            "rtol": rtol})
+            "rtol": rtol, "hydro": dict(hydro or {})})
     if not rec.ok:
         raise RuntimeError(f"{params.name}: the best-frequency refinement {rec.status}: "
                            f"{rec.error}")
@@ -174,22 +175,23 @@ def _val(r: dict, objective_name: str) -> float:
 
 
 def refine_task(params: dict, bx_t: float, by_t: float, lo: float, hi: float,
-                objective_name: str, rtol: float) -> dict:
+                objective_name: str, rtol: float, hydro: dict | None = None) -> dict:
     """Brent's bounded search of the best frequency in [lo, hi] (log scale)."""
     from scipy.optimize import minimize_scalar
     p = SwimmerParams.from_dict(params)
-    res = minimize_scalar(lambda u: -_val(evaluate(p, math.exp(u), bx_t, by_t, rtol),
-                                          objective_name),
+    res = minimize_scalar(lambda u: -_val(evaluate(p, math.exp(u), bx_t, by_t, rtol,
+                                                   hydro=hydro), objective_name),
                           bounds=(math.log(lo), math.log(hi)), method="bounded",
                           options={"xatol": 1e-3})
-    return evaluate(p, math.exp(res.x), bx_t, by_t, rtol)
+    return evaluate(p, math.exp(res.x), bx_t, by_t, rtol, hydro=hydro)
 
 
-def _evaluations(study: Study, pd: dict, freqs, bx_t, by_t, rtol) -> list[dict]:
-    """evaluate() of one design at several frequencies, through the study."""
+def _evaluations(study: Study, pd: dict, freqs, bx_t, by_t, rtol, hydro=None) -> list[dict]:
+    """evaluate() of one design at several frequencies (in the medium
+    ``hydro``), through the study."""
     recs = study.map("optimize.evaluate", evaluate_task,
                      [{"params": pd, "frequency_hz": f, "bx_t": bx_t, "by_t": by_t,
-                       "rtol": rtol} for f in freqs], bar=False)
+                       "rtol": rtol, "hydro": dict(hydro or {})} for f in freqs], bar=False)
     bad = [r for r in recs if not r.ok]
     if bad:
         raise RuntimeError(f"{len(bad)} evaluations failed: {bad[0].status}: {bad[0].error}")
@@ -331,8 +333,8 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
     angle and length), as a fabrication error would make it: computed also
     where it leaves the design's bounds (flagged ``*_outside``)."""
     d0 = decode(x, space)
-    base = evaluate(space.medium(d0.params), d0.frequency_hz, d0.bx_t, d0.by_t,
-                    rtol)["speed_m_s"]
+    base = evaluate(d0.params, d0.frequency_hz, d0.bx_t, d0.by_t, rtol,
+                    hydro=space.medium())["speed_m_s"]
     names = {"coat": "Al coating", "log_frequency_hz": "frequency",
              "ratio_rad": "field angle atan(By/Bx)", "tail_length_m": "tail length"}
     out = []
@@ -366,7 +368,7 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
                                                    float(d0.params.lengths[1:].sum())),
                             violation=thickness_violation(space, t, c, d0.uncoated))
             row[key + "_outside"] = bool(over or d.violation > 1e-3)
-            r = evaluate(space.medium(d.params), d.frequency_hz, d.bx_t, d.by_t, rtol)
+            r = evaluate(d.params, d.frequency_hz, d.bx_t, d.by_t, rtol, hydro=space.medium())
             row[key] = (r["speed_m_s"] - base) / base if base else math.nan
         out.append(row)
     return out
@@ -374,22 +376,35 @@ def sensitivity(x, space: Space, rtol: float = 1e-5, rel: float = 0.10) -> list[
 
 def reevaluate_with_sweep(best_json: Path, frequency_hz: float, bx_t: float, by_t: float,
                           periods: tuple[int, int], rtol: float = 1e-7,
-                          wall_height_m: float = 0.0) -> dict:
+                          hydro: dict | None = None) -> dict:
     """The optimum's speed from its JSON by ``mml-sweep`` in a separate
-    process (the same periods; near the wall with ``--hydro wall`` when the
-    space has one), as the honesty check asks."""
+    process (the same periods, in the space's medium: its ``--hydro``
+    options), as the honesty check asks."""
     cmd = [sys.executable, "-m", "mml_sim.studies.sweep", "--params", str(best_json), "--freqs",
            repr(float(frequency_hz)), "--bx", repr(float(bx_t)), "--by", repr(float(by_t)),
            "--periods", str(periods[0]), "--steady", str(periods[1]), "--rtol", repr(rtol),
            "--jobs", "1", "--json"]
-    if wall_height_m:
-        cmd += ["--hydro", "wall", "--wall-height", repr(float(wall_height_m))]
+    cmd += sweep_options(hydro or {})
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if r.returncode != 0:
         raise RuntimeError(f"mml-sweep failed ({r.returncode}): {r.stderr.strip()}")
     row = json.loads(r.stdout)["results"][0]
     return {"command": " ".join(["mml-sweep"] + cmd[3:]), "speed_m_s": abs(row["speed_m_s"]),
             "steady_m": row["steady_m"]}
+
+
+def sweep_options(hydro: dict) -> list[str]:
+    """mml-sweep's options for a medium (model.medium.build's keywords)."""
+    flags = {"wall_height_m": "--wall-height", "side_wall_y_m": "--side-wall",
+             "points_per_segment": "--points-per-segment", "head_points": "--head-points"}
+    unknown = set(hydro) - set(flags) - {"hydro"}
+    if unknown:
+        raise ValueError(f"hydro: mml-sweep has no option for {sorted(unknown)}")
+    out = ["--hydro", hydro["hydro"]] if hydro.get("hydro", "rft") != "rft" else []
+    for k, flag in flags.items():
+        if k in hydro:
+            out += [f"{flag}={hydro[k]!r}"]
+    return out
 
 
 def run(space: Space, out: Path, seeds=(1,), budget: int = 3000, jobs: int | None = None,
@@ -453,8 +468,9 @@ def _run(space, out, seeds, budget, rtol, waveform_budget, report, log, study, l
     search = ms["runs"][ms["best"]]
     d = decode(search["x"], space)
     key, scale, unit = objective_unit(space)
-    swim = space.medium(d.params)            # the optimum as it swims (near the wall, if any)
-    opt = evaluate(swim, d.frequency_hz, d.bx_t, d.by_t, rtol)
+    hydro = space.medium()                   # what every design swims in
+    swim = d.params
+    opt = evaluate(swim, d.frequency_hz, d.bx_t, d.by_t, rtol, hydro=hydro)
     opt["value"] = abs(opt[key]) * scale
     opt["design"] = d.describe()
     # the paper's designs at their own best frequency, the optimum's field
@@ -462,30 +478,30 @@ def _run(space, out, seeds, budget, rtol, waveform_budget, report, log, study, l
         (0.5 * space.frequency_hz[0], 2 * space.frequency_hz[0])
     paper, curves = {}, {}
     for name, p in paper_designs().items():
-        p = space.medium(p)
         if space.frequency_hz[1] > space.frequency_hz[0]:
             bf = best_frequency(p, d.bx_t, d.by_t, flo, fhi, space.objective, rtol=rtol,
-                                study=study)
+                                study=study, hydro=hydro)
             r, curves[name] = bf["best"], bf["scan"]
         else:
-            r = evaluate(p, space.frequency_hz[0], d.bx_t, d.by_t, rtol)
+            r = evaluate(p, space.frequency_hz[0], d.bx_t, d.by_t, rtol, hydro=hydro)
             curves[name] = _evaluations(study, p.to_dict(),
                                         [float(f) for f in np.geomspace(flo, fhi, 13)],
-                                        d.bx_t, d.by_t, rtol)
+                                        d.bx_t, d.by_t, rtol, hydro)
         r["value"] = abs(r[key]) * scale
         paper[name] = r
     curves["optimum"] = _evaluations(study, swim.to_dict(),
                                      [float(f) for f in np.geomspace(flo, fhi, 13)],
-                                     d.bx_t, d.by_t, rtol)
+                                     d.bx_t, d.by_t, rtol, hydro)
     best_json = out / "best.json"
     best_json.write_text(json.dumps(d.params.to_dict(), indent=1))
     chk = reevaluate_with_sweep(best_json, d.frequency_hz, d.bx_t, d.by_t, tuple(opt["periods"]),
-                                wall_height_m=space.wall_height_m)
+                                hydro=hydro)
     chk["relative_difference"] = (chk["speed_m_s"] - opt["speed_m_s"]) / opt["speed_m_s"]
     sens = sensitivity(search["x"], space, rtol)
     n_search = sum(r["nfev_de"] + r["nfev_local"] for r in ms["runs"])
     wf = optimise_waveform(swim, d.frequency_hz, budget=waveform_budget, seed=seeds[0],
-                           jobs=jobs, rtol=rtol, study=study) if waveform_budget > 0 else None
+                           jobs=jobs, rtol=rtol, study=study, hydro=hydro) \
+        if waveform_budget > 0 else None
     sp = asdict(space)
     seeds_out = []
     for r in ms["runs"]:
@@ -561,6 +577,17 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--wall-height", type=float, default=None, metavar="H",
                     help="optimise near a no-slip wall parallel to the swimming plane at H (m; "
                          "the coverslip, as mml-sweep --hydro wall --wall-height)")
+    ap.add_argument("--side-wall", type=float, default=None, metavar="Y",
+                    help="optimise along a channel side, the line y = Y (m; the fluid above it, "
+                         "as mml-sweep --side-wall)")
+    ap.add_argument("--hydro", choices=("rft", "stokeslet"), default="rft",
+                    help="stokeslet: optimise with the hydrodynamic interactions (regularised "
+                         "Stokeslets, as mml-sweep --hydro stokeslet; ~1-2 s per simulated "
+                         "period: give a small budget or a Dask cluster)")
+    ap.add_argument("--points-per-segment", type=int, default=None, metavar="K",
+                    help="--hydro stokeslet: Stokeslets per tail segment (default 8)")
+    ap.add_argument("--head-points", type=int, default=None, metavar="K",
+                    help="--hydro stokeslet: Stokeslets on the head's sphere (default 96)")
     ap.add_argument("--waveform-budget", type=int, default=400,
                     help="evaluations for the waveform study (0: skip)")
     ap.add_argument("--report", default=None, help="a Markdown report to put the section in")
@@ -617,6 +644,29 @@ def main(argv=None) -> int:
     kw = {"objective": a.objective, "profile_points": a.profile_points}
     if a.wall_height is not None:
         kw["wall_height_m"] = a.wall_height
+    hydro = {}
+    if a.hydro == "stokeslet":
+        hydro["hydro"] = "stokeslet"
+        for k, v in (("points_per_segment", a.points_per_segment),
+                     ("head_points", a.head_points)):
+            if v is not None:
+                if not 1 <= v <= 1000:
+                    print(f"mml-optimize: --{k.replace('_', '-')}: {v} is outside [1, 1000]",
+                          file=sys.stderr)
+                    return 2
+                hydro[k] = v
+    elif a.points_per_segment is not None or a.head_points is not None:
+        print("mml-optimize: --points-per-segment / --head-points: only with --hydro stokeslet",
+              file=sys.stderr)
+        return 2
+    if a.side_wall is not None:
+        if hydro.get("hydro") == "stokeslet":
+            print("mml-optimize: --side-wall with --hydro stokeslet: walls with Stokeslets are "
+                  "not modelled", file=sys.stderr)
+            return 2
+        hydro.update(hydro="wall", side_wall_y_m=a.side_wall)
+    if hydro:
+        kw["hydro"] = hydro
     if "frequency" not in free:
         if not (0 < a.frequency <= 1000.0):
             print("mml-optimize: --frequency: must be in (0, 1000] Hz", file=sys.stderr)

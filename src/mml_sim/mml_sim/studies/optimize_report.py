@@ -8,6 +8,18 @@ from pathlib import Path
 import numpy as np
 
 
+
+def _medium_sentence(h: dict) -> str:
+    """The space's further medium (Space.hydro), said in the report."""
+    if h.get("hydro") == "stokeslet":
+        return (".  Every design, the paper's too, swims with the hydrodynamic interactions "
+                f"(regularised Stokeslets, {h.get('points_per_segment', 8)} per tail segment, "
+                f"{h.get('head_points', 96)} on the head: `model.hydro`)")
+    if h.get("side_wall_y_m") is not None:
+        return (f".  Every design, the paper's too, swims along a channel side, the line "
+                f"y = {h['side_wall_y_m'] * 1e6:g} um (`forces.SideWall`)")
+    return ""
+
 def plots(out: Path, result: dict, curves: dict, evaluations=None) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
@@ -145,7 +157,8 @@ def report_section(result: dict, rel: str) -> str:
              + (f".  Every design, the paper's too, swims {sp['wall_height_m'] * 1e6:g} um "
                 "above a no-slip wall parallel to its plane (the coverslip: "
                 "`model.walls.near_wall`; best.json is the design itself, in free space)"
-                if sp.get("wall_height_m") else "") +
+                if sp.get("wall_height_m") else "")
+             + _medium_sentence(sp.get("hydro") or {}) +
              f".  Constraints: the head of Table 1, |B| <= {sp['b_limit_t'] * 1e3:.1f} mT (the "
              f"paper's field at its peak), every segment at least "
              f"{sp['min_thickness_m'] * 1e9:.0f} nm thick, joint angles <= "

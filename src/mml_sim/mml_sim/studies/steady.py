@@ -21,11 +21,17 @@ MAX_TURN_PER_PERIOD = 1e-3
 
 def evaluate(params: SwimmerParams, frequency_hz: float, bx_t: float = TABLE1.Bx,
              by_t: float = TABLE1.By, rtol: float = 1e-5, wave: Waveform | None = None,
-             max_relaxation_s: float = math.inf) -> dict:
+             max_relaxation_s: float = math.inf, hydro: dict | None = None) -> dict:
     """Steady speed, displacement per cycle, largest joint angle and the
-    relaxation time of one design at one frequency (eq. 11, or ``wave``)."""
+    relaxation time of one design at one frequency (eq. 11, or ``wave``),
+    in free space or in the medium ``hydro`` (the keywords of
+    :func:`mml_sim.model.medium.build`: walls, hydrodynamic interactions)."""
     t0 = time.perf_counter()
-    model = ChainModel(params)
+    if hydro:
+        from ..model.medium import build
+        model = build(params, **hydro)
+    else:
+        model = ChainModel(params)
     tau = relaxation_time(model, bx_t if wave is None else float(np.hypot(*wave(0.0))))
     out = {"frequency_hz": float(frequency_hz), "relaxation_s": tau}
     if not math.isfinite(tau) or tau > max_relaxation_s:

@@ -66,29 +66,31 @@ def _feasible_wave(z, f: float, b: float) -> "DirectionWaveform":
     return w
 
 
-def _wave_obj(z, params, f, b, rtol):
+def _wave_obj(z, params, f, b, rtol, hydro=None):
     """Minus the drift speed (um/s, its magnitude: an asymmetric swing may
     swim at an angle to x), penalised when the swimmer does not settle into
     a periodic state."""
     w = _feasible_wave(z, f, b)
-    r = evaluate(params, f, rtol=rtol, wave=w)
+    r = evaluate(params, f, rtol=rtol, wave=w, hydro=hydro)
     if not r["evaluated"]:
         return 50.0
     pen = 100.0 * max(0.0, abs(r["turn_per_period_rad"]) - MAX_TURN_PER_PERIOD)
     return -r["drift_m"] * f * 1e6 + pen
 
 
-def wave_task(z, params: dict, f: float, b: float, rtol: float) -> float:
+def wave_task(z, params: dict, f: float, b: float, rtol: float, hydro=None) -> float:
     """_wave_obj as a study evaluation (JSON inputs)."""
-    return float(_wave_obj(np.array(z, dtype=float), SwimmerParams.from_dict(params), f, b, rtol))
+    return float(_wave_obj(np.array(z, dtype=float), SwimmerParams.from_dict(params), f, b, rtol,
+                           hydro))
 
 
-def wave_polish_task(z, params: dict, f: float, b: float, rtol: float, budget: int) -> dict:
+def wave_polish_task(z, params: dict, f: float, b: float, rtol: float, budget: int,
+                     hydro=None) -> dict:
     """The bounded Powell polish of a direction history (one evaluation)."""
     from scipy.optimize import minimize
     nd = len(z)
     pol = minimize(_wave_obj, np.array(z, dtype=float),
-                   args=(SwimmerParams.from_dict(params), f, b, rtol), method="Powell",
+                   args=(SwimmerParams.from_dict(params), f, b, rtol, hydro), method="Powell",
                    bounds=[(-math.pi / 2, math.pi / 2)] * nd,
                    options={"maxfev": budget, "xtol": 1e-3, "ftol": 1e-6})
     return {"x": [float(v) for v in pol.x], "fun": float(pol.fun), "nfev": int(pol.nfev)}
@@ -98,7 +100,7 @@ BASELINE_SWINGS_DEG = (45, 60, 75, 90)
 
 
 def baselines(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
-              b_t: float = B_LIMIT_T, rtol: float = 1e-5) -> list[dict]:
+              b_t: float = B_LIMIT_T, rtol: float = 1e-5, hydro=None) -> list[dict]:
     """The plainest members of the space: a pure sinusoidal swing
     phi(t) = A sin(w t) for A in BASELINE_SWINGS_DEG, each as (coefficients,
     speed).  The search starts from the best of them and must match it."""
@@ -107,14 +109,15 @@ def baselines(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
         z = np.zeros(2 * harmonics)
         z[0] = math.radians(deg) * (1 - 1e-9)
         out.append({"swing_deg": deg, "z": z, "objective": _wave_obj(z, params, frequency_hz,
-                                                                     b_t, rtol)})
+                                                                     b_t, rtol, hydro)})
         out[-1]["speed_m_s"] = -out[-1]["objective"] * 1e-6
     return out
 
 
 def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int = 3,
                       budget: int = 400, seed: int = 1, jobs: int | None = None,
-                      b_t: float = B_LIMIT_T, rtol: float = 1e-5, study=None) -> dict:
+                      b_t: float = B_LIMIT_T, rtol: float = 1e-5, study=None,
+                      hydro: dict | None = None) -> dict:
     """The best direction history (``harmonics`` sine and cosine
     coefficients, |phi(t)| <= MAX_SWING_RAD by scaling, see _feasible_wave)
     at |B| = b_t, against eq. 11 at the same peak |B| (Bx = By = b_t / sqrt 2)
@@ -122,20 +125,23 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
     evolution seeded with the best swing, then a bounded Powell polish of
     its best (a fifth of the budget); the result is never below the best
     swing.  The search's evaluations run where ``study`` puts them
-    (:class:`.runner.Study`; default a local pool of ``jobs``)."""
+    (:class:`.runner.Study`; default a local pool of ``jobs``); ``hydro``:
+    the medium (see :func:`.steady.evaluate`)."""
     from scipy.optimize import differential_evolution
 
     from .runner import given_or_new
     nd = 2 * harmonics
-    base = baselines(params, frequency_hz, harmonics, b_t, rtol)
+    hydro = dict(hydro or {})
+    base = baselines(params, frequency_hz, harmonics, b_t, rtol, hydro)
     best_base = min(base, key=lambda r: r["objective"])
     search = max(nd * 5, budget - len(base) - budget // 5)
     popsize = max(5, min(15, search // (nd * 10)))
     maxiter = max(1, search // (popsize * nd) - 1)
     bounds = [(-math.pi / 2, math.pi / 2)] * nd
-    args = (params, frequency_hz, b_t, rtol)
+    args = (params, frequency_hz, b_t, rtol, hydro)
     pd = params.to_dict()
-    common = {"params": pd, "f": float(frequency_hz), "b": float(b_t), "rtol": float(rtol)}
+    common = {"params": pd, "f": float(frequency_hz), "b": float(b_t), "rtol": float(rtol),
+              "hydro": hydro}
     with given_or_new(study, jobs=jobs) as st:
         workers = st.scipy_map("waveform.objective", wave_task,
                                lambda z: dict(common, z=[float(v) for v in z]), 1.0e4)
@@ -156,8 +162,9 @@ def optimise_waveform(params: SwimmerParams, frequency_hz: float, harmonics: int
     if best_base["objective"] < fx:          # the search never reports less than a swing
         x, fx = best_base["z"], best_base["objective"]
     w = _feasible_wave(x, frequency_hz, b_t)
-    best = evaluate(params, frequency_hz, rtol=rtol, wave=w)
-    eq11 = evaluate(params, frequency_hz, b_t / math.sqrt(2), b_t / math.sqrt(2), rtol)
+    best = evaluate(params, frequency_hz, rtol=rtol, wave=w, hydro=hydro)
+    eq11 = evaluate(params, frequency_hz, b_t / math.sqrt(2), b_t / math.sqrt(2), rtol,
+                    hydro=hydro)
     speed = best["drift_m"] * frequency_hz
     return {"frequency_hz": frequency_hz, "b_t": b_t, "harmonics": harmonics,
             "sin_coeffs_rad": [float(v) for v in w.a],

@@ -203,6 +203,29 @@ def test_the_stokeslet_matrix_is_the_blake_tensor():
     assert np.abs(S - ref).max() <= 1e-14 * np.abs(ref).max()
 
 
+def test_the_compiled_stokeslet_matrix_is_the_numpy_one():
+    """The kernel's build of the mobility (what the swimmers use) against
+    its numpy reference: the same numbers, exactly symmetric, into a given
+    buffer too; bad buffers are refused before anything is written."""
+    from mml_sim.model.compiled import kernel
+    from mml_sim.model.hydro import stokeslet_matrix_numpy
+    assert kernel is not None
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(60, 3)) * 1e-5
+    e = rng.uniform(1e-7, 3e-7, 60)
+    ref = stokeslet_matrix_numpy(X, e, 2e-3)
+    S = stokeslet_matrix(X, e, 2e-3)
+    assert np.abs(S - ref).max() <= 1e-15 * np.abs(ref).max()
+    assert np.array_equal(S, S.T)
+    out = np.full((180, 180), 7.0)
+    assert stokeslet_matrix(X, e, 2e-3, out=out) is out and np.array_equal(out, S)
+    for bad in ((X, e[:-1], 2e-3, np.empty((180, 180))), (X, e, 2e-3, np.empty((179, 180))),
+                (X, e, -1.0, out)):
+        with pytest.raises(ValueError):
+            kernel.stokeslet_matrix(*bad)
+    assert np.array_equal(out, S)
+
+
 def test_the_frozen_resistance_jacobian_keeps_the_result():
     """The dense core's Newton iteration with the resistance frozen
     (StokesletSwimmer.newton_jacobian) against scipy's finite-difference

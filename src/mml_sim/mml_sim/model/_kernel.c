@@ -1185,7 +1185,67 @@ done:
     return result;
 }
 
+/* ------------------------------------------------------------------------
+ * The mobility of P regularised Stokeslets (hydro.stokeslet_matrix, whose
+ * numpy form is the reference): points X (P, 3), blob sizes e (P,) (a pair
+ * takes their mean eps), viscosity mu; out (3P, 3P), block (i, j)
+ *   [ (r^2 + 2 eps^2) I + r r^T ] / (8 pi mu (r^2 + eps^2)^(3/2)),
+ * r = X_i - X_j (Cortez's blob, model.blake.stokeslet); symmetric.
+ * ------------------------------------------------------------------------ */
+static PyObject *stokeslet_matrix(PyObject *self, PyObject *args)
+{
+    Py_buffer bx, be, bs;
+    double mu;
+    if (!PyArg_ParseTuple(args, "y*y*dw*", &bx, &be, &mu, &bs))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t P = bx.len / 24, n = 3 * P;
+    if (bx.len % 24 || P < 1 || !need(&be, P * 8, "eps") || !need(&bs, n * n * 8, "out"))
+        goto done;
+    if (!(mu > 0) || !isfinite(mu)) {
+        PyErr_SetString(PyExc_ValueError, "mu: must be finite and > 0");
+        goto done;
+    }
+    {
+        const double *X = (const double *)bx.buf, *e = (const double *)be.buf;
+        double *S = (double *)bs.buf;
+        const double scale = 8 * 3.141592653589793 * mu;
+        /* every pair (both orders: the rows are written in order, which
+           costs less than the mirrored half's scattered writes) */
+        for (Py_ssize_t i = 0; i < P; i++) {
+            double *row0 = S + (3 * i) * n, *row1 = row0 + n, *row2 = row1 + n;
+            for (Py_ssize_t j = 0; j < P; j++) {
+                const double r[3] = {X[3 * i] - X[3 * j], X[3 * i + 1] - X[3 * j + 1],
+                                     X[3 * i + 2] - X[3 * j + 2]};
+                const double r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                double ep = (e[i] + e[j]) / 2;
+                ep *= ep;
+                const double d = r2 + ep, inv = 1.0 / (d * sqrt(d) * scale);
+                const double dg = (r2 + 2 * ep) * inv;
+                /* (r_a inv) r_b with a <= b for both (a, b) and (b, a): the
+                   (j, i) block is then this one's transpose exactly */
+                const double xx = r[0] * inv * r[0] + dg, yy = r[1] * inv * r[1] + dg;
+                const double zz = r[2] * inv * r[2] + dg;
+                const double xy = r[0] * inv * r[1], xz = r[0] * inv * r[2];
+                const double yz = r[1] * inv * r[2];
+                double *a0 = row0 + 3 * j, *a1 = row1 + 3 * j, *a2 = row2 + 3 * j;
+                a0[0] = xx; a0[1] = xy; a0[2] = xz;
+                a1[0] = xy; a1[1] = yy; a1[2] = yz;
+                a2[0] = xz; a2[1] = yz; a2[2] = zz;
+            }
+        }
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bx); PyBuffer_Release(&be); PyBuffer_Release(&bs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"stokeslet_matrix", stokeslet_matrix, METH_VARARGS,
+     "stokeslet_matrix(X, eps, mu, out): the (3P, 3P) mobility of P regularised\n"
+     "Stokeslets at X (P, 3) with blob sizes eps (P,), written to out."},
     {"radau_attempt", radau_attempt, METH_VARARGS,
      "radau_attempt(ictx, ctx, sint, sdbl, y, h, Bs, B0, prev, ratio, g, flags, eta,\n"
      "max_newton, K, Q, spc, dlt, frc) -> (status, en, newton_iterations, eta,\n"

@@ -59,6 +59,7 @@ import scipy.linalg
 from .blake import BLOB_RADIUS, sphere_points  # noqa: F401 (re-exported)
 from .blake import sphere_drag as blake_sphere_drag
 from .chain import ChainModel
+from .compiled import kernel
 from .params import SwimmerParams
 
 # the discretisation's error against the converged full-interaction drift
@@ -70,9 +71,29 @@ DEFAULT_POINTS = 8
 STATED_ERROR = {4: 0.18, 8: 0.051, 16: 0.057, 32: 0.049}
 
 
-def stokeslet_matrix(X: np.ndarray, eps, mu: float) -> np.ndarray:
+def stokeslet_matrix(X: np.ndarray, eps, mu: float, out: np.ndarray | None = None) -> np.ndarray:
     """(3P, 3P) mobility of P regularised Stokeslets at X (P, 3); ``eps``
-    one blob size or one per point (the pair uses their mean)."""
+    one blob size or one per point (the pair uses their mean).  Built by
+    the compiled kernel when it is there (its twin of
+    :func:`stokeslet_matrix_numpy`: the same numbers, ~10x faster), else by
+    that; into ``out`` (C-ordered float64) when given -- a new matrix of
+    this size costs more in page faults than building it."""
+    if kernel is None:
+        S = stokeslet_matrix_numpy(X, eps, mu)
+        if out is None:
+            return S
+        out[...] = S
+        return out
+    X = np.ascontiguousarray(X, dtype=float)
+    P = len(X)
+    e = np.ascontiguousarray(np.broadcast_to(np.asarray(eps, dtype=float), (P,)))
+    S = np.empty((3 * P, 3 * P)) if out is None else out
+    kernel.stokeslet_matrix(X, e, float(mu), S)
+    return S
+
+
+def stokeslet_matrix_numpy(X: np.ndarray, eps, mu: float) -> np.ndarray:
+    """:func:`stokeslet_matrix` in numpy (the reference)."""
     X = np.asarray(X, dtype=float)
     P = len(X)
     e = np.broadcast_to(np.asarray(eps, dtype=float), (P,))
@@ -134,16 +155,28 @@ def fluid_viscosity(params: SwimmerParams, tail_radius_m: float = 0.5e-6) -> flo
     return float(params.eta[i] * (math.log(L / tail_radius_m) + 0.5) / (4 * math.pi))
 
 
-def _resistance(X, J, eps, mu, pieces=None) -> np.ndarray:
+def _resistance(X, J, eps, mu, pieces=None, work=None) -> np.ndarray:
     """J^T S^-1 J for points X moving as J q' (the Stokeslet mobility S is
     symmetric positive definite: a Cholesky solve); ``pieces`` (one label per
-    point): only points of the same piece interact (the "local" model)."""
-    S = stokeslet_matrix(X, eps, mu)
+    point): only points of the same piece interact (the "local" model).
+    ``work``: a (3P, 3P) buffer for S and its factor (overwritten)."""
+    S = stokeslet_matrix(X, eps, mu, out=work)
     if pieces is not None:
         piece = np.repeat(pieces, 3)
-        S = np.where(piece[:, None] == piece[None, :], S, 0.0)
-    return J.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=False), J,
+        S *= piece[:, None] == piece[None, :]
+    # (factored in place: a copy of S would cost as much as the build)
+    return J.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, overwrite_a=True,
+                                                               check_finite=False), J,
                                         check_finite=False)
+
+
+def _work(obj, size: int) -> np.ndarray:
+    """obj's reused (size, size) buffer for the mobility and its factor."""
+    w = obj.__dict__.get("_work_S")
+    if w is None or w.shape[0] != size:
+        w = np.empty((size, size))
+        obj.__dict__["_work_S"] = w
+    return w
 
 
 class StokesletSwimmer:
@@ -241,7 +274,8 @@ class StokesletSwimmer:
     def resistance(self, y: np.ndarray) -> np.ndarray:
         """R_HI(q) (SI): generalised drag per generalised velocity."""
         X, J = self._geometry(y)
-        return _resistance(X, J, self.eps, self.mu, self.seg if self.local else None)
+        return _resistance(X, J, self.eps, self.mu, self.seg if self.local else None,
+                           _work(self, 3 * len(X)))
 
     def generalised_forces(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """The chain's magnetic and spring torques on the angles (SI), no force."""
@@ -347,7 +381,8 @@ class StokesletGroup:
         parts = [s._geometry(y) for s, y in zip(self.swimmers, self.split(Y))]
         X = np.vstack([p[0] for p in parts])
         J = scipy.linalg.block_diag(*[p[1] for p in parts])
-        return _resistance(X, J, np.concatenate([s.eps for s in self.swimmers]), self.mu)
+        return _resistance(X, J, np.concatenate([s.eps for s in self.swimmers]), self.mu,
+                           work=_work(self, 3 * len(X)))
 
     def fun(self, t: float, Y: np.ndarray, field) -> np.ndarray:
         self.nfev += 1

@@ -54,7 +54,6 @@ it).
 
 from __future__ import annotations
 
-import importlib
 
 from functools import lru_cache
 
@@ -67,11 +66,7 @@ from .forces import SideWall
 from .stepping import (SolverError, check_tolerances, error_scale, first_step, out_of_budget,
                        scaled_rms)
 
-try:                      # the compiled Newton iteration (_kernel.c), if built
-    # (by name: an optional extension module, not a source of this package)
-    _kernel = importlib.import_module("mml_sim.model._kernel")
-except ImportError:       # pragma: no cover - the numpy iteration serves
-    _kernel = None
+from .compiled import kernel as _kernel   # the compiled step (_kernel.c), or None
 
 __all__ = ["RadauIIA", "radau_iia", "RadauCore"]
 

@@ -582,7 +582,7 @@ def _parser() -> argparse.ArgumentParser:
                          "as mml-sweep --side-wall)")
     ap.add_argument("--hydro", choices=("rft", "stokeslet"), default="rft",
                     help="stokeslet: optimise with the hydrodynamic interactions (regularised "
-                         "Stokeslets, as mml-sweep --hydro stokeslet; ~1-2 s per simulated "
+                         "Stokeslets, as mml-sweep --hydro stokeslet; ~0.75 s per simulated "
                          "period: give a small budget or a Dask cluster)")
     ap.add_argument("--points-per-segment", type=int, default=None, metavar="K",
                     help="--hydro stokeslet: Stokeslets per tail segment (default 8)")

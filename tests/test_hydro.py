@@ -219,6 +219,8 @@ def test_the_compiled_stokeslet_matrix_is_the_numpy_one():
     assert np.array_equal(S, S.T)
     out = np.full((180, 180), 7.0)
     assert stokeslet_matrix(X, e, 2e-3, out=out) is out and np.array_equal(out, S)
+    fo = np.full((180, 180), 7.0, order="F")
+    assert stokeslet_matrix(X, e, 2e-3, out=fo) is fo and np.array_equal(fo, S)
     for bad in ((X, e[:-1], 2e-3, np.empty((180, 180))), (X, e, 2e-3, np.empty((179, 180))),
                 (X, e, -1.0, out)):
         with pytest.raises(ValueError):

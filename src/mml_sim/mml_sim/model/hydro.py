@@ -76,8 +76,9 @@ def stokeslet_matrix(X: np.ndarray, eps, mu: float, out: np.ndarray | None = Non
     one blob size or one per point (the pair uses their mean).  Built by
     the compiled kernel when it is there (its twin of
     :func:`stokeslet_matrix_numpy`: the same numbers, ~10x faster), else by
-    that; into ``out`` (C-ordered float64) when given -- a new matrix of
-    this size costs more in page faults than building it."""
+    that; into ``out`` (float64, C- or Fortran-ordered: the matrix is
+    symmetric) when given -- a new matrix of this size costs more in page
+    faults than building it."""
     if kernel is None:
         S = stokeslet_matrix_numpy(X, eps, mu)
         if out is None:
@@ -88,7 +89,9 @@ def stokeslet_matrix(X: np.ndarray, eps, mu: float, out: np.ndarray | None = Non
     P = len(X)
     e = np.ascontiguousarray(np.broadcast_to(np.asarray(eps, dtype=float), (P,)))
     S = np.empty((3 * P, 3 * P)) if out is None else out
-    kernel.stokeslet_matrix(X, e, float(mu), S)
+    # (a Fortran-ordered buffer is written through its transpose, the same
+    # matrix)
+    kernel.stokeslet_matrix(X, e, float(mu), S if S.flags.c_contiguous else S.T)
     return S
 
 
@@ -171,10 +174,11 @@ def _resistance(X, J, eps, mu, pieces=None, work=None) -> np.ndarray:
 
 
 def _work(obj, size: int) -> np.ndarray:
-    """obj's reused (size, size) buffer for the mobility and its factor."""
+    """obj's reused (size, size) buffer for the mobility and its factor
+    (Fortran-ordered, as LAPACK factors it in place)."""
     w = obj.__dict__.get("_work_S")
     if w is None or w.shape[0] != size:
-        w = np.empty((size, size))
+        w = np.empty((size, size), order="F")
         obj.__dict__["_work_S"] = w
     return w
 

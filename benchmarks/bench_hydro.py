@@ -53,6 +53,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--rtol", type=float, default=1e-4)
     ap.add_argument("--quick", action="store_true", help="N = 11 only, one run")
+    ap.add_argument("--more", action="store_true",
+                    help="also full interactions at 16 points per segment and 2 and 4 "
+                         "coupled swimmers (minutes)")
     a = ap.parse_args(argv)
     sizes = (10,) if a.quick else (10, 40)
     repeat = 1 if a.quick else a.repeat
@@ -73,6 +76,22 @@ def main(argv=None) -> int:
             ms, x = per_period(m, 1 if dense else a.periods, 1 if dense else repeat, a.rtol)
             pts = len(m.seg) if dense else "-"
             print(f"{name:>18} {n_tail + 1:>4} {pts:>9} {ms:11.2f} {x:10.4f}", flush=True)
+    if a.more:
+        from mml_sim.model.hydro import StokesletGroup
+        p = table1()
+        m16 = build(p, "stokeslet", points_per_segment=16)
+        ms, x = per_period(m16, 1, 1, a.rtol)
+        print(f"{'full, 16 per seg':>18} {11:>4} {len(m16.seg):>9} {ms:11.2f} {x:10.4f}",
+              flush=True)
+        for k in (2, 4):
+            g = StokesletGroup([build(p, "stokeslet") for _ in range(k)])
+            y0 = g.straight_state([(0.0, 60e-6 * j) for j in range(k)])
+            t0 = time.perf_counter()
+            sol = integrate(g, F, (0.0, F.period), y0=y0, rtol=a.rtol, atol=a.rtol * 1e-2)
+            ms = (time.perf_counter() - t0) * 1e3
+            pts = sum(len(s.seg) for s in g.swimmers)
+            print(f"{f'{k} coupled, 60 um':>18} {11:>4} {pts:>9} {ms:11.2f} "
+                  f"{sol.y[-1, 0] * 1e6:10.4f}", flush=True)
     return 0
 
 

@@ -248,3 +248,35 @@ def test_the_frozen_resistance_jacobian_keeps_the_result():
     assert np.abs(ya[:2] - yb[:2]).max() < 1e-6 * 100e-6 * 10      # m
     assert np.abs(ya[2:] - yb[2:]).max() < 1e-5                    # rad
     assert na < nb
+
+
+def test_a_coupled_group_has_the_frozen_resistance_jacobian_too():
+    """StokesletGroup.newton_jacobian: for one swimmer it is the swimmer's
+    (to rounding); for two coupled swimmers the dense core with it ends
+    where scipy's finite differences end, in fewer evaluations."""
+    from mml_sim.fields import Oscillating
+    from mml_sim.model import integrate
+    from mml_sim.model.hydro import StokesletGroup
+    f = Oscillating(0.01, 0.01, 8.0)
+    one = StokesletSwimmer(table1(), points_per_segment=2, head_points=24)
+    g1 = StokesletGroup([one])
+    yi = one.to_internal(one.straight_state()) + 0.05 * np.r_[0.0, 0.0, np.sin(
+        np.arange(one.n_state - 2))]
+    a, b = one.newton_jacobian(0.01, yi, f), g1.newton_jacobian(0.01, yi, f)
+    assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
+    mu = one.mu
+    two = [StokesletSwimmer(table1(), points_per_segment=2, head_points=24, mu=mu)
+           for _ in range(2)]
+    out = []
+    for frozen in (True, False):
+        g = StokesletGroup(two)
+        if not frozen:
+            g.newton_jacobian = None           # (the core then takes scipy's)
+        g.nfev = 0
+        y0 = g.straight_state([(0.0, 0.0), (0.0, 40e-6)])
+        sol = integrate(g, f, (0.0, f.period / 2), y0=y0, rtol=1e-6, atol=1e-8)
+        out.append((sol.y[-1], g.nfev))
+    (ya, na), (yb, nb) = out
+    pos = np.r_[0, 1, two[0].n_state, two[0].n_state + 1]
+    assert np.abs(ya[pos] - yb[pos]).max() < 1e-6 * 100e-6 * 10     # m
+    assert na < nb

@@ -304,6 +304,14 @@ class StokesletSwimmer:
         rate, not its result).  One resistance instead of the 2 n + 1 of a
         finite-difference Jacobian: ~1.4x fewer evaluations per period."""
         m = self.model
+        J = np.linalg.solve(self.resistance(m.to_si(yi)), self._torque_jacobian(t, yi, field))
+        J[:2] /= m.units.L
+        return J
+
+    def _torque_jacobian(self, t: float, yi: np.ndarray, field) -> np.ndarray:
+        """d(generalised forces, SI) / d(internal state): the springs' and
+        the magnetic torque's, on the angles (tridiagonal)."""
+        m = self.model
         jd, jl, ju = m.torque_jacobian(yi, np.asarray(field(t), dtype=float))
         n = m.n_state
         dQ = np.zeros((n, n))
@@ -312,9 +320,7 @@ class StokesletSwimmer:
         dQ[3 + k[:-1], 2 + k[:-1]] = jl
         dQ[2 + k[:-1], 3 + k[:-1]] = ju
         dQ *= m.units.torque
-        J = np.linalg.solve(self.resistance(m.to_si(yi)), dQ)
-        J[:2] /= m.units.L
-        return J
+        return dQ
 
     def jac(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """d fun / d y (SI) by central differences (1e-7 of a body length / rad)."""
@@ -396,6 +402,20 @@ class StokesletGroup:
 
     def fun_internal(self, t: float, Yi: np.ndarray, field) -> np.ndarray:
         return self.to_internal(self.fun(t, self.to_si(Yi), field))
+
+    def newton_jacobian(self, t: float, Yi: np.ndarray, field) -> np.ndarray:
+        """StokesletSwimmer.newton_jacobian for the group: the group's
+        resistance frozen at Yi, each swimmer's own torque Jacobian (one
+        resistance instead of the 2 n + 1 of finite differences)."""
+        parts = self.split(Yi)
+        dQ = scipy.linalg.block_diag(*[s._torque_jacobian(t, y, field)
+                                        for s, y in zip(self.swimmers, parts)])
+        J = np.linalg.solve(self.resistance(self.to_si(Yi)), dQ)
+        k = 0
+        for s in self.swimmers:
+            J[k:k + 2] /= s.units.L
+            k += s.n_state
+        return J
 
     @property
     def params(self):

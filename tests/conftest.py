@@ -63,6 +63,29 @@ def pytest_sessionstart(session):
     _SHM_BEFORE.update(_all_shm())
 
 
+# the test during which each new shared-memory file first appeared (for the
+# report at the session's end)
+_SHM_SEEN: dict[str, str] = {}
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    yield
+    for f in _all_shm() - _SHM_BEFORE:
+        _SHM_SEEN.setdefault(f, item.nodeid)
+
+
+def _mapped_by_others() -> set[str]:
+    """Fast DDS files some live process other than this one maps."""
+    out: set[str] = set()
+    me = os.getpid()
+    for maps in glob.glob("/proc/[0-9]*/maps"):
+        if maps == f"/proc/{me}/maps":
+            continue
+        out |= mapped_shm(int(maps.split("/")[2]))
+    return out
+
+
 def pytest_sessionfinish(session, exitstatus):
     # a child process that a test stopped may still be exiting (on a loaded
     # machine for seconds): give its files time to go before calling them left
@@ -76,10 +99,24 @@ def pytest_sessionfinish(session, exitstatus):
         time.sleep(0.2)
         remove_orphaned_shm(_KILLED_SHM, ignore_self=True)
         left = _all_shm() - _SHM_BEFORE
-    # Fast DDS keeps port lock files while any participant of this process
-    # lives; after every context is shut down none of ours may remain.
-    if left:
-        print(f"\nleftover Fast DDS shared-memory files: {sorted(left)}")
+    if not left:
+        return
+    # What is left: a file a live process still maps is a participant that
+    # outlived its test -- a leak, the run fails.  A file nothing maps is
+    # one that a process killed without notice left (a child stopped by a
+    # harness's timeout on a loaded machine, which Fast DDS itself clears
+    # on the next start): it is removed and reported, with the test it
+    # appeared in.
+    alive = left & _mapped_by_others()
+    orphans = left - alive
+    removed = remove_orphaned_shm(orphans, ignore_self=True)
+    if removed:
+        print("\nremoved Fast DDS files that no live process maps (a killed process's): "
+              + ", ".join(f"{f} ({_SHM_SEEN.get(f, '?')})" for f in sorted(removed)))
+    if alive or set(orphans) - set(removed):
+        stuck = sorted(alive | (set(orphans) - set(removed)))
+        print("\nleftover Fast DDS shared-memory files, still in use: "
+              + ", ".join(f"{f} ({_SHM_SEEN.get(f, '?')})" for f in stuck))
         session.exitstatus = 1
 
 

@@ -70,7 +70,9 @@ def main(argv=None) -> int:
                 ("stokeslet local", build(p, "stokeslet", local=True,
                                           points_per_segment=max(2, 80 // n_tail)), None),
                 ("stokeslet full", build(p, "stokeslet",
-                                         points_per_segment=max(2, 80 // n_tail)), None)]
+                                         points_per_segment=max(2, 80 // n_tail)), None),
+                ("full, mirror head", build(p, "stokeslet", mirror=True,
+                                            points_per_segment=max(2, 80 // n_tail)), None)]
         for name, m, _ in rows:
             dense = getattr(m, "dense", False)
             ms, x = per_period(m, 1 if dense else a.periods, 1 if dense else repeat, a.rtol)

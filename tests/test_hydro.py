@@ -280,3 +280,46 @@ def test_a_coupled_group_has_the_frozen_resistance_jacobian_too():
     pos = np.r_[0, 1, two[0].n_state, two[0].n_state + 1]
     assert np.abs(ya[pos] - yb[pos]).max() < 1e-6 * 100e-6 * 10     # m
     assert na < nb
+
+
+def test_a_mirrored_head_lattice_is_solved_as_its_symmetric_half():
+    """StokesletSwimmer(mirror=True): the head's points symmetric about the
+    swimming plane; the resistance from the symmetric half-system equals
+    the full system's (1e-12), for one swimmer, a local model and a coupled
+    group; the drift moves from the Fibonacci lattice's by far less than
+    the discretisation's stated error; an asymmetric set is refused."""
+    from mml_sim.fields import Oscillating
+    from mml_sim.model.blake import sphere_points
+    from mml_sim.model.hydro import StokesletGroup, _mirror_rows, _resistance
+    pts = sphere_points(24, 2.0, mirror=True)
+    assert np.allclose(np.linalg.norm(pts, axis=1), 2.0)
+    assert np.array_equal(pts[12:], pts[:12] * [1, 1, -1])
+    with pytest.raises(ValueError, match="even"):
+        sphere_points(25, mirror=True)
+    p = table1()
+    for sw in (StokesletSwimmer(p, points_per_segment=4, head_points=48, mirror=True),
+               StokesletSwimmer(p, points_per_segment=4, head_points=48, mirror=True,
+                                local=True)):
+        y = sw.straight_state() + np.r_[0.0, 0.0, 0.2 * np.sin(np.arange(sw.n_state - 2))]
+        X, J = sw._geometry(y)
+        full = _resistance(X, J, sw.eps, sw.mu, sw.seg if sw.local else None)
+        assert np.abs(sw.resistance(y) - full).max() <= 1e-12 * np.abs(full).max()
+    a = StokesletSwimmer(p, points_per_segment=4, head_points=48, mirror=True)
+    b = StokesletSwimmer(p, points_per_segment=4, head_points=48, mirror=True, mu=a.mu)
+    g = StokesletGroup([a, b])
+    Y = g.straight_state([(0.0, 0.0), (10e-6, 40e-6)])
+    parts = [s._geometry(y) for s, y in zip(g.swimmers, g.split(Y))]
+    X = np.vstack([q[0] for q in parts])
+    import scipy.linalg
+    Jg = scipy.linalg.block_diag(*[q[1] for q in parts])
+    full = _resistance(X, Jg, np.concatenate([a.eps, b.eps]), a.mu)
+    assert np.abs(g.resistance(Y) - full).max() <= 1e-12 * np.abs(full).max()
+    with pytest.raises(ValueError, match="mirror"):
+        _mirror_rows(np.array([0.0, 1.0, -0.5]), np.array([[1, 2]]))
+    # the lattice is a discretisation choice: the drift moves by < 1 %
+    # (the stated error at 8 points per segment is 5 %)
+    from mml_sim.model import integrate
+    f = Oscillating(0.01, 0.01, 8.0)
+    fib = StokesletSwimmer(p, points_per_segment=4, head_points=48)
+    xs = [integrate(sw, f, (0.0, 0.25), rtol=1e-4, atol=1e-6).y[-1, 0] for sw in (fib, a)]
+    assert abs(xs[1] - xs[0]) < 0.01 * abs(xs[0])

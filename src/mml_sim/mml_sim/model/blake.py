@@ -44,10 +44,24 @@ from .convergence import extrapolate
 BLOB_RADIUS = 0.65
 
 
-def sphere_points(n: int, radius: float = 1.0) -> np.ndarray:
-    """n nearly evenly spaced points on a sphere (a Fibonacci lattice), (n, 3)."""
+def sphere_points(n: int, radius: float = 1.0, mirror: bool = False) -> np.ndarray:
+    """n nearly evenly spaced points on a sphere (a Fibonacci lattice), (n, 3).
+
+    ``mirror``: symmetric about the plane z = 0 -- a Fibonacci lattice of
+    n / 2 points on the upper half (even in area), then the same points
+    with z negated, in the same order (n even)."""
     if n < 2:
         raise ValueError(f"n: at least 2 points, got {n!r}")
+    if mirror:
+        if n % 2:
+            raise ValueError(f"n: an even number of points for a mirrored lattice, got {n!r}")
+        half = n // 2
+        i = np.arange(half) + 0.5
+        z = 1 - i / half
+        phi = math.pi * (1 + math.sqrt(5)) * i
+        r = np.sqrt(1 - z * z)
+        up = np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+        return radius * np.vstack([up, up * [1.0, 1.0, -1.0]])
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
     phi = math.pi * (1 + math.sqrt(5)) * i

@@ -173,6 +173,49 @@ def _resistance(X, J, eps, mu, pieces=None, work=None) -> np.ndarray:
                                         check_finite=False)
 
 
+def _mirror_resistance(X, J, eps, mu, sym, pieces=None, work=None) -> np.ndarray:
+    """:func:`_resistance` for points symmetric about the swimming plane
+    (each point in it, or one of a mirrored pair) moving in it: by the
+    symmetry the forces are even in z in the plane's directions and odd out
+    of it (none on a point in the plane), f = P g with P's columns the
+    symmetric combinations ``sym`` = (in-plane rows, pair rows +, pair rows -
+    for x and y, pair rows + and - for z), so J^T S^-1 J = Jr^T (P^T S P)^-1
+    Jr with Jr = P^T J: the same resistance from a system ~0.58 the size
+    (~0.2 the factorisation's cost)."""
+    S = stokeslet_matrix(X, eps, mu, out=work)
+    if pieces is not None:
+        piece = np.repeat(pieces, 3)
+        S *= piece[:, None] == piece[None, :]
+    a, pu, pl, zu, zl = sym
+
+    def red(M, axis):
+        take = (lambda i: M[i]) if axis == 0 else (lambda i: M[:, i])
+        return np.concatenate([take(a), take(pu) + take(pl), take(zu) - take(zl)], axis)
+
+    Sr = red(red(S, 1), 0)
+    Jr = red(J, 0)
+    return Jr.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sr, overwrite_a=True,
+                                                                check_finite=False), Jr,
+                                         check_finite=False)
+
+
+def _mirror_rows(z: np.ndarray, pairs: np.ndarray):
+    """The symmetric combinations of a point set: ``z`` each point's height
+    above the plane, ``pairs`` (K, 2) the mirrored pairs (upper, lower);
+    every other point must lie in the plane.  Rows (3 p + c) of
+    :func:`_mirror_resistance`'s ``sym``."""
+    paired = np.zeros(len(z), dtype=bool)
+    paired[pairs.ravel()] = True
+    if np.any(z[~paired] != 0.0) or np.any(z[pairs[:, 0]] != -z[pairs[:, 1]]):
+        raise ValueError("mirror: points must lie in the plane or in mirrored pairs")
+    inplane = np.flatnonzero(~paired)
+    a = np.stack([3 * inplane, 3 * inplane + 1], 1).ravel()
+    u, l_ = pairs[:, 0], pairs[:, 1]
+    pu = np.stack([3 * u, 3 * u + 1], 1).ravel()
+    pl = np.stack([3 * l_, 3 * l_ + 1], 1).ravel()
+    return a, pu, pl, 3 * u + 2, 3 * l_ + 2
+
+
 def _work(obj, size: int) -> np.ndarray:
     """obj's reused (size, size) buffer for the mobility and its factor
     (Fortran-ordered, as LAPACK factors it in place)."""
@@ -191,7 +234,7 @@ class StokesletSwimmer:
     def __init__(self, params: SwimmerParams, tail_radius_m: float = 0.5e-6,
                  points_per_segment: int = DEFAULT_POINTS, head_points: int = 96,
                  local: bool = False,
-                 mu: float | None = None):
+                 mu: float | None = None, mirror: bool = False):
         self.params = params
         self.model = ChainModel(params)
         self.local = local
@@ -211,7 +254,7 @@ class StokesletSwimmer:
                 self.head_radius = Rh
                 # centred as the paper's head, or tangent to the joint if larger
                 self.head_centre = min(p.lengths[0] / 2, p.lengths[0] - Rh)
-                sp = sphere_points(head_points, Rh)
+                sp = sphere_points(head_points, Rh, mirror=mirror)
                 h = math.sqrt(4 * math.pi * Rh ** 2 / head_points)
                 pts.append(sp + np.array([self.head_centre, 0.0, 0.0]))
                 eps += [0.3 * h] * head_points
@@ -223,6 +266,14 @@ class StokesletSwimmer:
                 eps += [eps_t] * n
                 seg += [i] * n
         self.local_pts = np.vstack(pts)
+        # a head lattice symmetric about the plane: the resistance from the
+        # symmetric half-system (the same numbers; _mirror_resistance)
+        self.mirror = bool(mirror) and has_head
+        self.pairs = None
+        if self.mirror:
+            half = head_points // 2
+            self.pairs = np.stack([np.arange(half), np.arange(half, head_points)], 1)
+            self.sym = _mirror_rows(self.local_pts[:, 2], self.pairs)
         self.seg = np.array(seg)
         self.eps = np.array(eps)
         self.nfev = 0
@@ -278,8 +329,11 @@ class StokesletSwimmer:
     def resistance(self, y: np.ndarray) -> np.ndarray:
         """R_HI(q) (SI): generalised drag per generalised velocity."""
         X, J = self._geometry(y)
-        return _resistance(X, J, self.eps, self.mu, self.seg if self.local else None,
-                           _work(self, 3 * len(X)))
+        pieces = self.seg if self.local else None
+        if self.mirror:
+            return _mirror_resistance(X, J, self.eps, self.mu, self.sym, pieces,
+                                      _work(self, 3 * len(X)))
+        return _resistance(X, J, self.eps, self.mu, pieces, _work(self, 3 * len(X)))
 
     def generalised_forces(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """The chain's magnetic and spring torques on the angles (SI), no force."""
@@ -391,8 +445,14 @@ class StokesletGroup:
         parts = [s._geometry(y) for s, y in zip(self.swimmers, self.split(Y))]
         X = np.vstack([p[0] for p in parts])
         J = scipy.linalg.block_diag(*[p[1] for p in parts])
-        return _resistance(X, J, np.concatenate([s.eps for s in self.swimmers]), self.mu,
-                           work=_work(self, 3 * len(X)))
+        eps = np.concatenate([s.eps for s in self.swimmers])
+        if all(s.mirror for s in self.swimmers):
+            if "_sym" not in self.__dict__:
+                offs = np.cumsum([0] + [len(s.seg) for s in self.swimmers])
+                self._sym = _mirror_rows(X[:, 2], np.vstack(
+                    [s.pairs + o for s, o in zip(self.swimmers, offs)]))
+            return _mirror_resistance(X, J, eps, self.mu, self._sym, work=_work(self, 3 * len(X)))
+        return _resistance(X, J, eps, self.mu, work=_work(self, 3 * len(X)))
 
     def fun(self, t: float, Y: np.ndarray, field) -> np.ndarray:
         self.nfev += 1

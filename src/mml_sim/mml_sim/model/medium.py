@@ -31,7 +31,8 @@ HYDRO = ("rft", "wall", "stokeslet")
 def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | None = None,
           side_wall_y_m: float | None = None, side_wall_side: int = 1,
           tail_radius_m: float = 0.5e-6, points_per_segment: int = 8, head_points: int = 96,
-          local: bool = False, mu: float | None = None, flow_m_s=None, head_force_n=None):
+          local: bool = False, mu: float | None = None, flow_m_s=None, head_force_n=None,
+          mirror: bool = False):
     """The swimmer model for a hydrodynamic setting (see the module
     docstring): a ChainModel for ``rft`` and ``wall``, a
     :class:`.hydro.StokesletSwimmer` for ``stokeslet``.  Bad combinations
@@ -40,7 +41,9 @@ def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | N
     swimmers that share a fluid must share it).  ``flow_m_s`` (vx, vy): a
     uniform background flow, ``head_force_n`` (Fx, Fy): a constant force on
     the head (:class:`.forces.UniformFlow`, :class:`.forces.HeadForce`; RFT
-    and walls)."""
+    and walls).  ``mirror``: the head's Stokeslets on a lattice symmetric
+    about the swimming plane, solved as its symmetric half
+    (:class:`.hydro.StokesletSwimmer`)."""
     if hydro not in HYDRO:
         raise ValueError(f"hydro: expected one of {HYDRO}, got {hydro!r}")
     walls = wall_height_m is not None or side_wall_y_m is not None
@@ -74,7 +77,8 @@ def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | N
         raise ValueError("hydro='stokeslet' is free space: walls with Stokeslets need the "
                          "wall's image system (Blake), not modelled")
     from .hydro import StokesletSwimmer
-    return StokesletSwimmer(params, tail_radius_m, points_per_segment, head_points, local, mu)
+    return StokesletSwimmer(params, tail_radius_m, points_per_segment, head_points, local, mu,
+                            mirror)
 
 
 def describe(model) -> str:

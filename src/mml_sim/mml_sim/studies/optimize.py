@@ -397,10 +397,12 @@ def sweep_options(hydro: dict) -> list[str]:
     """mml-sweep's options for a medium (model.medium.build's keywords)."""
     flags = {"wall_height_m": "--wall-height", "side_wall_y_m": "--side-wall",
              "points_per_segment": "--points-per-segment", "head_points": "--head-points"}
-    unknown = set(hydro) - set(flags) - {"hydro"}
+    unknown = set(hydro) - set(flags) - {"hydro", "mirror"}
     if unknown:
         raise ValueError(f"hydro: mml-sweep has no option for {sorted(unknown)}")
     out = ["--hydro", hydro["hydro"]] if hydro.get("hydro", "rft") != "rft" else []
+    if hydro.get("mirror"):
+        out.append("--mirror-head")
     for k, flag in flags.items():
         if k in hydro:
             out += [f"{flag}={hydro[k]!r}"]

@@ -213,6 +213,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="--hydro stokeslet: Stokeslets per tail segment (default 8)")
     ap.add_argument("--head-points", type=int, default=None, metavar="K",
                     help="--hydro stokeslet: Stokeslets on the head's sphere (default 96)")
+    ap.add_argument("--mirror-head", action="store_true",
+                    help="--hydro stokeslet: the head's Stokeslets symmetric about the plane, "
+                         "solved as the symmetric half (~2.6x faster; the drift moves ~0.1 %%)")
     ap.add_argument("--swimmers", nargs="+", default=None, metavar="NAME[@x,y]",
                     help="several swimmers under one field: presets or JSON files, each "
                          "optionally @x,y (um) for its head's start (default 200 um apart "
@@ -239,6 +242,10 @@ def main(argv=None):
                 if not 1 <= v <= 1000:
                     raise ValueError(f"--{k.replace('_', '-')}: {v} is outside [1, 1000]")
                 hydro[k] = v
+        if a.mirror_head:
+            if hydro["hydro"] != "stokeslet":
+                raise ValueError("--mirror-head: only with --hydro stokeslet")
+            hydro["mirror"] = True
         swimmers = None
         if a.swimmers:
             swimmers = []

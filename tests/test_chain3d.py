@@ -282,3 +282,29 @@ def test_in_the_plane_the_3d_model_steers_as_the_planar_one(wave):
     assert np.allclose(s3.y[:2, -1], y2[1, :2], rtol=0, atol=1e-9 * L)
     th = Rotation.from_quat(s3.y[3:, -1].reshape(-1, 4)).as_rotvec()[:, 2]
     assert np.abs(np.angle(np.exp(1j * (th - y2[1, 2:])))).max() < 1e-8   # modulo 2 pi
+
+
+def test_the_frozen_resistance_jacobian_keeps_the_result():
+    """simulate3d's Newton matrix (chain3d.newton_jacobian: the resistance
+    frozen, the loads' and the quaternions' derivatives) is the full
+    finite-difference Jacobian but for the resistance's slow change
+    (< 1e-2 of it), and the trajectory is the one scipy's Radau takes with
+    the full Jacobian, within the tolerance, in far fewer evaluations."""
+    from scipy.integrate import solve_ivp
+    from mml_sim.fields import Oscillating
+    from mml_sim.model.chain3d import Chain3D, newton_jacobian, simulate3d
+    m = Chain3D(table1())
+    w = Oscillating(0.01, 0.01, 8.0)
+    y0 = m.straight_state()
+    m.nfev = 0
+    a = simulate3d(m, w, y0, (0.0, 0.0625), rtol=1e-8)
+    n_frozen = m.nfev
+    y = a.y[:, -1]
+    Jf, Jn = m.jac(0.05, y, w), newton_jacobian(m, 0.05, y, w)
+    assert 0 < np.abs(Jf - Jn).max() < 1e-2 * np.abs(Jf).max()
+    atol = np.r_[np.full(3, 1e-8 * float(m.params.lengths.sum())), np.full(4 * m.n_bodies, 1e-8)]
+    m.nfev = 0
+    b = solve_ivp(m.fun, (0.0, 0.0625), y0, method="Radau", rtol=1e-8, atol=atol,
+                  args=(w, None), jac=m.jac)
+    assert np.abs(a.y[:3, -1] - b.y[:3, -1]).max() < 1e-8 * float(m.params.lengths.sum())
+    assert n_frozen < 0.6 * m.nfev

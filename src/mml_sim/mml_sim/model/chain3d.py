@@ -266,6 +266,61 @@ class Chain3D:
         return J
 
 
+def _field3(field, t, frame):
+    """B (3,) at t, seen from the frame turning at ``frame`` (or the lab)."""
+    B = np.zeros(3)
+    b = np.asarray(field(t), dtype=float).reshape(-1)
+    B[:b.size] = b
+    if frame is not None:
+        B = Rotation.from_rotvec(np.asarray(frame) * t).inv().apply(B)
+    return B
+
+
+def newton_jacobian(model: Chain3D, t: float, y, field, frame=None) -> np.ndarray:
+    """The Jacobian an implicit integrator's Newton iteration takes for
+    :meth:`Chain3D.fun`: the resistance frozen at y (the stiff part -- the
+    springs' and the magnetic torque's change with the orientations --
+    through R^-1 dF/dq, dF/dq by forward differences of the loads alone,
+    no solve per column; the slow change of R with the shape left out),
+    and the quaternions' kinematics exact.  One solve instead of the
+    n_state + 1 of :meth:`Chain3D.jac`; the result of the iteration does not
+    depend on it, its rate does."""
+    y = np.asarray(y, dtype=float)
+    nb = model.n_bodies
+    B = _field3(field, t, frame)
+    R = model.resistance(y)
+    F0 = model.loads(y, B)
+    n = model.n_state
+    dF = np.zeros((model.n_vel, n))
+    for j in range(3, n):                       # (the loads do not depend on x)
+        yj = y.copy()
+        yj[j] += 1e-7
+        dF[:, j] = (model.loads(yj, B) - F0) / 1e-7
+    v = np.linalg.solve(R, F0)
+    dv = np.linalg.solve(R, dF)                 # (n_vel, n)
+    J = np.zeros((n, n))
+    J[:3] = dv[:3]
+    q = y[3:].reshape(nb, 4)
+    w = v[3:].reshape(nb, 3)
+    if frame is not None:
+        J[:3, :3] -= _hat(np.asarray(frame, dtype=float))
+        w = w - np.asarray(frame, dtype=float)
+    for b in range(nb):
+        qv, qs = q[b, :3], q[b, 3]
+        rows = slice(3 + 4 * b, 7 + 4 * b)
+        # dq/dt = 1/2 (w, 0) * q: d/dw and d/dq of fun's expression
+        M = np.zeros((4, 3))
+        M[:3] = 0.5 * (qs * np.eye(3) - _hat(qv))
+        M[3] = -0.5 * qv
+        J[rows] = M @ dv[3 + 3 * b:6 + 3 * b]
+        Nq = np.zeros((4, 4))
+        Nq[:3, :3] = 0.5 * _hat(w[b])
+        Nq[:3, 3] = 0.5 * w[b]
+        Nq[3, :3] = -0.5 * w[b]
+        J[rows, rows] += Nq
+    return J
+
+
 def planar_to_3d(model3d: Chain3D, y_planar) -> np.ndarray:
     """The 3D state of a planar state (x_1, y_1, theta_1 .. theta_B)."""
     y = np.asarray(y_planar, dtype=float)
@@ -301,7 +356,8 @@ def simulate3d(model: Chain3D, field, y0, t_span, t_eval=None, rtol: float = 1e-
     if frame is not None and t0 != 0.0:      # the state at t0, seen from the turning frame
         y0 = _turn(model, y0, Rotation.from_rotvec(frame * t0).inv())
     sol = solve_ivp(model.fun, t_span, y0, method="Radau", t_eval=t_eval, rtol=rtol,
-                    atol=atol, args=(field, frame), jac=model.jac)
+                    atol=atol, args=(field, frame),
+                    jac=lambda tt, yy, f, fr: newton_jacobian(model, tt, yy, f, fr))
     if not sol.success:
         raise RuntimeError(f"3D integration failed: {sol.message}")
     q = sol.y[3:].reshape(model.n_bodies, 4, -1)

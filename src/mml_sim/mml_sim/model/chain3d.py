@@ -45,7 +45,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .forces import axis_tensor_3d, magnetic_torque_3d, spring_torques_3d, _hat
+from .forces import axis_tensor_3d, cross, magnetic_torque_3d, spring_torques_3d, _hat
 from .params import TABLE1, SwimmerParams
 
 __all__ = ["Chain3D", "ribbon_ratios", "planar_to_3d", "simulate3d"]
@@ -139,9 +139,12 @@ class Chain3D:
         return np.r_[np.asarray(x0, dtype=float), np.tile(q, self.n_bodies)]
 
     def rotations(self, y) -> np.ndarray:
-        """Each body's rotation matrix (B, 3, 3) (the quaternions normalised)."""
-        q = np.asarray(y, dtype=float)[3:].reshape(self.n_bodies, 4)
-        return Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)).as_matrix()
+        """Each body's rotation matrix (..., B, 3, 3) (the quaternions
+        normalised); y one state (n,) or a batch (..., n)."""
+        y = np.asarray(y, dtype=float)
+        q = y[..., 3:].reshape(y.shape[:-1] + (self.n_bodies, 4))
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
 
     def segment_axes(self, y) -> np.ndarray:
         """e_i of every segment (N, 3): each body's x axis."""
@@ -206,14 +209,17 @@ class Chain3D:
 
     def loads(self, y, B) -> np.ndarray:
         """The generalised force F (3 + 3B): no net force from a uniform
-        field and the springs, each body's torque (magnetic + springs)."""
-        R_b = self.rotations(y)
-        tau = magnetic_torque_3d(self.moment, R_b[:, :, 0], B)    # (B, 3)
+        field and the springs, each body's torque (magnetic + springs); for
+        a batch of states (..., n) a batch (..., 3 + 3B)."""
+        R_b = self.rotations(y)                                   # (..., B, 3, 3)
+        tau = magnetic_torque_3d(self.moment, R_b[..., 0], B)     # (..., B, 3)
         if self.n_bodies > 1:
-            tp, tc = spring_torques_3d(self.joint_stiffness, R_b[:-1], R_b[1:])
-            tau[:-1] += tp
-            tau[1:] += tc
-        return np.r_[np.zeros(3), tau.reshape(-1)]
+            tp, tc = spring_torques_3d(self.joint_stiffness, R_b[..., :-1, :, :],
+                                       R_b[..., 1:, :, :])
+            tau[..., :-1, :] += tp
+            tau[..., 1:, :] += tc
+        lead = tau.shape[:-2]
+        return np.concatenate([np.zeros(lead + (3,)), tau.reshape(lead + (-1,))], -1)
 
     def velocities(self, y, B) -> np.ndarray:
         """v = (dx_1/dt, w_1 .. w_B) (m/s, rad/s, world frame) in field B (T)."""
@@ -241,11 +247,11 @@ class Chain3D:
         w = v[3:].reshape(self.n_bodies, 3)
         dx = v[:3]
         if frame is not None:
-            dx = dx - np.cross(frame, y[:3])
+            dx = dx - cross(frame, y[:3])
             w = w - np.asarray(frame)
         # dq/dt = 1/2 (w, 0) * q (Hamilton product, scalar last, w in the world frame)
         qv, qs = q[:, :3], q[:, 3:]
-        dqv = 0.5 * (qs * w + np.cross(w, qv))
+        dqv = 0.5 * (qs * w + cross(w, qv))
         dqs = -0.5 * np.sum(w * qv, 1, keepdims=True)
         return np.r_[dx, np.concatenate([dqv, dqs], 1).reshape(-1)]
 
@@ -292,10 +298,9 @@ def newton_jacobian(model: Chain3D, t: float, y, field, frame=None) -> np.ndarra
     F0 = model.loads(y, B)
     n = model.n_state
     dF = np.zeros((model.n_vel, n))
-    for j in range(3, n):                       # (the loads do not depend on x)
-        yj = y.copy()
-        yj[j] += 1e-7
-        dF[:, j] = (model.loads(yj, B) - F0) / 1e-7
+    Y = np.tile(y, (n - 3, 1))                  # (the loads do not depend on x)
+    Y[:, 3:] += 1e-7 * np.eye(n - 3)
+    dF[:, 3:] = ((model.loads(Y, B) - F0) / 1e-7).T
     v = np.linalg.solve(R, F0)
     dv = np.linalg.solve(R, dF)                 # (n_vel, n)
     J = np.zeros((n, n))

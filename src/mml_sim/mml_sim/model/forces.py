@@ -303,16 +303,28 @@ def magnetic_torque_3d(mag, e, B):
     """Eqs. 6-7 in space: m e x B on a body of moment m along its axis e
     (..., 3) in a uniform field B (3,); its z component in the plane is
     :func:`magnetic_torque`."""
-    return np.asarray(mag)[..., None] * np.cross(e, np.asarray(B, dtype=float))
+    return np.asarray(mag)[..., None] * cross(e, np.asarray(B, dtype=float))
+
+
+def cross(a, b):
+    """a x b for vectors (..., 3), broadcast (np.cross's numbers, without its
+    axis handling, which costs more than the product at these sizes)."""
+    a, b = np.asarray(a), np.asarray(b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _hat(v):
     """[v]_x, the cross-product matrix of v (..., 3)."""
     v = np.asarray(v)
-    z = np.zeros_like(v[..., 0])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+    out = np.zeros(v.shape[:-1] + (3, 3), dtype=v.dtype)
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
 
 
 def _inv_right_jacobian(phi):

@@ -81,6 +81,36 @@ def build(params: SwimmerParams, hydro: str = "rft", *, wall_height_m: float | N
                             mirror)
 
 
+def add_stokeslet_args(ap) -> None:
+    """The command-line options of the Stokeslet discretisation (mml-sweep
+    and mml-optimize: one definition); read back by :func:`stokeslet_options`."""
+    ap.add_argument("--points-per-segment", type=int, default=None, metavar="K",
+                    help="--hydro stokeslet: Stokeslets per tail segment (default 8)")
+    ap.add_argument("--head-points", type=int, default=None, metavar="K",
+                    help="--hydro stokeslet: Stokeslets on the head's sphere (default 96)")
+    ap.add_argument("--mirror-head", action="store_true",
+                    help="--hydro stokeslet: the head's Stokeslets symmetric about the plane, "
+                         "solved as the symmetric half (~2x faster; the drift moves ~0.1 %%)")
+
+
+def stokeslet_options(a, hydro: str) -> dict:
+    """:func:`build`'s keywords from :func:`add_stokeslet_args`' options
+    (``a``: the parsed arguments), for the hydrodynamics ``hydro``;
+    ValueError when one is out of range or given without Stokeslets."""
+    out: dict = {}
+    for k, v in (("points_per_segment", a.points_per_segment), ("head_points", a.head_points)):
+        if v is not None:
+            if not 1 <= v <= 1000:
+                raise ValueError(f"--{k.replace('_', '-')}: {v} is outside [1, 1000]")
+            out[k] = v
+    if a.mirror_head:
+        out["mirror"] = True
+    if out and hydro != "stokeslet":
+        raise ValueError("--points-per-segment, --head-points, --mirror-head: only with "
+                         "--hydro stokeslet")
+    return out
+
+
 def describe(model) -> str:
     """One line: which hydrodynamics a built model has."""
     if hasattr(model, "swimmers"):

@@ -83,6 +83,7 @@ import numpy as np
 from mml_msgs_py.files import check_range, writable_dir, writable_file
 
 from ..model import SwimmerParams
+from ..model.medium import add_stokeslet_args, stokeslet_options
 from ..model.params import central_joint, multilayer, table1
 from .design_space import (Space, build_layers, decode, objective_unit, segment_profile,
                            thickness_violation, vector_of)
@@ -586,10 +587,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="stokeslet: optimise with the hydrodynamic interactions (regularised "
                          "Stokeslets, as mml-sweep --hydro stokeslet; ~0.75 s per simulated "
                          "period: give a small budget or a Dask cluster)")
-    ap.add_argument("--points-per-segment", type=int, default=None, metavar="K",
-                    help="--hydro stokeslet: Stokeslets per tail segment (default 8)")
-    ap.add_argument("--head-points", type=int, default=None, metavar="K",
-                    help="--hydro stokeslet: Stokeslets on the head's sphere (default 96)")
+    add_stokeslet_args(ap)
     ap.add_argument("--waveform-budget", type=int, default=400,
                     help="evaluations for the waveform study (0: skip)")
     ap.add_argument("--report", default=None, help="a Markdown report to put the section in")
@@ -646,21 +644,13 @@ def main(argv=None) -> int:
     kw = {"objective": a.objective, "profile_points": a.profile_points}
     if a.wall_height is not None:
         kw["wall_height_m"] = a.wall_height
-    hydro = {}
+    try:
+        hydro = stokeslet_options(a, a.hydro)
+    except ValueError as exc:
+        print(f"mml-optimize: {exc}", file=sys.stderr)
+        return 2
     if a.hydro == "stokeslet":
         hydro["hydro"] = "stokeslet"
-        for k, v in (("points_per_segment", a.points_per_segment),
-                     ("head_points", a.head_points)):
-            if v is not None:
-                if not 1 <= v <= 1000:
-                    print(f"mml-optimize: --{k.replace('_', '-')}: {v} is outside [1, 1000]",
-                          file=sys.stderr)
-                    return 2
-                hydro[k] = v
-    elif a.points_per_segment is not None or a.head_points is not None:
-        print("mml-optimize: --points-per-segment / --head-points: only with --hydro stokeslet",
-              file=sys.stderr)
-        return 2
     if a.side_wall is not None:
         if hydro.get("hydro") == "stokeslet":
             print("mml-optimize: --side-wall with --hydro stokeslet: walls with Stokeslets are "

@@ -38,7 +38,7 @@ from ..model import SwimmerParams, load_params, preset
 from ..model.analysis import cycle_stats
 from ..model.many import cycle_stats_many
 from ..model.params import design_spec
-from ..model.medium import HYDRO, build
+from ..model.medium import HYDRO, add_stokeslet_args, build, stokeslet_options
 from .runner import Study, add_study_args, given_or_new, check_study_args as check_runner_args, \
     study_from_args
 
@@ -209,13 +209,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--side-wall", type=float, default=None, metavar="Y",
                     help="a plane wall perpendicular to the swimming plane, the line y = Y "
                          "(m), fluid above it (mml_sim.model.forces.SideWall)")
-    ap.add_argument("--points-per-segment", type=int, default=None, metavar="K",
-                    help="--hydro stokeslet: Stokeslets per tail segment (default 8)")
-    ap.add_argument("--head-points", type=int, default=None, metavar="K",
-                    help="--hydro stokeslet: Stokeslets on the head's sphere (default 96)")
-    ap.add_argument("--mirror-head", action="store_true",
-                    help="--hydro stokeslet: the head's Stokeslets symmetric about the plane, "
-                         "solved as the symmetric half (~2.6x faster; the drift moves ~0.1 %%)")
+    add_stokeslet_args(ap)
     ap.add_argument("--swimmers", nargs="+", default=None, metavar="NAME[@x,y]",
                     help="several swimmers under one field: presets or JSON files, each "
                          "optionally @x,y (um) for its head's start (default 200 um apart "
@@ -234,18 +228,7 @@ def main(argv=None):
         walls = a.wall_height is not None or a.side_wall is not None
         hydro = {"hydro": a.hydro or ("wall" if walls else "rft"),
                  "wall_height_m": a.wall_height, "side_wall_y_m": a.side_wall}
-        for k, v in (("points_per_segment", a.points_per_segment),
-                     ("head_points", a.head_points)):
-            if v is not None:
-                if hydro["hydro"] != "stokeslet":
-                    raise ValueError(f"--{k.replace('_', '-')}: only with --hydro stokeslet")
-                if not 1 <= v <= 1000:
-                    raise ValueError(f"--{k.replace('_', '-')}: {v} is outside [1, 1000]")
-                hydro[k] = v
-        if a.mirror_head:
-            if hydro["hydro"] != "stokeslet":
-                raise ValueError("--mirror-head: only with --hydro stokeslet")
-            hydro["mirror"] = True
+        hydro.update(stokeslet_options(a, hydro["hydro"]))
         swimmers = None
         if a.swimmers:
             swimmers = []

@@ -158,52 +158,43 @@ def fluid_viscosity(params: SwimmerParams, tail_radius_m: float = 0.5e-6) -> flo
     return float(params.eta[i] * (math.log(L / tail_radius_m) + 0.5) / (4 * math.pi))
 
 
-def _resistance(X, J, eps, mu, pieces=None, work=None) -> np.ndarray:
+def _resistance(X, J, eps, mu, pieces=None, work=None, sym=None) -> np.ndarray:
     """J^T S^-1 J for points X moving as J q' (the Stokeslet mobility S is
     symmetric positive definite: a Cholesky solve); ``pieces`` (one label per
     point): only points of the same piece interact (the "local" model).
-    ``work``: a (3P, 3P) buffer for S and its factor (overwritten)."""
+    ``work``: a (3P, 3P) buffer for S and its factor (overwritten).
+
+    ``sym`` (from :func:`_mirror_rows`): the points are symmetric about the
+    swimming plane (each in it, or one of a mirrored pair) and move in it.
+    By the symmetry the forces are even in z in the plane's directions and
+    odd out of it (none on a point in the plane), f = P g with P's columns
+    the symmetric combinations ``sym`` = (in-plane rows, pair rows +, pair
+    rows - for x and y, pair rows + and - for z), so J^T S^-1 J =
+    Jr^T (P^T S P)^-1 Jr with Jr = P^T J: the same resistance from a system
+    ~0.58 the size (~0.2 the factorisation's cost)."""
     S = stokeslet_matrix(X, eps, mu, out=work)
     if pieces is not None:
         piece = np.repeat(pieces, 3)
         S *= piece[:, None] == piece[None, :]
+    if sym is not None:
+        a, pu, pl, zu, zl = sym
+
+        def red(M, axis):
+            take = (lambda i: M[i]) if axis == 0 else (lambda i: M[:, i])
+            return np.concatenate([take(a), take(pu) + take(pl), take(zu) - take(zl)], axis)
+
+        S, J = red(red(S, 1), 0), red(J, 0)
     # (factored in place: a copy of S would cost as much as the build)
     return J.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, overwrite_a=True,
                                                                check_finite=False), J,
                                         check_finite=False)
 
 
-def _mirror_resistance(X, J, eps, mu, sym, pieces=None, work=None) -> np.ndarray:
-    """:func:`_resistance` for points symmetric about the swimming plane
-    (each point in it, or one of a mirrored pair) moving in it: by the
-    symmetry the forces are even in z in the plane's directions and odd out
-    of it (none on a point in the plane), f = P g with P's columns the
-    symmetric combinations ``sym`` = (in-plane rows, pair rows +, pair rows -
-    for x and y, pair rows + and - for z), so J^T S^-1 J = Jr^T (P^T S P)^-1
-    Jr with Jr = P^T J: the same resistance from a system ~0.58 the size
-    (~0.2 the factorisation's cost)."""
-    S = stokeslet_matrix(X, eps, mu, out=work)
-    if pieces is not None:
-        piece = np.repeat(pieces, 3)
-        S *= piece[:, None] == piece[None, :]
-    a, pu, pl, zu, zl = sym
-
-    def red(M, axis):
-        take = (lambda i: M[i]) if axis == 0 else (lambda i: M[:, i])
-        return np.concatenate([take(a), take(pu) + take(pl), take(zu) - take(zl)], axis)
-
-    Sr = red(red(S, 1), 0)
-    Jr = red(J, 0)
-    return Jr.T @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sr, overwrite_a=True,
-                                                                check_finite=False), Jr,
-                                         check_finite=False)
-
-
 def _mirror_rows(z: np.ndarray, pairs: np.ndarray):
     """The symmetric combinations of a point set: ``z`` each point's height
     above the plane, ``pairs`` (K, 2) the mirrored pairs (upper, lower);
     every other point must lie in the plane.  Rows (3 p + c) of
-    :func:`_mirror_resistance`'s ``sym``."""
+    :func:`_resistance`'s ``sym``."""
     paired = np.zeros(len(z), dtype=bool)
     paired[pairs.ravel()] = True
     if np.any(z[~paired] != 0.0) or np.any(z[pairs[:, 0]] != -z[pairs[:, 1]]):
@@ -267,9 +258,9 @@ class StokesletSwimmer:
                 seg += [i] * n
         self.local_pts = np.vstack(pts)
         # a head lattice symmetric about the plane: the resistance from the
-        # symmetric half-system (the same numbers; _mirror_resistance)
+        # symmetric half-system (the same numbers; _resistance's sym)
         self.mirror = bool(mirror) and has_head
-        self.pairs = None
+        self.pairs = self.sym = None
         if self.mirror:
             half = head_points // 2
             self.pairs = np.stack([np.arange(half), np.arange(half, head_points)], 1)
@@ -330,10 +321,7 @@ class StokesletSwimmer:
         """R_HI(q) (SI): generalised drag per generalised velocity."""
         X, J = self._geometry(y)
         pieces = self.seg if self.local else None
-        if self.mirror:
-            return _mirror_resistance(X, J, self.eps, self.mu, self.sym, pieces,
-                                      _work(self, 3 * len(X)))
-        return _resistance(X, J, self.eps, self.mu, pieces, _work(self, 3 * len(X)))
+        return _resistance(X, J, self.eps, self.mu, pieces, _work(self, 3 * len(X)), self.sym)
 
     def generalised_forces(self, t: float, y: np.ndarray, field) -> np.ndarray:
         """The chain's magnetic and spring torques on the angles (SI), no force."""
@@ -446,13 +434,11 @@ class StokesletGroup:
         X = np.vstack([p[0] for p in parts])
         J = scipy.linalg.block_diag(*[p[1] for p in parts])
         eps = np.concatenate([s.eps for s in self.swimmers])
-        if all(s.mirror for s in self.swimmers):
-            if "_sym" not in self.__dict__:
-                offs = np.cumsum([0] + [len(s.seg) for s in self.swimmers])
-                self._sym = _mirror_rows(X[:, 2], np.vstack(
-                    [s.pairs + o for s, o in zip(self.swimmers, offs)]))
-            return _mirror_resistance(X, J, eps, self.mu, self._sym, work=_work(self, 3 * len(X)))
-        return _resistance(X, J, eps, self.mu, work=_work(self, 3 * len(X)))
+        if "_sym" not in self.__dict__:          # mirrored only if every swimmer is
+            offs = np.cumsum([0] + [len(s.seg) for s in self.swimmers])
+            self._sym = None if not all(s.mirror for s in self.swimmers) else _mirror_rows(
+                X[:, 2], np.vstack([s.pairs + o for s, o in zip(self.swimmers, offs)]))
+        return _resistance(X, J, eps, self.mu, work=_work(self, 3 * len(X)), sym=self._sym)
 
     def fun(self, t: float, Y: np.ndarray, field) -> np.ndarray:
         self.nfev += 1

@@ -285,7 +285,7 @@ def test_in_the_plane_the_3d_model_steers_as_the_planar_one(wave):
 
 
 def test_the_frozen_resistance_jacobian_keeps_the_result():
-    """simulate3d's Newton matrix (chain3d.newton_jacobian: the resistance
+    """scipy's core's Newton matrix (chain3d.newton_jacobian: the resistance
     frozen, the loads' and the quaternions' derivatives) is the full
     finite-difference Jacobian but for the resistance's slow change
     (< 1e-2 of it), and the trajectory is the one scipy's Radau takes with
@@ -297,7 +297,7 @@ def test_the_frozen_resistance_jacobian_keeps_the_result():
     w = Oscillating(0.01, 0.01, 8.0)
     y0 = m.straight_state()
     m.nfev = 0
-    a = simulate3d(m, w, y0, (0.0, 0.0625), rtol=1e-8)
+    a = simulate3d(m, w, y0, (0.0, 0.0625), rtol=1e-8, core="scipy")
     n_frozen = m.nfev
     y = a.y[:, -1]
     Jf, Jn = m.jac(0.05, y, w), newton_jacobian(m, 0.05, y, w)
@@ -308,3 +308,60 @@ def test_the_frozen_resistance_jacobian_keeps_the_result():
                   args=(w, None), jac=m.jac)
     assert np.abs(a.y[:3, -1] - b.y[:3, -1]).max() < 1e-8 * float(m.params.lengths.sum())
     assert n_frozen < 0.6 * m.nfev
+
+
+def _bent_state(m, rng):
+    y = m.straight_state((1e-6, 2e-6, -3e-6), 0.3)
+    y[3:] += 0.3 * rng.standard_normal(len(y) - 3)
+    return y
+
+
+@pytest.mark.parametrize("make", [table1, multilayer, central_joint])
+def test_the_compiled_3d_velocities_and_jacobians_are_numpys(make):
+    """_kernel.chain3d / chain3d_chart against the numpy references, at
+    bent states out of the plane, in the lab and in a turning frame: the
+    velocities to 1e-12, the finite-difference Jacobians to 1e-7 (their
+    own rounding); the chart's coordinates round-trip."""
+    from mml_sim.model.chain3d import newton_jacobian, newton_jacobian_numpy
+    rng = np.random.default_rng(3)
+    m = Chain3D(make())
+    assert m.kernel
+    field = lambda t: (3e-3, 5e-3, -2e-3)     # noqa: E731
+    for frame in (None, np.array([0.3, -1.0, 20.0])):
+        y = _bent_state(m, rng)
+        a, b = m.fun(0.1, y, field, frame), m.fun_numpy(0.1, y, field, frame)
+        assert np.abs(a - b).max() < 1e-12 * np.abs(b).max()
+        Ja, Jb = newton_jacobian(m, 0.1, y, field, frame), newton_jacobian_numpy(m, 0.1, y,
+                                                                               field, frame)
+        assert np.abs(Ja - Jb).max() < 1e-7 * np.abs(Jb).max()
+    ch = m.chart(y)
+    z = ch.z0 + np.r_[0, 0, 0, 0.2 * rng.standard_normal(ch.z0.size - 3)]
+    a, b = ch.rhs(0.0, z, field), ch.rhs_numpy(0.0, z, field)
+    assert np.abs(a - b).max() < 1e-12 * np.abs(b).max()
+    many = ch.rhs_many([0.0, 0.0], np.stack([z, ch.z0]), field)
+    assert np.array_equal(many[0], a)
+    Ja, Jb = ch.jacobian(0.0, z, field), ch.jacobian_numpy(0.0, z, field)
+    assert np.abs(Ja - Jb).max() < 1e-7 * np.abs(Jb).max()
+    assert np.abs(ch.coords(ch.states(z)) - z).max() < 1e-14
+    with pytest.raises(ValueError):
+        m.fun(0.0, y[:-1], field)
+
+
+def test_the_chart_core_takes_the_planar_cores_steps():
+    """Radau IIA in each step's body chart (simulate3d's default core)
+    follows Table 1's stroke at 8 Hz in as few steps as the planar core
+    (measured 6.8 per period at rtol 1e-4, drift within 9e-6; scipy's Radau on the quaternions
+    takes ~125 at any tolerance, its Newton iteration failing on the
+    turning stiff directions), with the planar core's drift to 1e-4."""
+    from mml_sim.fields import Oscillating
+    w = Oscillating(0.01, 0.01, 8.0)
+    T, n = w.period, 10
+    m2, m3 = ChainModel(table1()), Chain3D(table1())
+    ref = integrate(m2, w, (0, n * T), t_eval=np.arange(n + 1) * T,
+                    breakpoints=np.arange(1, n) * T, rtol=1e-10, atol=1e-12).y[:, 0]
+    s = simulate3d(m3, w, m3.straight_state(), (0.0, n * T), t_eval=np.arange(n + 1) * T,
+                   rtol=1e-4)
+    assert s.nsteps < 12 * n
+    drift, drift_ref = (s.y[0, -1] - s.y[0, -5]) / 4, (ref[-1] - ref[-5]) / 4
+    assert drift == pytest.approx(drift_ref, rel=1e-4)
+    assert np.abs(s.y[2]).max() < 1e-15            # in the plane

@@ -1,6 +1,8 @@
 /*
  * _kernel: the Radau IIA core's arithmetic in C -- one whole attempted step
- * (radau_attempt, further down: what RadauCore uses).
+ * (radau_attempt, further down: what RadauCore uses); the regularised
+ * Stokeslet mobility (stokeslet_matrix); the 3D chain's velocities and
+ * Newton Jacobian (chain3d), and in a step's local chart (chain3d_chart).
  *
  * What it computes is defined by the numpy attempt in chain.py / radau.py,
  * which stays the reference (and the fallback when this module is not
@@ -1242,6 +1244,513 @@ done:
     return result;
 }
 
+/* ------------------------------------------------------------------------
+ * The 3D chain (chain3d.Chain3D) in C: its velocities and the Newton
+ * Jacobian its integrator takes, for one state.  What it computes is
+ * defined by Chain3D.resistance / loads / fun and chain3d.newton_jacobian,
+ * the numpy references the tests hold it to.
+ *
+ * Constants (C-contiguous, checked):
+ *   ictx int32: nb (bodies), nseg (segments), then body_of_segment[nseg]
+ *   ctx  float64: xi[nseg], eta[nseg], the drag moments of each segment
+ *        about its body's first end m0[nseg], m1[nseg], m2[nseg] (the
+ *        integrals of 1, s', s'^2), then per body its length L[nb], moment
+ *        along its axis mag[nb] and spin drag spin[nb], then each joint's
+ *        stiffness diag(twist, out-of-plane, in-plane) K[3 (nb - 1)].
+ * The state y = (x_1 (3), q_1 .. q_nb (x, y, z, w each: scalar last)).
+ * ------------------------------------------------------------------------ */
+typedef struct {
+    int nb, nseg, nv, n;
+    const int *bs;
+    const double *xi, *eta, *m0, *m1, *m2, *L, *mag, *spin, *K;
+} c3;
+
+static int read_c3(c3 *c, Py_buffer *bi, Py_buffer *bc)
+{
+    if (bi->len < 8) {
+        PyErr_SetString(PyExc_ValueError, "ictx: too short");
+        return 0;
+    }
+    const int *ii = (const int *)bi->buf;
+    c->nb = ii[0];
+    c->nseg = ii[1];
+    if (c->nb < 1 || c->nseg < c->nb || c->nseg > 100000) {
+        PyErr_SetString(PyExc_ValueError, "ictx: bad sizes");
+        return 0;
+    }
+    if (!need(bi, (Py_ssize_t)(2 + c->nseg) * 4, "ictx"))
+        return 0;
+    c->bs = ii + 2;
+    for (int i = 0; i < c->nseg; i++)
+        if (c->bs[i] < 0 || c->bs[i] >= c->nb || (i && c->bs[i] < c->bs[i - 1])) {
+            PyErr_SetString(PyExc_ValueError, "ictx: body_of_segment out of order");
+            return 0;
+        }
+    const int ns = c->nseg, nb = c->nb;
+    if (!need(bc, (Py_ssize_t)(5 * ns + 3 * nb + 3 * (nb - 1)) * 8, "ctx"))
+        return 0;
+    const double *d = (const double *)bc->buf;
+    c->xi = d; c->eta = d + ns; c->m0 = d + 2 * ns; c->m1 = d + 3 * ns; c->m2 = d + 4 * ns;
+    c->L = d + 5 * ns; c->mag = c->L + nb; c->spin = c->mag + nb; c->K = c->spin + nb;
+    c->nv = 3 + 3 * nb;
+    c->n = 3 + 4 * nb;
+    return 1;
+}
+
+static inline void xcross(const double *a, const double *b, double *o)
+{
+    o[0] = a[1] * b[2] - a[2] * b[1];
+    o[1] = a[2] * b[0] - a[0] * b[2];
+    o[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* each body's rotation matrix (row major, 9 per body) from its normalised
+ * quaternion (Chain3D.rotations) */
+static void c3_rotations(const c3 *c, const double *y, double *Rm)
+{
+    for (int b = 0; b < c->nb; b++) {
+        const double *q = y + 3 + 4 * b;
+        const double nq = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+        const double x = q[0] / nq, yy = q[1] / nq, z = q[2] / nq, w = q[3] / nq;
+        double *R = Rm + 9 * b;
+        R[0] = 1 - 2 * (yy * yy + z * z); R[1] = 2 * (x * yy - z * w); R[2] = 2 * (x * z + yy * w);
+        R[3] = 2 * (x * yy + z * w); R[4] = 1 - 2 * (x * x + z * z); R[5] = 2 * (yy * z - x * w);
+        R[6] = 2 * (x * z - yy * w); R[7] = 2 * (yy * z + x * w); R[8] = 1 - 2 * (x * x + yy * yy);
+    }
+}
+
+/* the generalised force F (nv) at orientations Rm in field B (Chain3D.loads):
+ * m e x B on each body (eqs. 6-7 in space) and each joint's spring (eq. 2
+ * generalised, forces.spring_torques_3d: 1/2 phi^T K phi, phi the child's
+ * rotation vector relative to its parent, here from the relative
+ * quaternion, which holds up to a half turn; the child's torque
+ * -R_c J_r(phi)^-T K phi and the parent's its opposite) */
+static void c3_loads(const c3 *c, const double *y, const double *Rm, const double *B, double *F)
+{
+    const int nb = c->nb;
+    F[0] = F[1] = F[2] = 0.0;
+    for (int b = 0; b < nb; b++) {
+        const double e[3] = {Rm[9 * b], Rm[9 * b + 3], Rm[9 * b + 6]};
+        double t[3];
+        xcross(e, B, t);
+        for (int k = 0; k < 3; k++)
+            F[3 + 3 * b + k] = c->mag[b] * t[k];
+    }
+    for (int j = 0; j + 1 < nb; j++) {
+        const double *qp = y + 3 + 4 * j, *qc = y + 7 + 4 * j;
+        const double np_ = sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2] + qp[3] * qp[3]);
+        const double nc = sqrt(qc[0] * qc[0] + qc[1] * qc[1] + qc[2] * qc[2] + qc[3] * qc[3]);
+        /* conj(q_p) q_c (Hamilton, scalar last) */
+        const double pv[3] = {-qp[0] / np_, -qp[1] / np_, -qp[2] / np_}, pw = qp[3] / np_;
+        const double cv[3] = {qc[0] / nc, qc[1] / nc, qc[2] / nc}, cw = qc[3] / nc;
+        double v[3], x[3];
+        xcross(pv, cv, x);
+        double w = pw * cw - (pv[0] * cv[0] + pv[1] * cv[1] + pv[2] * cv[2]);
+        for (int k = 0; k < 3; k++)
+            v[k] = pw * cv[k] + cw * pv[k] + x[k];
+        if (w < 0) {                 /* the same rotation, the shorter way */
+            w = -w;
+            v[0] = -v[0]; v[1] = -v[1]; v[2] = -v[2];
+        }
+        const double s = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+        const double th = 2.0 * atan2(s, w);
+        const double f = s > 1e-12 ? th / s : 2.0 / w;
+        const double phi[3] = {f * v[0], f * v[1], f * v[2]};
+        const double *Kj = c->K + 3 * j;
+        const double kp[3] = {Kj[0] * phi[0], Kj[1] * phi[1], Kj[2] * phi[2]};
+        /* J_r^-T = I - P/2 + cc P^2, P = [phi]_x */
+        double cc;
+        if (th < 1e-4)
+            cc = 1.0 / 12.0 + th * th / 720.0;
+        else
+            cc = 1.0 / (th * th) - (1.0 + cos(th)) / (2.0 * th * sin(th));
+        double a[3], a2[3], g[3];
+        xcross(phi, kp, a);
+        xcross(phi, a, a2);
+        for (int k = 0; k < 3; k++)
+            g[k] = kp[k] - 0.5 * a[k] + cc * a2[k];
+        const double *Rc = Rm + 9 * (j + 1);
+        for (int k = 0; k < 3; k++) {
+            const double tc = -(Rc[3 * k] * g[0] + Rc[3 * k + 1] * g[1] + Rc[3 * k + 2] * g[2]);
+            F[3 + 3 * (j + 1) + k] += tc;
+            F[3 + 3 * j + k] -= tc;
+        }
+    }
+}
+
+/* small dense helpers: 3x3 row major */
+static inline void mm3(const double *A, const double *B, double *C)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+}
+static inline void mtm3(const double *A, const double *B, double *C)   /* A^T B */
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            C[3 * i + j] = A[i] * B[j] + A[3 + i] * B[3 + j] + A[6 + i] * B[6 + j];
+}
+
+/* R (nv x nv, row major) of Chain3D.resistance at orientations Rm; work:
+ * 5 * 9 * nb doubles */
+static void c3_resistance(const c3 *c, const double *Rm, double *R, double *work)
+{
+    const int nb = c->nb, nv = c->nv;
+    double *A = work, *Bm = A + 9 * nb, *C = Bm + 9 * nb, *H = C + 9 * nb, *Rub = H + 9 * nb;
+    memset(work, 0, sizeof(double) * 27 * nb);
+    for (int i = 0; i < c->nseg; i++) {
+        const int b = c->bs[i];
+        const double e[3] = {Rm[9 * b], Rm[9 * b + 3], Rm[9 * b + 6]};
+        const double d = c->xi[i] - c->eta[i];
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++) {
+                const double K = (r == s ? c->eta[i] : 0.0) + d * e[r] * e[s];  /* eq. 4 */
+                A[9 * b + 3 * r + s] += c->m0[i] * K;
+                Bm[9 * b + 3 * r + s] += c->m1[i] * K;
+                C[9 * b + 3 * r + s] += c->m2[i] * K;
+            }
+    }
+    double S[9] = {0}, G[9], T1[9], T2[9];
+    for (int b = 0; b < nb; b++) {            /* H_b = -[e_b]_x */
+        const double e[3] = {Rm[9 * b], Rm[9 * b + 3], Rm[9 * b + 6]};
+        double *h = H + 9 * b;
+        h[0] = 0; h[1] = e[2]; h[2] = -e[1];
+        h[3] = -e[2]; h[4] = 0; h[5] = e[0];
+        h[6] = e[1]; h[7] = -e[0]; h[8] = 0;
+    }
+    memset(R, 0, sizeof(double) * nv * nv);
+    for (int b = nb - 1; b >= 0; b--) {       /* S = the sum of A after b */
+        const double *h = H + 9 * b;
+        for (int k = 0; k < 9; k++)
+            G[k] = c->L[b] * h[k];
+        mm3(S, G, T1);
+        mm3(Bm + 9 * b, h, T2);
+        double *ru = Rub + 9 * b;
+        for (int k = 0; k < 9; k++)
+            ru[k] = T1[k] + T2[k];
+        /* R_bb = G^T S G + H^T C H + spin e e^T */
+        double Rbb[9], T3[9];
+        mtm3(G, T1, Rbb);
+        mm3(C + 9 * b, h, T2);
+        mtm3(h, T2, T3);
+        const double e[3] = {Rm[9 * b], Rm[9 * b + 3], Rm[9 * b + 6]};
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++)
+                Rbb[3 * r + s] += T3[3 * r + s] + c->spin[b] * e[r] * e[s];
+        const int o = 3 + 3 * b;
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++) {
+                R[(o + r) * nv + o + s] = Rbb[3 * r + s];
+                R[r * nv + o + s] = ru[3 * r + s];
+                R[(o + s) * nv + r] = ru[3 * r + s];
+            }
+        for (int k = 0; k < 9; k++)
+            S[k] += A[9 * b + k];
+    }
+    for (int r = 0; r < 3; r++)
+        for (int s = 0; s < 3; s++)
+            R[r * nv + s] = S[3 * r + s];
+    /* R_cb = G_c^T R_ub for c < b, and its transpose */
+    for (int cb = 0; cb < nb; cb++) {
+        double Gc[9];
+        for (int k = 0; k < 9; k++)
+            Gc[k] = c->L[cb] * H[9 * cb + k];
+        for (int b = cb + 1; b < nb; b++) {
+            mtm3(Gc, Rub + 9 * b, T1);
+            const int oc = 3 + 3 * cb, ob = 3 + 3 * b;
+            for (int r = 0; r < 3; r++)
+                for (int s = 0; s < 3; s++) {
+                    R[(oc + r) * nv + ob + s] = T1[3 * r + s];
+                    R[(ob + s) * nv + oc + r] = T1[3 * r + s];
+                }
+        }
+    }
+}
+
+/* Cholesky R = L L^T in place (lower triangle, row major); 0 or -1 */
+static int chol(int n, double *R)
+{
+    for (int j = 0; j < n; j++) {
+        double d = R[j * n + j];
+        for (int k = 0; k < j; k++)
+            d -= R[j * n + k] * R[j * n + k];
+        if (!(d > 0))
+            return -1;
+        d = sqrt(d);
+        R[j * n + j] = d;
+        for (int i = j + 1; i < n; i++) {
+            double s = R[i * n + j];
+            for (int k = 0; k < j; k++)
+                s -= R[i * n + k] * R[j * n + k];
+            R[i * n + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* solve L L^T x = b for m right-hand sides stored as rows x[r * n + i] */
+static void chol_solve(int n, const double *L, int m, double *x)
+{
+    for (int r = 0; r < m; r++) {
+        double *b = x + (Py_ssize_t)r * n;
+        for (int i = 0; i < n; i++) {
+            double s = b[i];
+            for (int k = 0; k < i; k++)
+                s -= L[i * n + k] * b[k];
+            b[i] = s / L[i * n + i];
+        }
+        for (int i = n - 1; i >= 0; i--) {
+            double s = b[i];
+            for (int k = i + 1; k < n; k++)
+                s -= L[k * n + i] * b[k];
+            b[i] = s / L[i * n + i];
+        }
+    }
+}
+
+/* dq/dt = 1/2 (w, 0) q (Hamilton, scalar last) */
+static void c3_kinematics(const c3 *c, const double *y, const double *v, const double *Om,
+                          double *dy)
+{
+    double ox[3];
+    xcross(Om, y, ox);
+    for (int k = 0; k < 3; k++)
+        dy[k] = v[k] - ox[k];
+    for (int b = 0; b < c->nb; b++) {
+        const double *q = y + 3 + 4 * b;
+        const double w[3] = {v[3 + 3 * b] - Om[0], v[4 + 3 * b] - Om[1], v[5 + 3 * b] - Om[2]};
+        double x[3];
+        xcross(w, q, x);
+        double *d = dy + 3 + 4 * b;
+        for (int k = 0; k < 3; k++)
+            d[k] = 0.5 * (q[3] * w[k] + x[k]);
+        d[3] = -0.5 * (w[0] * q[0] + w[1] * q[1] + w[2] * q[2]);
+    }
+}
+
+/* chain3d(ictx, ctx, y, B, Omega, out, jac): dy/dt (out, n) of Chain3D.fun
+ * in field B (3) seen from a frame turning at Omega (zeros: the lab), and
+ * with jac=1 also newton_jacobian's J (out holds n + n*n: dy, then J row
+ * major).  Returns None; ValueError for bad buffers, ArithmeticError for a
+ * resistance that is not positive definite. */
+static PyObject *chain3d(PyObject *self, PyObject *args)
+{
+    Py_buffer bi, bc, by, bb, bo, bout;
+    int jac;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*w*p", &bi, &bc, &by, &bb, &bo, &bout, &jac))
+        return NULL;
+    PyObject *result = NULL;
+    double *mem = NULL;
+    c3 c;
+    if (!read_c3(&c, &bi, &bc))
+        goto done;
+    const int n = c.n, nv = c.nv, nb = c.nb;
+    if (!need(&by, (Py_ssize_t)n * 8, "y") || !need(&bb, 24, "B") || !need(&bo, 24, "Omega") ||
+        !need(&bout, (Py_ssize_t)(jac ? n + n * n : n) * 8, "out"))
+        goto done;
+    const double *y = (const double *)by.buf, *B = (const double *)bb.buf;
+    const double *Om = (const double *)bo.buf;
+    double *out = (double *)bout.buf;
+    const int nq = 4 * nb;
+    const Py_ssize_t size = 9 * nb + (Py_ssize_t)nv * nv + 45 * nb + nv + n
+                            + (jac ? (Py_ssize_t)nq * nv + n + 9 * nb : 0);
+    mem = (double *)malloc(sizeof(double) * size);
+    if (!mem) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *Rm = mem, *R = Rm + 9 * nb, *wk = R + nv * nv, *v = wk + 45 * nb, *yp = v + nv;
+    c3_rotations(&c, y, Rm);
+    c3_resistance(&c, Rm, R, wk);
+    c3_loads(&c, y, Rm, B, v);
+    if (chol(nv, R)) {
+        PyErr_SetString(PyExc_ArithmeticError, "chain3d: the resistance is not positive definite");
+        goto done;
+    }
+    chol_solve(nv, R, 1, v);
+    c3_kinematics(&c, y, v, Om, out);
+    if (jac) {
+        /* newton_jacobian: dF/dq by forward differences of the loads
+           (1e-7 in each quaternion component), dv = R^-1 dF, the
+           quaternions' kinematics exact */
+        double *dF = yp + n, *Rp = dF + (Py_ssize_t)nq * nv, *J = out + n;
+        double *F0 = wk;                       /* (the resistance's work is free now) */
+        c3_loads(&c, y, Rm, B, F0);
+        memcpy(yp, y, sizeof(double) * n);
+        memcpy(Rp, Rm, sizeof(double) * 9 * nb);
+        for (int j = 0; j < nq; j++) {
+            const int b = j / 4;
+            const double keep = yp[3 + j];
+            yp[3 + j] = keep + 1e-7;
+            c3_rotations(&c, yp, Rp);          /* (only body b's changes) */
+            double *col = dF + (Py_ssize_t)j * nv;
+            c3_loads(&c, yp, Rp, B, col);
+            for (int i = 0; i < nv; i++)
+                col[i] = (col[i] - F0[i]) / 1e-7;
+            yp[3 + j] = keep;
+            memcpy(Rp + 9 * b, Rm + 9 * b, sizeof(double) * 9);
+        }
+        chol_solve(nv, R, nq, dF);             /* column j of dv is row j of dF */
+        memset(J, 0, sizeof(double) * n * n);
+        /* rows of x: dv[:3], the frame's -[Omega]_x */
+        for (int r = 0; r < 3; r++)
+            for (int j = 0; j < nq; j++)
+                J[r * n + 3 + j] = dF[(Py_ssize_t)j * nv + r];
+        J[0 * n + 1] += Om[2]; J[0 * n + 2] -= Om[1];
+        J[1 * n + 0] -= Om[2]; J[1 * n + 2] += Om[0];
+        J[2 * n + 0] += Om[1]; J[2 * n + 1] -= Om[0];
+        for (int b = 0; b < nb; b++) {
+            const double *q = y + 3 + 4 * b;
+            const double w[3] = {v[3 + 3 * b] - Om[0], v[4 + 3 * b] - Om[1],
+                                 v[5 + 3 * b] - Om[2]};
+            /* M = [1/2 (qs I - [qv]_x); -1/2 qv^T] (4 x 3) */
+            const double M[12] = {0.5 * q[3], 0.5 * q[2], -0.5 * q[1],
+                                  -0.5 * q[2], 0.5 * q[3], 0.5 * q[0],
+                                  0.5 * q[1], -0.5 * q[0], 0.5 * q[3],
+                                  -0.5 * q[0], -0.5 * q[1], -0.5 * q[2]};
+            const int o = 3 + 4 * b;
+            for (int r = 0; r < 4; r++)
+                for (int j = 0; j < nq; j++) {
+                    const double *dv = dF + (Py_ssize_t)j * nv + 3 + 3 * b;
+                    J[(o + r) * n + 3 + j] = M[3 * r] * dv[0] + M[3 * r + 1] * dv[1]
+                                             + M[3 * r + 2] * dv[2];
+                }
+            /* + d/dq of 1/2 (w, 0) q at fixed w */
+            const double Nq[16] = {0, -0.5 * w[2], 0.5 * w[1], 0.5 * w[0],
+                                   0.5 * w[2], 0, -0.5 * w[0], 0.5 * w[1],
+                                   -0.5 * w[1], 0.5 * w[0], 0, 0.5 * w[2],
+                                   -0.5 * w[0], -0.5 * w[1], -0.5 * w[2], 0};
+            for (int r = 0; r < 4; r++)
+                for (int s = 0; s < 4; s++)
+                    J[(o + r) * n + o + s] += Nq[4 * r + s];
+        }
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(mem);
+    PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&by);
+    PyBuffer_Release(&bb); PyBuffer_Release(&bo); PyBuffer_Release(&bout);
+    return result;
+}
+
+/* The chart of chain3d._BodyChart: z = (x_1, phi_1 .. phi_nb), q_b = q0_b
+ * exp(phi_b); rhs = (dx_1/dt, J_r(phi_b)^-1 R_b^T w_b).  mem: c3_chart_size
+ * doubles.  Returns 0, or -1 for a resistance that is not positive definite. */
+static Py_ssize_t c3_chart_size(const c3 *c)
+{
+    return 9 * c->nb + (Py_ssize_t)c->nv * c->nv + 45 * c->nb + c->nv + c->n;
+}
+
+static int c3_chart_rhs(const c3 *c, const double *q0, const double *z, const double *B,
+                        double *mem, double *out)
+{
+    const int nb = c->nb, nv = c->nv;
+    double *Rm = mem, *R = Rm + 9 * nb, *wk = R + nv * nv, *v = wk + 45 * nb, *y = v + nv;
+    y[0] = z[0]; y[1] = z[1]; y[2] = z[2];
+    for (int b = 0; b < nb; b++) {
+        const double *p = z + 3 + 3 * b, *a = q0 + 4 * b;
+        const double th = sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+        const double f = th < 1e-4 ? 0.5 - th * th / 48.0 : sin(0.5 * th) / th;
+        const double e[3] = {f * p[0], f * p[1], f * p[2]}, ew = cos(0.5 * th);
+        double x[3];
+        xcross(a, e, x);
+        double *q = y + 3 + 4 * b;
+        for (int k = 0; k < 3; k++)
+            q[k] = a[3] * e[k] + ew * a[k] + x[k];
+        q[3] = a[3] * ew - (a[0] * e[0] + a[1] * e[1] + a[2] * e[2]);
+    }
+    c3_rotations(c, y, Rm);
+    c3_resistance(c, Rm, R, wk);
+    c3_loads(c, y, Rm, B, v);
+    if (chol(nv, R))
+        return -1;
+    chol_solve(nv, R, 1, v);
+    out[0] = v[0]; out[1] = v[1]; out[2] = v[2];
+    for (int b = 0; b < nb; b++) {
+        const double *Rb = Rm + 9 * b, *w = v + 3 + 3 * b, *p = z + 3 + 3 * b;
+        const double wb[3] = {Rb[0] * w[0] + Rb[3] * w[1] + Rb[6] * w[2],
+                              Rb[1] * w[0] + Rb[4] * w[1] + Rb[7] * w[2],
+                              Rb[2] * w[0] + Rb[5] * w[1] + Rb[8] * w[2]};
+        const double th = sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+        const double cc = th < 1e-4 ? 1.0 / 12.0 + th * th / 720.0
+                                    : 1.0 / (th * th) - (1.0 + cos(th)) / (2.0 * th * sin(th));
+        double a[3], a2[3];
+        xcross(p, wb, a);
+        xcross(p, a, a2);
+        for (int k = 0; k < 3; k++)
+            out[3 + 3 * b + k] = wb[k] + 0.5 * a[k] + cc * a2[k];
+    }
+    return 0;
+}
+
+/* chain3d_chart(ictx, ctx, q0, z, B, out, jac): the chart's rhs in out[:m]
+ * (m = 3 + 3 nb; without jac z and B may hold k rows, out then k m values),
+ * with jac also its Jacobian in out[m:] (m x m, row major):
+ * forward differences of 1e-7 in each phi (a uniform field: nothing
+ * depends on x_1, whose columns are zero).  q0: the chart's unit
+ * quaternions (4 nb).  ArithmeticError for a resistance that is not
+ * positive definite. */
+static PyObject *chain3d_chart(PyObject *self, PyObject *args)
+{
+    Py_buffer bi, bc, bq, bz, bb, bout;
+    int jac;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*w*p", &bi, &bc, &bq, &bz, &bb, &bout, &jac))
+        return NULL;
+    PyObject *result = NULL;
+    double *mem = NULL;
+    c3 c;
+    if (!read_c3(&c, &bi, &bc))
+        goto done;
+    const int m = c.nv, nb = c.nb;
+    /* without jac, z may hold several states (rows), each with its own B */
+    const Py_ssize_t rows = bz.len / (8 * m);
+    if (rows < 1 || bz.len != rows * 8 * m || (jac && rows != 1)) {
+        PyErr_SetString(PyExc_ValueError, "z: expected m values (or rows of m without jac)");
+        goto done;
+    }
+    if (!need(&bq, (Py_ssize_t)4 * nb * 8, "q0") || !need(&bb, 24 * rows, "B") ||
+        !need(&bout, (jac ? m + (Py_ssize_t)m * m : rows * m) * 8, "out"))
+        goto done;
+    const Py_ssize_t size = c3_chart_size(&c);
+    mem = (double *)malloc(sizeof(double) * (size + 2 * m));
+    if (!mem) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *q0 = (const double *)bq.buf, *B = (const double *)bb.buf;
+    double *out = (double *)bout.buf, *zp = mem + size, *col = zp + m;
+    for (Py_ssize_t r = 0; r < rows; r++)
+        if (c3_chart_rhs(&c, q0, (const double *)bz.buf + r * m, B + 3 * r, mem, out + r * m))
+            goto singular;
+    memcpy(zp, bz.buf, sizeof(double) * m);
+    if (jac) {
+        double *J = out + m;
+        for (int r = 0; r < m; r++)
+            J[r * m] = J[r * m + 1] = J[r * m + 2] = 0.0;
+        for (int j = 3; j < m; j++) {
+            const double keep = zp[j];
+            zp[j] = keep + 1e-7;
+            if (c3_chart_rhs(&c, q0, zp, B, mem, col))
+                goto singular;
+            zp[j] = keep;
+            for (int r = 0; r < m; r++)
+                J[r * m + j] = (col[r] - out[r]) / 1e-7;
+        }
+    }
+    result = Py_None;
+    Py_INCREF(result);
+    goto done;
+singular:
+    PyErr_SetString(PyExc_ArithmeticError, "chain3d: the resistance is not positive definite");
+done:
+    free(mem);
+    PyBuffer_Release(&bi); PyBuffer_Release(&bc); PyBuffer_Release(&bq);
+    PyBuffer_Release(&bz); PyBuffer_Release(&bb); PyBuffer_Release(&bout);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"stokeslet_matrix", stokeslet_matrix, METH_VARARGS,
      "stokeslet_matrix(X, eps, mu, out): the (3P, 3P) mobility of P regularised\n"
@@ -1252,6 +1761,13 @@ static PyMethodDef methods[] = {
      "velocity_solves).  One attempted Radau IIA step (see the module source);\n"
      "status 0 converged, 1 Newton failed, 2 a singular matrix, 3 the swimmer\n"
      "touches the wall.  g, K and Q are written."},
+    {"chain3d", chain3d, METH_VARARGS,
+     "chain3d(ictx, ctx, y, B, Omega, out, jac): the 3D chain's dy/dt in out[:n]\n"
+     "(Chain3D.fun), and with jac its Newton Jacobian in out[n:] (n x n, row\n"
+     "major; chain3d.newton_jacobian).  See the module source for the buffers."},
+    {"chain3d_chart", chain3d_chart, METH_VARARGS,
+     "chain3d_chart(ictx, ctx, q0, z, B, out, jac): the 3D chain's step chart\n"
+     "(chain3d._BodyChart): its rhs in out[:m], with jac its Jacobian in out[m:]."},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernel",

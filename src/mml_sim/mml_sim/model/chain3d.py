@@ -34,8 +34,11 @@ In the plane (a planar state and a field in the plane) every body's
 angular velocity is along z and the velocities are the planar model's
 (tested to rounding), so the 3D model reproduces the planar results.
 
-Left for later (the issue): the banded Newton structure and the compiled
-Radau core, field gradients and the further loads in 3D.
+The velocities and the Newton Jacobian are compiled (``_kernel.chain3d``,
+one call per evaluation; the numpy methods stay the reference the tests
+hold it to); the integrator is scipy's Radau IIA.  Left for later (the
+issue): the banded Newton structure and a compiled Radau step, field
+gradients and the further loads in 3D.
 """
 
 from __future__ import annotations
@@ -47,9 +50,11 @@ from scipy.spatial.transform import Rotation
 
 from .forces import axis_tensor_3d, cross, magnetic_torque_3d, spring_torques_3d, _hat
 from .params import TABLE1, SwimmerParams
+from .compiled import kernel as _kernel   # the compiled velocities (_kernel.c), or None
 
 __all__ = ["Chain3D", "ribbon_ratios", "planar_to_3d", "simulate3d"]
 
+_ZERO3 = np.zeros(3)
 POISSON = 0.3          # Permalloy's Poisson ratio (an assumed handbook value)
 
 
@@ -131,6 +136,15 @@ class Chain3D:
         self.n_state = 3 + 4 * nb
         self.n_vel = 3 + 3 * nb
         self.nfev = 0
+        # the compiled twin of fun / newton_jacobian (_kernel.chain3d), its
+        # constants in the kernel's layout; kernel=False keeps numpy
+        self.kernel = _kernel is not None
+        self._kint = np.r_[nb, n, body].astype(np.int32)
+        self._kdbl = np.ascontiguousarray(np.concatenate([
+            np.broadcast_to(p.xi, (n,)), np.broadcast_to(p.eta, (n,)), self._moments.ravel(),
+            self.body_length, self.moment, self._spin, self.joint_stiffness.ravel()]),
+            dtype=float)
+        self._kout = np.empty(self.n_state + self.n_state ** 2)
 
     # ------------------------------------------------------------ states
     def straight_state(self, x0=(0.0, 0.0, 0.0), theta0: float = 0.0) -> np.ndarray:
@@ -228,6 +242,8 @@ class Chain3D:
 
     def fun(self, t: float, y, field, frame=None) -> np.ndarray:
         """dy/dt for ``scipy.integrate``; ``field(t) -> (Bx, By[, Bz])`` (T).
+        Compiled when the kernel is built and ``self.kernel`` (then
+        :meth:`fun_numpy` is the reference).
 
         ``frame``: None (the lab), or Omega (3,), rad/s: y is the state seen
         from a frame turning at Omega (the lab's at t = 0).  The physics
@@ -236,6 +252,47 @@ class Chain3D:
         motion taken from every velocity: dx/dt - Omega x x, w - Omega.  For
         a field turning steadily about Omega the problem becomes autonomous
         and the stiff Jacobian stays valid over many steps."""
+        if self.kernel:
+            return self._compiled(t, y, field, frame, False)[:self.n_state].copy()
+        return self.fun_numpy(t, y, field, frame)
+
+    def _compiled(self, t, y, field, frame, jac: bool) -> np.ndarray:
+        """_kernel.chain3d's output: dy/dt, then with ``jac`` the Newton
+        Jacobian (row major)."""
+        self.nfev += 1
+        y = np.ascontiguousarray(y, dtype=float)
+        if y.shape != (self.n_state,):
+            raise ValueError(f"y: expected {self.n_state} values, got shape {y.shape}")
+        B = _field3(field, t, frame)
+        om = _ZERO3 if frame is None else np.ascontiguousarray(frame, dtype=float)
+        out = self._kout[:self.n_state * (self.n_state + 1) if jac else self.n_state]
+        try:
+            _kernel.chain3d(self._kint, self._kdbl, y, B, om, out, jac)
+        except ArithmeticError as exc:
+            raise np.linalg.LinAlgError(str(exc)) from None
+        return out
+
+    # the integrator cores' interface (radau.RadauODECore): the state is SI
+    def fun_internal(self, t: float, y, field) -> np.ndarray:
+        return self.fun(t, y, field)
+
+    def newton_jacobian(self, t: float, y, field) -> np.ndarray:
+        return newton_jacobian(self, t, y, field)
+
+    def error_scale(self, rtol: float, atol: float = 0.0) -> np.ndarray:
+        """The integrators' error scale: rtol times the swimmer's length on
+        x_1 (m) and rtol on the quaternions, plus atol (the same units)."""
+        return np.r_[np.full(3, rtol * float(self.params.lengths.sum())),
+                     np.full(4 * self.n_bodies, rtol)] + atol
+
+    def chart(self, y, sc=None) -> "_BodyChart":
+        """Local coordinates about y for one integrator step
+        (radau.RadauODECore): x_1 and each body's rotation from its
+        orientation in y as a rotation vector (in its own frame)."""
+        return _BodyChart(self, y, sc)
+
+    def fun_numpy(self, t: float, y, field, frame=None) -> np.ndarray:
+        """:meth:`fun` in numpy (the reference of the compiled kernel)."""
         y = np.asarray(y, dtype=float)
         B = np.zeros(3)
         b = np.asarray(field(t), dtype=float).reshape(-1)
@@ -272,6 +329,131 @@ class Chain3D:
         return J
 
 
+def _qmul(a, b):
+    """Hamilton products of quaternions (..., 4), scalar last."""
+    av, aw, bv, bw = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return np.concatenate([aw * bv + bw * av + cross(av, bv),
+                           aw * bw - np.sum(av * bv, -1, keepdims=True)], -1)
+
+
+def _qexp(phi):
+    """The unit quaternions of rotation vectors phi (..., 3)."""
+    th = np.sqrt(np.sum(phi * phi, -1, keepdims=True))
+    small = th < 1e-4
+    f = np.where(small, 0.5 - th * th / 48.0, np.sin(0.5 * th) / np.where(small, 1.0, th))
+    return np.concatenate([f * phi, np.cos(0.5 * th)], -1)
+
+
+def _qlog(q):
+    """The rotation vectors (..., 3) of unit quaternions (the shorter way)."""
+    v, w = q[..., :3], q[..., 3:]
+    sg = np.where(w < 0, -1.0, 1.0)
+    v, w = v * sg, w * sg
+    sn = np.sqrt(np.sum(v * v, -1, keepdims=True))
+    small = sn < 1e-8
+    f = np.where(small, 2.0 / np.where(w > 0, w, 1.0),
+                 2.0 * np.arctan2(sn, w) / np.where(small, 1.0, sn))
+    return f * v
+
+
+class _BodyChart:
+    """A step's local coordinates for the 3D chain (a Munthe-Kaas chart):
+    z = (x_1, phi_1 .. phi_B), the state q_b = q_b0 exp(phi_b) (the rotation
+    phi_b in body b's frame at the step's start), so that z' = (dx_1/dt,
+    J_r(phi_b)^-1 w_b in the body frame) and z0 = (x_1, 0).  In the plane
+    phi_b = (0, 0, theta_b - theta_b0): the planar model's angles."""
+
+    def __init__(self, model: Chain3D, y, sc=None):
+        self.m = model
+        y = np.asarray(y, dtype=float)
+        q = y[3:].reshape(model.n_bodies, 4)
+        self.q0 = np.ascontiguousarray(q / np.linalg.norm(q, axis=1, keepdims=True))
+        self.q0c = self.q0 * np.array([-1.0, -1.0, -1.0, 1.0])
+        self.z0 = np.r_[y[:3], np.zeros(3 * model.n_bodies)]
+        if sc is None:
+            sc = model.error_scale(1e-6)
+        sc = np.asarray(sc, dtype=float)
+        self.scale = np.r_[sc[:3], np.full(3 * model.n_bodies, float(sc[3:].min()))]
+
+    def states(self, Z):
+        Z = np.asarray(Z, dtype=float)
+        nb = self.m.n_bodies
+        phi = Z[..., 3:].reshape(Z.shape[:-1] + (nb, 3))
+        q = _qmul(self.q0, _qexp(phi))
+        return np.concatenate([Z[..., :3], q.reshape(Z.shape[:-1] + (4 * nb,))], -1)
+
+    def coords(self, Y):
+        Y = np.asarray(Y, dtype=float)
+        nb = self.m.n_bodies
+        q = Y[..., 3:].reshape(Y.shape[:-1] + (nb, 4))
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        phi = _qlog(_qmul(self.q0c, q))
+        return np.concatenate([Y[..., :3], phi.reshape(Y.shape[:-1] + (3 * nb,))], -1)
+
+    def _compiled(self, t, z, field, jac: bool, B=None):
+        m = self.m
+        z = np.ascontiguousarray(z, dtype=float)
+        nz = z.shape[-1]
+        m.nfev += z.size // nz
+        out = np.empty(nz * (nz + 1)) if jac else np.empty(z.shape)
+        try:
+            _kernel.chain3d_chart(m._kint, m._kdbl, self.q0, z,
+                                  _field3(field, t, None) if B is None else B, out, jac)
+        except ArithmeticError as exc:
+            raise np.linalg.LinAlgError(str(exc)) from None
+        return out
+
+    def rhs_many(self, ts, Z, field):
+        """rhs at the rows of Z, the i-th at ts[i] (one compiled call)."""
+        if not self.m.kernel:
+            return np.array([self.rhs_numpy(t, z, field) for t, z in zip(ts, Z)])
+        B = np.ascontiguousarray([_field3(field, t, None) for t in ts])
+        return self._compiled(None, Z, field, False, B)
+
+    def rhs(self, t, z, field):
+        """z' at z (compiled when the model's kernel is; :meth:`rhs_numpy`)."""
+        if self.m.kernel:
+            return self._compiled(t, z, field, False)
+        return self.rhs_numpy(t, z, field)
+
+    def rhs_numpy(self, t, z, field):
+        nb = self.m.n_bodies
+        y = self.states(z)
+        dy = self.m.fun_internal(t, y, field)
+        q = y[3:].reshape(nb, 4)
+        qc = q * np.array([-1.0, -1.0, -1.0, 1.0])
+        wb = 2.0 * _qmul(qc, dy[3:].reshape(nb, 4))[:, :3]        # body-frame w
+        phi = z[3:].reshape(nb, 3)
+        # phi' = J_r(phi)^-1 w = w + phi x w / 2 + c phi x (phi x w)
+        th = np.sqrt(np.sum(phi * phi, -1))
+        small = th < 1e-4
+        ts = np.where(small, 1.0, th)
+        c = np.where(small, 1.0 / 12.0 + th * th / 720.0,
+                     1.0 / ts ** 2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(ts)))
+        a = cross(phi, wb)
+        dphi = wb + 0.5 * a + c[:, None] * cross(phi, a)
+        return np.r_[dy[:3], dphi.reshape(-1)]
+
+    def jacobian(self, t, z, field):
+        """d rhs / dz by forward differences (1e-7 in each phi; nothing
+        depends on x_1 in a uniform field); compiled when the kernel is."""
+        if self.m.kernel:
+            n = z.size
+            return self._compiled(t, z, field, True)[n:].reshape(n, n)
+        return self.jacobian_numpy(t, z, field)
+
+    def jacobian_numpy(self, t, z, field):
+        f0 = self.rhs_numpy(t, z, field)
+        n = z.size
+        J = np.empty((n, n))
+        J[:, :3] = 0.0
+        for j in range(3, n):
+            zj = z.copy()
+            zj[j] += 1e-7
+            J[:, j] = (self.rhs_numpy(t, zj, field) - f0) / 1e-7
+        return J
+
+
 def _field3(field, t, frame):
     """B (3,) at t, seen from the frame turning at ``frame`` (or the lab)."""
     B = np.zeros(3)
@@ -290,7 +472,16 @@ def newton_jacobian(model: Chain3D, t: float, y, field, frame=None) -> np.ndarra
     no solve per column; the slow change of R with the shape left out),
     and the quaternions' kinematics exact.  One solve instead of the
     n_state + 1 of :meth:`Chain3D.jac`; the result of the iteration does not
-    depend on it, its rate does."""
+    depend on it, its rate does.  Compiled when ``model.kernel`` (the same
+    differences; :func:`newton_jacobian_numpy` is the reference)."""
+    if model.kernel:
+        n = model.n_state
+        return model._compiled(t, y, field, frame, True)[n:].reshape(n, n).copy()
+    return newton_jacobian_numpy(model, t, y, field, frame)
+
+
+def newton_jacobian_numpy(model: Chain3D, t: float, y, field, frame=None) -> np.ndarray:
+    """:func:`newton_jacobian` in numpy."""
     y = np.asarray(y, dtype=float)
     nb = model.n_bodies
     B = _field3(field, t, frame)
@@ -334,37 +525,75 @@ def planar_to_3d(model3d: Chain3D, y_planar) -> np.ndarray:
 
 
 def simulate3d(model: Chain3D, field, y0, t_span, t_eval=None, rtol: float = 1e-8,
-               atol: float | None = None, frame_omega=None):
-    """Integrate the 3D chain (scipy's Radau, stiff) from y0 over t_span;
-    ``field(t) -> (Bx, By[, Bz])``.  Returns scipy's solution (``.t``,
-    ``.y`` of shape (n_state, len(t)), lab frame); the quaternions are
-    normalised in the returned states.  ``atol``: default rtol times the
-    body's length for positions and rtol for the quaternions.
-    ``frame_omega`` (3,), rad/s: integrate in the frame turning at it (see
-    :meth:`Chain3D.fun`), e.g. a conical field's angular velocity; the
-    states are turned back to the lab's."""
-    from scipy.integrate import solve_ivp
+               atol: float | None = None, frame_omega=None, core: str = "chart"):
+    """Integrate the 3D chain from y0 over t_span; ``field(t) -> (Bx, By[,
+    Bz])``.  Returns a solution with ``.t``, ``.y`` of shape (n_state,
+    len(t)) (lab frame; the quaternions normalised), ``.nsteps`` (accepted
+    steps; None for scipy's core with t_eval).
+    ``atol``: default rtol times the body's length for positions and rtol
+    for the quaternions.
+
+    ``core``: "chart" (default) -- Radau IIA (5 stages) in each step's
+    body chart (radau.RadauODECore with :meth:`Chain3D.chart`; ~7 steps per
+    period of Table 1's stroke at rtol 1e-4), or "scipy" -- scipy's Radau
+    on the quaternions with :func:`newton_jacobian` (~125 steps per period
+    at any tolerance, see RadauODECore).  ``frame_omega`` (3,), rad/s:
+    integrate in the frame turning at it (see :meth:`Chain3D.fun`, scipy's
+    core), e.g. a conical field's angular velocity; the states are turned
+    back to the lab's."""
+    from types import SimpleNamespace
     y0 = np.asarray(y0, dtype=float)
     if y0.shape != (model.n_state,) or not np.all(np.isfinite(y0)):
         raise ValueError(f"y0: expected {model.n_state} finite values")
     if not (0 < rtol < 1):
         raise ValueError(f"rtol: must lie in (0, 1), got {rtol!r}")
+    if core not in ("chart", "scipy"):
+        raise ValueError(f"core: expected 'chart' or 'scipy', got {core!r}")
     frame = None
     if frame_omega is not None:
         frame = np.asarray(frame_omega, dtype=float).reshape(-1)
         if frame.shape != (3,) or not np.all(np.isfinite(frame)):
             raise ValueError(f"frame_omega: expected three finite numbers, got {frame_omega!r}")
-    if atol is None:
-        atol = np.r_[np.full(3, rtol * float(model.params.lengths.sum())),
-                     np.full(4 * model.n_bodies, rtol)]
-    t0 = float(t_span[0])
-    if frame is not None and t0 != 0.0:      # the state at t0, seen from the turning frame
-        y0 = _turn(model, y0, Rotation.from_rotvec(frame * t0).inv())
-    sol = solve_ivp(model.fun, t_span, y0, method="Radau", t_eval=t_eval, rtol=rtol,
-                    atol=atol, args=(field, frame),
-                    jac=lambda tt, yy, f, fr: newton_jacobian(model, tt, yy, f, fr))
-    if not sol.success:
-        raise RuntimeError(f"3D integration failed: {sol.message}")
+    if frame is None and core == "chart":
+        from .radau import RadauODECore
+        sc = model.error_scale(rtol) if atol is None else \
+            model.error_scale(rtol, np.broadcast_to(np.asarray(atol, dtype=float),
+                                                    (model.n_state,)))
+        t0, t1 = float(t_span[0]), float(t_span[1])
+        c = RadauODECore(model, rtol, 1.0, np.inf, None, stages=5, sc=sc)
+        want = None if t_eval is None else np.asarray(t_eval, dtype=float)
+        ts, ys = ([t0], [y0]) if want is None or (want.size and want[0] == t0) else ([], [])
+
+        def on_step(ta, tb, dense):
+            if want is None:
+                ts.append(tb)
+                ys.append(dense(1.0)[0])
+                return
+            sel = want[(want > ta) & (want <= tb)]
+            if sel.size:
+                ts.extend(sel)
+                ys.extend(dense((sel - ta) / (tb - ta)))
+        try:
+            c.step_to(t0, y0, t1, field, on_step=on_step, jump=True)
+        except Exception as exc:
+            raise RuntimeError(f"3D integration failed: {exc}") from None
+        Y = np.array(ys, dtype=float).T.reshape(model.n_state, -1)
+        sol = SimpleNamespace(t=np.array(ts, dtype=float), y=Y, success=True,
+                              nsteps=c.nsteps, nfev=model.nfev)
+    else:
+        from scipy.integrate import solve_ivp
+        if atol is None:
+            atol = np.r_[np.full(3, rtol * float(model.params.lengths.sum())),
+                         np.full(4 * model.n_bodies, rtol)]
+        t0 = float(t_span[0])
+        if frame is not None and t0 != 0.0:      # the state at t0, seen from the turning frame
+            y0 = _turn(model, y0, Rotation.from_rotvec(frame * t0).inv())
+        sol = solve_ivp(model.fun, t_span, y0, method="Radau", t_eval=t_eval, rtol=rtol,
+                        atol=atol, args=(field, frame),
+                        jac=lambda tt, yy, f, fr: newton_jacobian(model, tt, yy, f, fr))
+        if not sol.success:
+            raise RuntimeError(f"3D integration failed: {sol.message}")
+        sol.nsteps = len(sol.t) - 1 if t_eval is None else None   # (accepted steps)
     q = sol.y[3:].reshape(model.n_bodies, 4, -1)
     sol.y[3:] = (q / np.linalg.norm(q, axis=1, keepdims=True)).reshape(4 * model.n_bodies, -1)
     if frame is not None:

@@ -67,6 +67,8 @@ from .stepping import (SolverError, check_tolerances, error_scale, first_step, o
                        scaled_rms)
 
 from .compiled import kernel as _kernel   # the compiled step (_kernel.c), or None
+from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs, zgetrf as _zgetrf, \
+    zgetrs as _zgetrs
 
 __all__ = ["RadauIIA", "radau_iia", "RadauCore"]
 
@@ -466,23 +468,11 @@ class RadauCore:
             dn = self._iterate(Q, K, hA, Bc, fac)
             self.nnewton += 1
             self._nit = it + 1
-            if not np.isfinite(dn):
-                return False, K, Q
-            dns.append(dn)
-            if it >= 1:
-                theta = dn / dns[-2] if it == 1 else np.sqrt(dn / dns[-3])
-                if theta >= 0.9 or dn / dns[-2] > 2.0:
-                    return False, K, Q
-                eta = theta / (1.0 - theta)
-                # give up early when the rate says it cannot converge in time
-                if it >= 2 and theta ** (self.max_newton - 1 - it) * eta * dn > kappa:
-                    return False, K, Q
-            # converged: the last correction and the predicted remaining
-            # error are both below KAPPA (the rate from two corrections can
-            # be wildly optimistic when the first one was all predictor error)
-            if dn <= kappa and (it >= 1 or dn <= 1e-3 * kappa) and eta * dn <= kappa:
-                self._eta = eta
-                return True, K, Q
+            verdict, eta = _newton_verdict(dns, dn, it, eta, self.max_newton, kappa)
+            if verdict is not None:
+                if verdict:
+                    self._eta = eta
+                return verdict, K, Q
         return False, K, Q
 
     def _iterate(self, Q, K, hA, Bc, fac) -> float:
@@ -502,6 +492,33 @@ class RadauCore:
         dQ = hA @ dK
         Q += dQ
         return self._norm(dQ)
+
+
+def _newton_verdict(dns: list, dn: float, it: int, eta: float, max_newton: int, kappa: float):
+    """The simplified Newton iteration's decision after iteration ``it``
+    (0-based) with scaled correction ``dn`` (appended to ``dns``): (True:
+    converged, False: failed, None: go on; the rate estimate eta).
+
+    The corrections of the frozen-matrix iteration on this problem often
+    alternate between small and large, so the rate is measured over two
+    iterations where it can be (sqrt(dn_k / dn_{k-2}))."""
+    if not np.isfinite(dn):
+        return False, eta
+    dns.append(dn)
+    if it >= 1:
+        theta = dn / dns[-2] if it == 1 else np.sqrt(dn / dns[-3])
+        if theta >= 0.9 or dn / dns[-2] > 2.0:
+            return False, eta
+        eta = theta / (1.0 - theta)
+        # give up early when the rate says it cannot converge in time
+        if it >= 2 and theta ** (max_newton - 1 - it) * eta * dn > kappa:
+            return False, eta
+    # converged: the last correction and the predicted remaining error are
+    # both below kappa (the rate from two corrections can be wildly
+    # optimistic when the first one was all predictor error)
+    if dn <= kappa and (it >= 1 or dn <= 1e-3 * kappa) and eta * dn <= kappa:
+        return True, eta
+    return None, eta
 
 
 def _kernel_context(m: ChainModel, M: RadauIIA, sc: np.ndarray):
@@ -551,3 +568,212 @@ class _Dense:
 
     def __call__(self, tau):
         return self.M.basis(tau) @ self.nodes
+
+
+class RadauODECore:
+    """Radau IIA on an explicit system y' = f(t, y) with a dense Jacobian:
+    the RadauCore's method and step control (the Newton matrix at the
+    predicted midpoint, the filtered embedded estimate, Gustafsson's
+    controller steered towards ~4 Newton iterations) for a model that
+    offers ``fun_internal(t, y, field)`` and ``newton_jacobian(t, y,
+    field)``; the core contract of :mod:`.cores`.
+
+    With R = I and C = -J the planar core's equations are this one's:
+    stage residuals K_i - f(t + c_i h, Q_i), Newton systems
+    (I - h lambda_k J) dz_k = -(T^-1 r)_k, the error filter
+    (I - h gamma0 J)^-1.
+
+    A model may offer ``chart(y)``: local coordinates z about y in which
+    each step is taken (``chart.z0``, ``chart.rhs(t, z, field)``,
+    ``chart.jacobian(t, z, field)``, ``chart.states(Z)`` back to states,
+    ``chart.coords(Y)`` from them, ``chart.scale`` the error scale of z).
+    The 3D chain's is each body's rotation from its orientation at the
+    step's start as a rotation vector (:meth:`.chain3d.Chain3D.chart`, a
+    Munthe-Kaas step): in quaternion coordinates the stiff directions (the
+    bend and twist of each joint) turn with the bodies within a step and
+    the frozen Newton matrix soon fails (scipy's Radau, or this core on the
+    quaternions, take 60-125 steps per period of Table 1's stroke at any
+    tolerance); in the chart they stay put, and in the plane the chart's
+    coordinates are the planar model's angles."""
+
+    KAPPA = RadauCore.KAPPA
+    MAX_NEWTON = RadauCore.MAX_NEWTON
+    NEWTON_GROWTH = RadauCore.NEWTON_GROWTH
+
+    def __init__(self, model, rtol: float, atol, max_step: float, first_step: float | None,
+                 stages: int = 5, sc: np.ndarray | None = None):
+        check_tolerances(rtol, atol, max_step)
+        self.m = model
+        self.M = radau_iia(stages)
+        self.rtol, self.max_step = rtol, max_step
+        self.h = first_step
+        self.sc = np.asarray(sc, dtype=float) if sc is not None else error_scale(model, rtol,
+                                                                                 atol)
+        self.kappa = max(self.KAPPA, 10 * np.finfo(float).eps / rtol)
+        self.nsteps = self.nrejected = self.nnewton = self.njac = 0
+        self._eta = 1.0
+        self._nit = 0
+        self._hacc = self._eacc = None
+        self._prev = None
+        self.t_reached = None
+
+    _grow = RadauCore._grow
+    _poly = RadauCore._poly
+
+    def _chart(self, y):
+        ch = getattr(self.m, "chart", None)
+        return _Identity(self.m, y, self.sc) if ch is None else ch(y, self.sc)
+
+    def step_to(self, t: float, y: np.ndarray, t_end: float, field,
+                g: np.ndarray | None = None, on_step=None, *, jump: bool | None = None,
+                deadline: float | None = None, max_steps: int | None = None):
+        """Advance from t to t_end; returns (y, g) (the contract of :mod:`.cores`)."""
+        h_min = 1e-14 * max(1.0, abs(t_end))
+        entry = jump is None
+        attempts = 0
+        y = np.asarray(y, dtype=float)
+        if jump:
+            self._prev = None
+        if self.h is None:
+            ch = self._chart(y)
+            self.h = first_step(ch.rhs(t, ch.z0, field), ch.scale, 1e-8)
+        if jump is None and self._poly(t) is not None:
+            before = np.asarray(field(np.nextafter(t, -np.inf)), dtype=float)
+            after = np.asarray(field(t), dtype=float)
+            if np.abs(after - before).max() > 1e-9 * np.abs(after).max() + 1e-15:
+                self._prev = None
+        self.t_reached = t
+        while t < t_end:
+            attempts += 1
+            if out_of_budget(attempts, max_steps, deadline, t, t_end):
+                break
+            h = min(self.h, self.max_step, t_end - t)
+            if t_end - (t + h) < 1e-12 * max(1.0, abs(t_end)):
+                h = t_end - t
+            last = h == t_end - t
+            poly = self._poly(t)
+            try:
+                ok, nodes, en = self._attempt(t, y, h, poly, field)
+            except np.linalg.LinAlgError as exc:
+                raise SolverError(str(exc)) from None
+            if not ok:
+                self.nrejected += 1
+                self.h = h * 0.5
+                if entry:
+                    self._prev = None
+                if self.h < h_min:
+                    raise SolverError(f"Newton failure / step size underflow at t={t:.6g} s")
+                continue
+            if en <= 1.0:
+                t_new = t_end if last else t + h
+                dense = _Dense(self.M, nodes)
+                if on_step is not None:
+                    on_step(t, t_new, dense)
+                self._prev = (t, t_new, t_new - t, dense)
+                t, y = t_new, nodes[-1]
+                self.t_reached = t
+                self.nsteps += 1
+                entry = False
+                grow = self._grow(h, en, accepted=True)
+                if not last or grow < 1.0:
+                    self.h = h * grow
+            else:
+                self.nrejected += 1
+                self.h = h * self._grow(h, en, accepted=False)
+                if self.h < h_min:
+                    raise SolverError(f"step size underflow at t={t:.6g} s")
+        return y, self.m.fun_internal(np.nextafter(t, -np.inf), y, field)
+
+    def _attempt(self, t, y, h, poly, field):
+        """One attempted step in the chart about y: (converged, the nodes
+        (y, Q_1..Q_s) as states, scaled error)."""
+        M = self.M
+        s = M.s
+        ch = self._chart(y)
+        z0 = ch.z0
+        g0 = ch.rhs(t, z0, field)
+        if poly is None:
+            zJ, tJ = z0, t
+            K = np.tile(g0, (s, 1))
+        else:
+            pred = ch.coords(poly(1.0 + M.c_mid * (h / self._prev[2])))
+            K = (M.Ainv @ (pred[:-1] - z0)) / h
+            zJ, tJ = pred[-1], t + h / 2
+        J = ch.jacobian(tJ, zJ, field)
+        self.njac += 1
+        eye = np.eye(z0.size)
+        fac = []
+        for k, lam in enumerate(M.shifts):
+            # (LAPACK's getrf / getrs: scipy's lu_factor / lu_solve wrappers
+            # cost more than these small systems)
+            A = eye - (h * lam) * J if k else eye - (h * lam.real) * J
+            lu, piv, info = (_zgetrf if k else _dgetrf)(A, overwrite_a=True)
+            if info != 0 or not np.all(np.isfinite(lu)):
+                raise np.linalg.LinAlgError("Newton matrix is singular")
+            fac.append((lu, piv))
+        ts = t + M.c * h
+        ts[s - 1] = np.nextafter(t + h, -np.inf)
+        ok, K, Q = self._newton(ch, z0, h, K, ts, field, fac)
+        en = 0.0
+        if ok:
+            err_raw = (h * M.gamma0) * g0 + h * (M.e @ K)
+            err = _dgetrs(*fac[0], err_raw)[0]
+            en = scaled_rms(err, ch.scale)
+            if en > 1.0 and poly is None:     # RADAU5's second estimate after a restart
+                g1 = ch.rhs(t, z0 + err, field)
+                err = _dgetrs(*fac[0], (h * M.gamma0) * g1 + h * (M.e @ K))[0]
+                en = scaled_rms(err, ch.scale)
+            en = en if np.isfinite(en) else 1e10
+        return ok, np.vstack([y, ch.states(Q)]), en
+
+    def _newton(self, ch, z0, h, K, ts, field, fac):
+        """Simplified Newton on the collocation equations (RadauCore._newton's
+        convergence rules); (converged, K, Q)."""
+        M = self.M
+        hA = h * M.A
+        dns = []
+        eta = max(self._eta, 1e-10) ** 0.8
+        kappa = self.kappa
+        Q = z0 + hA @ K
+        for it in range(self.MAX_NEWTON):
+            r = K - ch.rhs_many(ts, Q, field)
+            zr, zi = M.Tinv_re @ r, M.Tinv_im @ r
+            dz = np.empty((len(fac), z0.size), dtype=complex)
+            dz[0] = _dgetrs(*fac[0], zr[0])[0]          # (real)
+            for k in range(1, len(fac)):
+                dz[k] = _zgetrs(*fac[k], zr[k] + 1j * zi[k])[0]
+            dK = M.T_re @ dz.real - M.T_im @ dz.imag
+            K = K + dK
+            dQ = hA @ dK
+            Q = Q + dQ
+            dn = scaled_rms(dQ, ch.scale)
+            self.nnewton += 1
+            self._nit = it + 1
+            verdict, eta = _newton_verdict(dns, dn, it, eta, self.MAX_NEWTON, kappa)
+            if verdict is not None:
+                if verdict:
+                    self._eta = eta
+                return verdict, K, Q
+        return False, K, Q
+
+
+class _Identity:
+    """The trivial chart: the state itself."""
+
+    def __init__(self, m, y, sc):
+        self.m, self.z0, self.scale = m, y, sc
+
+    def rhs(self, t, z, field):
+        return self.m.fun_internal(t, z, field)
+
+    def jacobian(self, t, z, field):
+        return self.m.newton_jacobian(t, z, field)
+
+    def rhs_many(self, ts, Z, field):
+        return np.array([self.m.fun_internal(t, z, field) for t, z in zip(ts, Z)])
+
+    def states(self, Z):
+        return Z
+
+    def coords(self, Y):
+        return Y

@@ -85,8 +85,11 @@ def column(name: str, frequency_hz: float, j: int, eps: float = EPS,
     y3[3:] = q.reshape(-1)
     atol = np.r_[np.full(3, rtol * 1e-4 * float(p.lengths.sum())),
                  np.full(4 * m.n_bodies, rtol * 1e-4)]
+    # (scipy's core: its error scale is relative per component, which the
+    # out-of-plane rotations of ~1e-12 rad these columns resolve need; the
+    # chart core's is one absolute scale per rotation)
     s = simulate3d(m, w, y3, (t0, t0 + w.period), t_eval=[t0 + w.period], rtol=rtol,
-                   atol=atol)
+                   atol=atol, core="scipy")
     yT = s.y[:, -1]
     return {"column": (out_of_plane(m, yT) / eps).tolist(), "dz_m": float(yT[2] / eps),
             "nfev": m.nfev}
@@ -129,7 +132,7 @@ def direct_decay(name: str, frequency_hz: float = 8.0, periods: int = 4, tilt: f
     tt = t0 + np.arange(periods + 1) * w.period
     atol = np.r_[np.full(3, rtol * 1e-4 * float(p.lengths.sum())),
                  np.full(4 * m.n_bodies, rtol * 1e-4)]
-    s = simulate3d(m, w, y3, (tt[0], tt[-1]), t_eval=tt, rtol=rtol, atol=atol)
+    s = simulate3d(m, w, y3, (tt[0], tt[-1]), t_eval=tt, rtol=rtol, atol=atol, core="scipy")
     return [float(np.abs(out_of_plane(m, s.y[:, k])).max()) for k in range(len(tt))]
 
 

@@ -123,12 +123,19 @@ def heading_of(msg: Vector3Stamped) -> tuple[int, float]:
 
 
 # ------------------------------------------------------------------ markers
-def body_markers(starts, angles, lengths, stamp) -> MarkerArray:
+def body_markers(starts, angles, lengths, stamp, axes=None) -> MarkerArray:
     """The body at true scale in ``world``, where the poses and odometry
     are: a line strip through the segments (2 um wide) and a sphere of the
-    head's length for the head."""
+    head's length for the head.  In space: ``starts`` (N, 3) and each
+    segment's unit ``axes`` (N, 3) instead of the angles."""
     angles = np.asarray(angles, dtype=float)
-    ends = starts + np.asarray(lengths)[:, None] * np.stack([np.cos(angles), np.sin(angles)], 1)
+    starts = np.asarray(starts, dtype=float)
+    if axes is None:
+        axes = np.stack([np.cos(angles), np.sin(angles)], 1)
+    starts = np.hstack([starts, np.zeros((len(starts), 3 - starts.shape[1]))])
+    axes = np.asarray(axes, dtype=float)
+    axes = np.hstack([axes, np.zeros((len(axes), 3 - axes.shape[1]))])
+    ends = starts + np.asarray(lengths)[:, None] * axes
     body = Marker(ns="mml_body", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
     body.header.frame_id = names.WORLD_FRAME
     body.header.stamp = stamp
@@ -136,11 +143,12 @@ def body_markers(starts, angles, lengths, stamp) -> MarkerArray:
     body.scale.x = 2e-6                 # line width (m)
     body.color = ColorRGBA(r=0.2, g=0.5, b=1.0, a=1.0)
     pts = np.vstack([starts, ends[-1:]])
-    body.points = [Point(x=float(px), y=float(py), z=0.0) for px, py in pts]
+    body.points = [Point(x=float(px), y=float(py), z=float(pz)) for px, py, pz in pts]
     head = Marker(ns="mml_body", id=1, type=Marker.SPHERE, action=Marker.ADD)
     head.header = body.header
     c = (starts[0] + ends[0]) / 2
     head.pose = make_pose(c[0], c[1], float(angles[0]))
+    head.pose.position.z = float(c[2])          # (a sphere: its orientation does not show)
     d = float(lengths[0])
     head.scale.x = head.scale.y = head.scale.z = d
     head.color = ColorRGBA(r=1.0, g=0.6, b=0.1, a=1.0)

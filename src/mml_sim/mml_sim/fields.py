@@ -18,7 +18,7 @@ import numpy as np
 
 __all__ = ["Waveform", "Constant", "Oscillating", "RotatingAxis", "AbruptTurn", "Conical",
            "Steered", "UserField", "SampledHold", "SampleTrack", "circle_heading",
-           "turn_heading", "SpatialField", "LinearGradient"]
+           "turn_heading", "SpatialField", "LinearGradient", "Oscillating3D", "axis_and_normal"]
 
 
 def _finite(name: str, v) -> float:
@@ -260,6 +260,53 @@ class Conical(Waveform):
         return self.B_rot * self.omega * (-math.sin(ph) * self.u + math.cos(ph) * self.v)
 
 
+class Oscillating3D(Waveform):
+    """Eq. 11 about any axis in space: B(t) = Bx a + By sin(omega t + phase) n
+    for a unit axis a (the mean field, along which the swimmer swims) and a
+    unit normal n of it (the stroke's plane is spanned by a and n; n is made
+    normal to a).  With a = x and n = y it is :class:`Oscillating` with
+    Bz = 0.  Values are (3,) arrays, for the 3D chain
+    (:mod:`mml_sim.model.chain3d`)."""
+
+    def __init__(self, Bx: float = 0.01, By: float = 0.01, frequency_hz: float = 8.0,
+                 axis=(1.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0), phase: float = 0.0):
+        self.Bx = _finite("Bx", Bx)
+        self.By = _finite("By", By)
+        self.f = _positive("frequency_hz", frequency_hz)
+        self.phase = _finite("phase", phase)
+        self.omega = 2 * math.pi * self.f
+        self.a, self.n = axis_and_normal(axis, normal)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.f
+
+    def value(self, t):
+        return self.Bx * self.a + (self.By * math.sin(self.omega * t + self.phase)) * self.n
+
+    def rate(self, t):
+        return (self.By * self.omega * math.cos(self.omega * t + self.phase)) * self.n
+
+
+def axis_and_normal(axis, normal):
+    """(a, n): the unit axis and the unit normal of it nearest ``normal``, or
+    ValueError (a zero or non-finite axis, a normal along the axis)."""
+    out = []
+    for name, v in (("axis", axis), ("normal", normal)):
+        try:
+            x = np.array(v, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected three numbers, got {v!r}") from None
+        if x.shape != (3,) or not np.all(np.isfinite(x)) or not np.linalg.norm(x) > 0:
+            raise ValueError(f"{name}: expected a finite nonzero 3-vector, got {v!r}")
+        out.append(x / np.linalg.norm(x))
+    a, n = out
+    n = n - (n @ a) * a
+    if not np.linalg.norm(n) > 1e-9:
+        raise ValueError(f"normal: must not lie along the axis, got {normal!r}")
+    return a, n / np.linalg.norm(n)
+
+
 class UserField(Waveform):
     """Any user function ``f(t) -> (Bx, By)``."""
 
@@ -328,16 +375,20 @@ class SampleTrack(Waveform):
     last the last one.  Times are integer nanoseconds of simulated time.
 
     ``horizon_ns`` is the newest sample's time: the input is known up to it.
+    ``dims``: the field's components (2 for the planar model, 3 in space).
     """
 
-    def __init__(self):
+    def __init__(self, dims: int = 2):
+        if dims not in (2, 3):
+            raise ValueError(f"dims: 2 or 3, got {dims!r}")
+        self.dims = dims
         self.t_ns = np.zeros(0, dtype=np.int64)
         self.t = np.zeros(0)
-        self.B = np.zeros((0, 2))
-        self.dB = np.zeros((0, 2))
+        self.B = np.zeros((0, dims))
+        self.dB = np.zeros((0, dims))
         self.has_rate = np.zeros(0, dtype=bool)
         # per interval i: B(t) = c0 + u (c1 + u (c2 + u c3)), u = (t - t_i) / h_i
-        self._coef = np.zeros((0, 4, 2))
+        self._coef = np.zeros((0, 4, dims))
         self._inv_h = np.zeros(0)
         self.spacing_ns = 0          # between the two newest samples (0: fewer than two)
 
@@ -349,9 +400,9 @@ class SampleTrack(Waveform):
         return int(self.t_ns[-1]) if self.t_ns.size else None
 
     @staticmethod
-    def check(times_ns, B, dB=None):
-        """The validated arrays (times (K,) int64, B (K, 2), dB (K, 2) or None),
-        or ValueError naming what is wrong."""
+    def check(times_ns, B, dB=None, dims: int = 2):
+        """The validated arrays (times (K,) int64, B (K, dims), dB (K, dims)
+        or None), or ValueError naming what is wrong."""
         t = np.asarray(times_ns)
         if t.ndim != 1 or t.size == 0:
             raise ValueError("samples: need at least one sample time")
@@ -361,18 +412,18 @@ class SampleTrack(Waveform):
         if np.any(np.diff(t) <= 0):
             raise ValueError("samples: times must be strictly increasing")
         b = np.asarray(B, dtype=float)
-        if b.shape != (t.size, 2) or not np.all(np.isfinite(b)):
-            raise ValueError(f"samples: values must be finite, shape ({t.size}, 2)")
+        if b.shape != (t.size, dims) or not np.all(np.isfinite(b)):
+            raise ValueError(f"samples: values must be finite, shape ({t.size}, {dims})")
         if dB is not None:
             d = np.asarray(dB, dtype=float)
-            if d.shape != (t.size, 2) or not np.all(np.isfinite(d)):
-                raise ValueError(f"samples: rates must be finite, shape ({t.size}, 2)")
+            if d.shape != (t.size, dims) or not np.all(np.isfinite(d)):
+                raise ValueError(f"samples: rates must be finite, shape ({t.size}, {dims})")
             dB = d
         return t, b, dB
 
     def extend(self, times_ns, B, dB=None) -> None:
         """Append samples after the horizon (ValueError and no change if not)."""
-        t, b, d = self.check(times_ns, B, dB)
+        t, b, d = self.check(times_ns, B, dB, self.dims)
         if self.t_ns.size and t[0] <= self.t_ns[-1]:
             raise ValueError(f"samples: first time {int(t[0])} ns is not after the horizon "
                              f"{int(self.t_ns[-1])} ns")
@@ -414,7 +465,7 @@ class SampleTrack(Waveform):
         ts = np.asarray(ts, dtype=float).reshape(-1)
         n = self.t.size
         if n == 0:
-            return np.zeros((ts.size, 2))
+            return np.zeros((ts.size, self.dims))
         if n == 1:
             return np.repeat(self.B[:1], ts.size, axis=0)
         # (np.minimum / np.maximum: the same numbers as np.clip, without its

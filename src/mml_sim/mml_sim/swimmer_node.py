@@ -35,7 +35,7 @@ from visualization_msgs.msg import MarkerArray
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.codecs import body_markers, frame_msg, ns_to_time, samples_of
-from mml_msgs_py.convert import make_odometry, posearray_cdr
+from mml_msgs_py.convert import make_odometry, make_odometry_3d, posearray_cdr
 from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, diagnostic, drain,
                                     run_node, steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance, read_status
@@ -286,7 +286,13 @@ class SwimmerNode(Node):
         """The rig's (name, output) pairs as messages."""
         for who, o in outs:
             pubs = self.pubs[who]
-            if isinstance(o, rig.State):
+            if isinstance(o, rig.State) and o.quaternions is not None:     # in space
+                pubs["seg"].publish(posearray_cdr(o.starts, None, o.t_ns,
+                                                  quaternions=o.quaternions))
+                if o.odometry:
+                    pubs["odom"].publish(make_odometry_3d(o.head, o.head_q, o.v, o.w,
+                                                          stamp=ns_to_time(o.t_ns)))
+            elif isinstance(o, rig.State):
                 pubs["seg"].publish(posearray_cdr(o.starts, o.angles, o.t_ns))
                 if o.odometry:
                     pubs["odom"].publish(make_odometry(o.head, o.yaw, o.v, o.yaw_rate,
@@ -297,8 +303,10 @@ class SwimmerNode(Node):
             elif isinstance(o, rig.Markers):
                 params = self.rig.swimmers.params if not who else \
                     next(m.params for m in self.rig.swimmers.members if m.name == who)
+                axes = None if self.rig.sim.dims == 2 else \
+                    self.rig.swimmers.model.segment_axes(o.y)
                 pubs["mark"].publish(body_markers(o.starts, o.angles, params.lengths,
-                                                  ns_to_time(o.t_ns)))
+                                                  ns_to_time(o.t_ns), axes))
             elif isinstance(o, rig.Frame):
                 self.rig.stats["frames"] += 1
                 self._frame_msg = frame_msg(o.t_ns, o.odom_stamp_ns)

@@ -146,11 +146,47 @@ class Chain3D:
             dtype=float)
         self._kout = np.empty(self.n_state + self.n_state ** 2)
 
+    dims = 3             # the field's components it takes (the planar model: 2)
+
     # ------------------------------------------------------------ states
-    def straight_state(self, x0=(0.0, 0.0, 0.0), theta0: float = 0.0) -> np.ndarray:
-        """The straight swimmer from x0 along (cos theta0, sin theta0, 0)."""
+    def straight_state(self, x0=(0.0, 0.0, 0.0), theta0: float = 0.0, z0=None) -> np.ndarray:
+        """The straight swimmer from x0 along (cos theta0, sin theta0, 0).
+        ``x0`` a 3-vector, or (the planar model's call) x0, theta0 -> y0 and
+        z0 -> theta0: ``straight_state(x, y, theta)``."""
+        if np.ndim(x0) == 0:                 # straight_state(x, y[, theta])
+            x0, theta0 = (float(x0), float(theta0), 0.0), (0.0 if z0 is None else float(z0))
         q = Rotation.from_rotvec([0.0, 0.0, theta0]).as_quat()
         return np.r_[np.asarray(x0, dtype=float), np.tile(q, self.n_bodies)]
+
+    def check_state(self, y, name: str = "y") -> np.ndarray:
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.n_state,):
+            raise ValueError(f"{name}: expected shape ({self.n_state},), got {y.shape}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError(f"{name}: contains NaN or inf")
+        q = y[3:].reshape(self.n_bodies, 4)
+        if np.any(np.linalg.norm(q, axis=1) < 1e-6):
+            raise ValueError(f"{name}: a zero quaternion")
+        return y
+
+    # the state is its own internal form (SI; the integrator cores' interface)
+    def to_internal(self, y):
+        return np.array(y, dtype=float, copy=True)
+
+    def to_si(self, y):
+        return np.array(y, dtype=float, copy=True)
+
+    def segment_quaternions(self, y) -> np.ndarray:
+        """Each segment's unit quaternion (N, 4), scalar last."""
+        q = np.asarray(y, dtype=float)[3:].reshape(self.n_bodies, 4)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        return q[self.body_of_segment]
+
+    def segment_angles(self, y) -> np.ndarray:
+        """Each segment's heading in the x-y plane (rad), the planar model's
+        angle of its axis' projection."""
+        e = self.segment_axes(y)
+        return np.arctan2(e[:, 1], e[:, 0])
 
     def rotations(self, y) -> np.ndarray:
         """Each body's rotation matrix (..., B, 3, 3) (the quaternions

@@ -344,6 +344,16 @@ def make_core(model, method: str | None = None, rtol: float = 1e-6, atol=1e-9,
         method = "radau"
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if getattr(model, "chart", None) is not None:
+        # the 3D chain: Radau IIA in each step's body chart; atol, like the
+        # planar cores' internal units, relative to the swimmer's length and
+        # to 1 rad
+        if spatial or method != "radau" or fixed_step is not None or kernel is not None:
+            raise ValueError("the 3D chain integrates with Radau IIA in its body chart: "
+                             "uniform field, method='radau', no fixed_step or kernel")
+        from .radau import RadauODECore
+        sc = model.error_scale(rtol) * (1.0 + float(atol) / rtol)
+        return RadauODECore(model, rtol, atol, max_step, None, stages=3, sc=sc)
     if getattr(model, "dense", False):
         if spatial or method != "radau" or fixed_step is not None or kernel is not None:
             raise ValueError("a dense (hydrodynamic) model integrates with scipy's Radau: "

@@ -237,7 +237,7 @@ class _Hold:
 
     def __init__(self, B):
         self.B = B
-        self._zero = np.zeros(2)
+        self._zero = np.zeros_like(B)
 
     def __call__(self, t):
         return self.B
@@ -304,9 +304,10 @@ class Stepper:
         Prefer this with an integer clock (t_end = k * tick) so that time
         does not drift by accumulated rounding.
         """
-        Bv = np.asarray(B, dtype=float).reshape(-1)[:2]
-        if Bv.shape != (2,) or not np.all(np.isfinite(Bv)):
-            raise ValueError(f"B: expected two finite components, got {B!r}")
+        k = getattr(self.model, "dims", 2)       # the field components the model takes
+        Bv = np.asarray(B, dtype=float).reshape(-1)[:k]
+        if Bv.shape != (k,) or not np.all(np.isfinite(Bv)):
+            raise ValueError(f"B: expected {k} finite components, got {B!r}")
         if jump is None:
             jump = self._held is None or not np.array_equal(self._held.B, Bv)
         if jump:

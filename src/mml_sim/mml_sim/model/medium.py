@@ -119,5 +119,7 @@ def describe(model) -> str:
     if getattr(model, "dense", False):
         return (f"stokeslet ({'local' if model.local else 'full'} interactions, "
                 f"{len(model.seg)} points, mu {model.mu:.3g} Pa s)")
+    if getattr(model, "dims", 2) == 3:
+        return f"rft in space (the 3D chain, {model.params.name})"
     d = model.drag
     return d.describe() if d.position_dependent else f"{d.describe()} ({model.params.name})"

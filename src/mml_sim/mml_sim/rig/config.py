@@ -88,6 +88,10 @@ class SwimmerConfig:
                             "real_time_factor; lockstep: it advances only as far as the stamped "
                             "field samples reach (deterministic loops)", read_only=True,
                             choices=CLOCK_MODES)
+    dims: int = param(2, "2: the paper's planar swimmer (a field's z is counted and ignored); "
+                      "3: the swimmer in space (model.chain3d: the field's z used, full 3D "
+                      "odometry and segment poses; hydro rft only, no gradient, flow, head "
+                      "force, camera or further swimmers)", 2, 3, read_only=True)
     integrator: str = param("radau", "radau (Radau IIA, order 9) or ros34pw2 (Rosenbrock-W, "
                             "order 3)", read_only=True, choices=("radau", "ros34pw2"))
     hydro: str = param("rft", "hydrodynamics: rft (free space, the paper), wall (near-wall RFT: "

@@ -61,15 +61,42 @@ class State:
     odometry: bool       # True: this state is also the odometry (no camera)
     y: np.ndarray | None = None
     dy: np.ndarray | None = None
+    # in space (the 3D chain): starts (N, 3), head (3,) and v (3,) are 3D,
+    # angles and yaw the headings of the axes' projections on the x-y plane,
+    # and these carry the orientations: each segment's unit quaternion
+    # (N, 4, scalar last), the head's, and its angular velocity (3,)
+    quaternions: np.ndarray | None = None
+    head_q: np.ndarray | None = None
+    w: np.ndarray | None = None
 
 
 def body_state(model, y: np.ndarray, dy: np.ndarray):
     """One swimmer's (starts (N, 2), angles (N,), head centre, yaw, head
-    centre velocity, yaw rate) from its state y and velocity dy (SI)."""
+    centre velocity, yaw rate) from its state y and velocity dy (SI); for
+    the 3D chain see :func:`body_state_3d`."""
+    if getattr(model, "dims", 2) == 3:
+        return body_state_3d(model, y, dy)[:6]
     th, w = float(y[2]), float(dy[2])
     l2 = model.params.lengths[0] / 2
     vc = dy[:2] + l2 * w * np.array([-math.sin(th), math.cos(th)])
     return (model.segment_starts(y), model.segment_angles(y), model.head_center(y), th, vc, w)
+
+
+def body_state_3d(model, y: np.ndarray, dy: np.ndarray):
+    """body_state of the 3D chain: (starts (N, 3), headings (N,), head centre
+    (3,), the head's heading, head centre velocity (3,), the head's yaw rate,
+    segment quaternions (N, 4), the head's, its angular velocity (3,))."""
+    q = model.segment_quaternions(y)
+    q0 = q[0]
+    dq0 = np.asarray(dy, dtype=float)[3:7]
+    # w = 2 dq q* (the vector part; q of unit norm)
+    qc = q0 * np.array([-1.0, -1.0, -1.0, 1.0])
+    w = 2.0 * (qc[3] * dq0[:3] + dq0[3] * qc[:3] + np.cross(dq0[:3], qc[:3]))
+    e0 = model.segment_axes(y)[0]
+    vc = np.asarray(dy, dtype=float)[:3] + np.cross(w, 0.5 * model.params.lengths[0] * e0)
+    ang = model.segment_angles(y)
+    return (model.segment_starts(y), ang, model.head_center(y), float(ang[0]), vc, float(w[2]),
+            q, q0, w)
 
 
 @dataclass(frozen=True)
@@ -125,14 +152,19 @@ class SwimmerSim:
         self._own = (lambda y: model.split(y)[0]) if hasattr(model, "split") else (lambda y: y)
         self.y0 = model.straight_state() if y0 is None else model.check_state(y0, "y0")
         self.stepper = Stepper(model, self.y0, 0.0, rtol=rtol, method=method)
+        # the field's components: 2 for the planar models, 3 for the 3D chain
+        self.dims = getattr(model, "dims", 2)
+        if self.dims == 3 and camera is not None:
+            raise ValueError("camera: the camera model is planar (the 3D chain publishes its "
+                             "ground truth)")
         self.t_ns = 0
         self.publish_period_ns = int(publish_period_ns)
         self.marker_period_ns = int(marker_period_ns)
         self.camera = camera
         if camera is not None:
             camera.reset(0.0)
-        self.hold = np.zeros(2)
-        self.track = SampleTrack()
+        self.hold = np.zeros(self.dims)
+        self.track = SampleTrack(self.dims)
         self.using_track = False
         self._changes: list[tuple[int, int, str, np.ndarray | None]] = []   # (t, seq, kind, B)
         self._seq = 0
@@ -155,14 +187,14 @@ class SwimmerSim:
         return self.t_ns
 
     def command(self, t_ns: int, B, min_gap_ns: int = 0) -> tuple[int, bool]:
-        """Hold B (T, 2 components) from t_ns on -- or from the earliest
+        """Hold B (T, 2 components; 3 for the 3D chain) from t_ns on -- or from the earliest
         instant still open: not before now_ns, nor before a command given
         earlier (inputs act in the order they came).  A command less than
         ``min_gap_ns`` after a held value that has not acted yet replaces it
         (its instant kept).  Returns (the instant used, whether it merged)."""
         last = self._changes[-1] if self._changes else None
         t = max(int(t_ns), self.now_ns, last[0] if last is not None else 0)
-        B = np.asarray(B, dtype=float)[:2].copy()
+        B = np.asarray(B, dtype=float)[:self.dims].copy()
         if last is not None and last[2] == "hold" and t - last[0] < min_gap_ns:
             self._changes[-1] = (last[0], last[1], "hold", B)
             return last[0], True
@@ -173,7 +205,7 @@ class SwimmerSim:
         """Stamped samples after the horizon (ValueError, nothing changed, if
         not); the input follows the track from the first one, and the last
         one is a frame."""
-        t, b, d = SampleTrack.check(times_ns, B, dB)
+        t, b, d = SampleTrack.check(times_ns, B, dB, self.dims)
         if t[0] < self.now_ns:
             raise ValueError(f"samples: first time {int(t[0])} ns is before the clock "
                              f"{self.now_ns} ns")
@@ -309,7 +341,7 @@ class SwimmerSim:
         (each held command is its own array; the track is one all along)."""
         key, wave = self._gfield
         if key is not base:
-            b = Constant(base[0], base[1]) if isinstance(base, np.ndarray) else base
+            b = Constant(base[0], base[1]) if isinstance(base, np.ndarray) else base   # (planar)
             wave = LinearGradient(b, self.gradient)
             self._gfield = (base, wave)
         return wave
@@ -334,13 +366,19 @@ class SwimmerSim:
         mark_due = bool(self.marker_period_ns) and pub_due and (force or ns >= self._next_marker_ns)
         if pub_due or mark_due:
             dy_all = self.stepper.velocity
-            starts, angles, head, th, vc, w = body_state(self.body, y, self._own(dy_all))
+            extra = {}
+            if self.dims == 3:
+                starts, angles, head, th, vc, w, qs, q0, w3 = body_state_3d(
+                    self.body, y, self._own(dy_all))
+                extra = {"quaternions": qs, "head_q": q0, "w": w3}
+            else:
+                starts, angles, head, th, vc, w = body_state(self.body, y, self._own(dy_all))
             if pub_due:
                 self._next_pub_ns = ns + self.publish_period_ns
                 if cam is None:
                     self.odom_stamp_ns = max(self.odom_stamp_ns, ns)
                 out.append(State(ns, starts, angles, head, th, vc, w, cam is None,
-                                 y_all, dy_all))
+                                 y_all, dy_all, **extra))
             if mark_due:
                 self._next_marker_ns = ns + self.marker_period_ns
                 out.append(Markers(ns, starts, angles, y_all))

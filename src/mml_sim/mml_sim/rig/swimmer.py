@@ -87,6 +87,9 @@ class SwimmerRig:
         old = self.cfg
         self.cfg = cfg
         self.input_dog.timeout = cfg.field_timeout_s
+        if self.sim.dims == 3 and any(k.startswith("camera_") for k in changed):
+            self.log.error("camera parameters ignored: the swimmer in space (dims 3) "
+                           "publishes its ground truth only")
         self.swimmers.reconfigure(cfg, changed)
         if old.real_time_factor != cfg.real_time_factor or "run_until_s" in changed:
             self.sync_clock()
@@ -247,13 +250,16 @@ class SwimmerRig:
             self.log.warn("nan", f"dropped a field command with a non-finite component "
                           f"({x}, {y}, {z})")
             return None
-        if z != 0.0:
-            self.stats["z_ignored"] += 1
-            self.log.warn("z", f"field z = {z} T ignored: the model is planar")
-        B, over = clamp_norm([x, y], self.cfg.b_max_t)
+        if self.sim.dims == 3:
+            B, over = clamp_norm([x, y, z], self.cfg.b_max_t)
+        else:
+            if z != 0.0:
+                self.stats["z_ignored"] += 1
+                self.log.warn("z", f"field z = {z} T ignored: the model is planar (dims 2)")
+            B, over = clamp_norm([x, y], self.cfg.b_max_t)
         if over:
             self.stats["clamped"] += 1
-            self.log.warn("clamp", f"|B| of ({x:.4g}, {y:.4g}) T over the coil limit "
+            self.log.warn("clamp", f"|B| of ({x:.4g}, {y:.4g}, {z:.4g}) T over the coil limit "
                           f"{self.cfg.b_max_t} T: clamped")
         return B
 
@@ -287,10 +293,14 @@ class SwimmerRig:
         if not (np.all(np.isfinite(P)) and (V is None or np.all(np.isfinite(V)))):
             self.stats["rejected_nonfinite"] += 1
             raise ValueError("non-finite value")
-        if P.shape[1] > 2 and np.any(P[:, 2] != 0.0):
+        k = self.sim.dims
+        if k == 2 and P.shape[1] > 2 and np.any(P[:, 2] != 0.0):
             self.stats["z_ignored"] += 1
             self.log.warn("z", "field samples with bz != 0: z ignored (the model is planar)")
-        B, dB = P[:, :2].copy(), None if V is None else V[:, :2].copy()
+        if P.shape[1] < k:                   # (a planar batch: bz = 0)
+            P = np.hstack([P, np.zeros((len(P), k - P.shape[1]))])
+            V = None if V is None else np.hstack([V, np.zeros((len(V), k - V.shape[1]))])
+        B, dB = P[:, :k].copy(), None if V is None else V[:, :k].copy()
         factor, over = clamp_factors(B, self.cfg.b_max_t)
         if np.any(over):
             self.stats["clamped"] += int(over.sum())
@@ -333,7 +343,7 @@ class SwimmerRig:
             return False
         self.watchdog = True
         self.stats["watchdog_trips"] += 1
-        self.swimmers.command(self.sim.now_ns, np.zeros(2), 0)
+        self.swimmers.command(self.sim.now_ns, np.zeros(self.sim.dims), 0)
         self.log.error(f"no field input for {self.cfg.field_timeout_s} s: field at zero "
                        "(the coils' safe state)")
         return True
@@ -390,6 +400,7 @@ class SwimmerRig:
         B = self.sim.field
         return {"clock_mode": self.cfg.clock_mode, "sim_time_s": self.sim.t_ns * 1e-9,
                 "paused": self.paused, "field_x_t": float(B[0]), "field_y_t": float(B[1]),
+                "field_z_t": float(B[2]) if len(B) > 2 else 0.0,
                 "watchdog_active": self.watchdog,
                 "input_horizon_s": (self.sim.horizon_ns or 0) * 1e-9,
                 "waiting_for_input": self.waiting}

@@ -37,7 +37,21 @@ class Member:
 
 
 def build_model(cfg: SwimmerConfig, p, mu=None):
-    """The model of one swimmer for the configured hydrodynamics."""
+    """The model of one swimmer for the configured hydrodynamics (and
+    dimensions: ``dims`` 3 is the 3D chain, free space only)."""
+    if cfg.dims == 3:
+        bad = [why for why, on in (
+            (f"hydro {cfg.hydro}", cfg.hydro != "rft"),
+            ("a field gradient", cfg.gradient_axial_t_per_m or cfg.gradient_shear_t_per_m),
+            ("flow_m_s", any(cfg.flow_m_s)), ("head_force_n", any(cfg.head_force_n)),
+            ("further swimmers", any(cfg.swimmers)), ("integrator ros34pw2",
+                                                     cfg.integrator != "radau"),
+            ("a camera", cfg.camera_rate_hz > 0)) if on]
+        if bad:
+            raise ValueError("dims 3 (the swimmer in space) takes free-space RFT and the "
+                             "ground truth only; not " + ", ".join(bad))
+        from ..model.chain3d import Chain3D
+        return Chain3D(p)
     return build(p, cfg.hydro,
                  wall_height_m=cfg.wall_height_m if cfg.wall_height_m > 0 else None,
                  side_wall_y_m=cfg.side_wall_y_m if cfg.side_wall else None,
@@ -122,6 +136,8 @@ class Swimmers:
             if "rtol" in changed:
                 s.set_rtol(cfg.rtol)
         if any(k.startswith("camera_") for k in changed):
+            if self.sim.dims == 3:
+                return                       # (the rig says so: no camera in space)
             self.sim.set_camera(make_camera(cfg))
 
     # ------------------------------------------------------------ input

@@ -1,0 +1,120 @@
+"""The swimmer in space in the rig (issue 29, item 5 in part): the swimmer
+node with ``dims:=3`` integrates the 3D chain (model.chain3d), takes the
+field's z, and publishes full 3D odometry and segment poses; the node adds
+no physics of its own (bit for bit the offline rig), and in a field in the
+plane it swims as the planar node does."""
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray, Vector3
+from nav_msgs.msg import Odometry
+from std_srvs.srv import Trigger
+
+from lockstep_helpers import call, params
+from mml_msgs_py import names, qos
+from mml_msgs_py.convert import make_odometry_3d, odometry_3d_to_np, odometry_to_np
+from mml_sim import rig
+from mml_sim.model.chain3d import Chain3D
+from mml_sim.model.params import table1
+from mml_sim.rig.config import SwimmerConfig
+from mml_sim.rig.swimmer import SwimmerRig
+from mml_sim.swimmer_node import SwimmerNode
+
+
+def _stepped(ros, B, steps=3, step_s=0.05, **extra):
+    """A paused node, one field command B (3 components), ``steps``
+    /mml/step calls; the odometry and segment poses it published."""
+    sw = ros.add(SwimmerNode(context=ros.context, parameter_overrides=params(
+        {"start_paused": True, "step_s": step_s, "marker_rate_hz": 0.0,
+         "field_timeout_s": 3600.0, **extra})))
+    n = ros.node("harness")
+    odom, segs = [], []
+    n.create_subscription(Odometry, names.HEAD_ODOM, odom.append, qos.STATE)
+    n.create_subscription(PoseArray, names.SEGMENTS, segs.append, qos.STATE)
+    pub = n.create_publisher(Vector3, names.FIELD, qos.COMMAND)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub.publish(Vector3(x=B[0], y=B[1], z=B[2]))
+    assert ros.spin_until(lambda: sw.rig.stats["commands"] == 1)
+    step = n.create_client(Trigger, names.STEP)
+    ns = int(round(step_s * 1e9))
+    for k in range(1, steps + 1):
+        assert call(ros, step, Trigger.Request()).success
+        assert ros.spin_until(lambda: sw.sim_ns == k * ns, 60)
+    t_end = steps * ns
+
+    def stamp(m):
+        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    # (the state at the end: published at 100 Hz of simulated time, the last at t_end)
+    assert ros.spin_until(lambda: odom and segs and stamp(odom[-1]) == t_end and
+                          stamp(segs[-1]) == t_end, 10)
+    return sw, odom, segs, t_end
+
+
+def test_the_node_in_space_takes_the_fields_z_and_publishes_3d(ros):
+    """dims:=3: a field with a z component turns the swimmer out of the
+    plane; the odometry's pose and twist and the segment poses are the 3D
+    model's state (the offline rig's, bit for bit); z is not counted as
+    ignored."""
+    B = (0.01, 0.004, 0.006)
+    sw, odom, segs, t = _stepped(ros, B, dims=3)
+    ref = rig.SwimmerSim(Chain3D(table1()), publish_period_ns=10_000_000)
+    ref.command(0, list(B))
+    ref.advance(t // 3)
+    ref.advance(2 * t // 3)
+    ref.advance(t)
+    y = ref.stepper.y
+    assert np.array_equal(sw.rig.sim.stepper.y, y)
+    assert sw.rig.stats["z_ignored"] == 0
+    m = Chain3D(table1())
+    last = odometry_3d_to_np(odom[-1])
+    assert np.allclose(last["position"], m.head_center(y), rtol=0, atol=1e-15)
+    assert last["position"][2] < -1e-7                 # out of the plane
+    q_head = m.segment_quaternions(y)[0]
+    assert abs(abs(last["q"] @ q_head) - 1) < 1e-12
+    assert abs(np.linalg.norm(last["w_world"])) > 0
+    poses = segs[-1].poses
+    assert len(poses) == m.params.n_segments
+    starts = m.segment_starts(y)
+    for k, p in enumerate(poses):
+        assert np.allclose([p.position.x, p.position.y, p.position.z], starts[k], atol=1e-15)
+    assert any(abs(p.orientation.x) + abs(p.orientation.y) > 1e-3 for p in poses)
+
+
+def test_in_the_plane_the_node_in_space_swims_as_the_planar_node(ros):
+    """A field in the plane: dims:=3 and the planar node reach the same head
+    position (the 3D core against the planar one, both at rtol 1e-4: within
+    1e-4 of the distance swum), with the 3D pose in the plane."""
+    B = (0.01, 0.005, 0.0)
+    s3, o3, _, _ = _stepped(ros, B, dims=3)
+    s2, o2, _, _ = _stepped(ros, B, dims=2)
+    p3 = odometry_3d_to_np(o3[-1])["position"]
+    p2 = odometry_to_np(o2[-1])["xy"]
+    moved = np.linalg.norm(p2 - odometry_to_np(o2[0])["xy"])
+    assert moved > 1e-6
+    assert np.linalg.norm(p3[:2] - p2) < 1e-4 * moved
+    assert p3[2] == 0.0
+
+
+@pytest.mark.parametrize("extra, word", [
+    ({"hydro": "wall", "wall_height_m": 1e-5}, "hydro wall"),
+    ({"gradient_axial_t_per_m": 5.0}, "gradient"),
+    ({"swimmers": ["b=table1@0,60"]}, "further swimmers"),
+    ({"camera_rate_hz": 30.0}, "camera")])
+def test_the_swimmer_in_space_refuses_what_it_has_not(extra, word):
+    """dims 3 runs free-space RFT with the ground truth: anything else is a
+    clear error at start, naming it."""
+    with pytest.raises(ValueError, match=word):
+        SwimmerRig(SwimmerConfig(dims=3, **extra))
+
+
+def test_odometry_in_space_round_trips():
+    """make_odometry_3d / odometry_3d_to_np: the pose, and the world-frame
+    velocities through the child frame and back."""
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    v, w, x = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    back = odometry_3d_to_np(make_odometry_3d(x, q, v, w))
+    assert np.allclose(back["position"], x) and np.allclose(back["q"], q)
+    assert np.allclose(back["v_world"], v, atol=1e-14)
+    assert np.allclose(back["w_world"], w, atol=1e-14)

@@ -330,3 +330,58 @@ def test_wall_mode_generator_drives_the_coils(ros):
     assert b.x == pytest.approx(0.01, rel=1e-3) and b.y == pytest.approx(0.01, rel=1e-3)
     assert list(cur[-1].name) == [f"c{k}" for k in range(8)]
     assert gen.core._coil_values()["max_current_a"] > 1.0
+
+
+def test_the_coil_limits_act_on_the_field_in_space():
+    """CoilLimits takes fields of 3 components: |B| clamped and the slew
+    rate limited on the vector in space, the command's components back;
+    a planar command is the same field with z = 0."""
+    from mml_field_controller.coil import CoilLimits
+    c = CoilLimits(0.01, 1.0)
+    B = c.apply([0.0, 0.0, 0.05], 1.0)              # over |B|: clamped along z
+    assert B.shape == (3,) and np.allclose(B, [0, 0, 0.01]) and c.clamped == 1
+    B = c.apply([0.01, 0.0, 0.0], 1e-3)             # a step of 0.014 T: slew-limited
+    assert np.linalg.norm(B - [0, 0, 0.01]) == pytest.approx(1e-3)
+    assert c.slew_limited == 1
+    B2 = c.apply([0.01, 0.0], 1.0)                  # planar: 2 components back
+    assert B2.shape == (2,) and np.allclose(c.B3, [0.01, 0.0, 0.0])
+
+
+def test_emns8_makes_a_conical_field_in_space():
+    """The eight-coil system's driver follows the generator's conical mode
+    (a field in space, 5 mT along (1, 0, 1), 5 mT turning about it at 2 Hz):
+    the field its actual currents make tracks the wanted one within 2 % of
+    |B|, z included."""
+    from mml_field_controller.coil import FieldSource, SourceSettings
+    src = FieldSource(SourceSettings(mode="conical", b_par_t=0.005, b_perp_t=0.005,
+                                     frequency_hz=2.0, axis=(1.0, 0.0, 1.0)))
+    assert src.dims == 3
+    d = CoilDriver(cs.emns8())
+    dt, err, zs = 1e-3, [], []
+    want_prev = src(0.0)
+    for k in range(1, 1001):
+        got = d.apply(want_prev, dt)
+        if k > 200:                                # after the current loops settle
+            err.append(np.linalg.norm(got - src((k - 1) * dt)))
+            zs.append(got[2])
+        want_prev = src(k * dt)
+    assert got.shape == (3,)
+    assert max(err) < 0.02 * np.linalg.norm(want_prev)
+    assert max(zs) > 3e-3 and d.unreachable == 0
+
+
+def test_the_emitter_sends_the_conical_field_in_space_and_zero_in_space_on_a_fault():
+    """Lockstep: the conical mode's batches have 3 components (the value and
+    its rate), a fault's zero batch is zero in space."""
+    from mml_field_controller.coil import CoilLimits, FieldSource, SampleEmitter, SourceSettings
+    src = FieldSource(SourceSettings(mode="conical", axis=(0.0, 0.0, 1.0)))
+    em = SampleEmitter(src, CoilLimits(0.05, 1e3))
+    batches = em.on_frame(0, -1)
+    t = np.concatenate([b[0] for b in batches])
+    B = np.vstack([b[1] for b in batches])
+    dB = np.vstack([b[2] for b in batches])
+    assert len(t) > 10 and B.shape[1] == 3 and dB.shape[1] == 3
+    assert np.allclose(B[:, 2], 0.01) and np.abs(B[:, :2]).max() > 0.005
+    assert np.allclose(B[3], src(t[3] * 1e-9))
+    _, Z, dZ = em.zero_batch()
+    assert Z.shape[1] == 3 and not Z.any() and not dZ.any()

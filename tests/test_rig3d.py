@@ -118,3 +118,38 @@ def test_odometry_in_space_round_trips():
     assert np.allclose(back["position"], x) and np.allclose(back["q"], q)
     assert np.allclose(back["v_world"], v, atol=1e-14)
     assert np.allclose(back["w_world"], w, atol=1e-14)
+
+
+def test_a_conical_field_in_lockstep_moves_the_swimmer_in_space_as_offline(ros):
+    """The generator's conical mode (B_axis along conical_axis, B_rot turning
+    about it: a field in space) drives the swimmer's dims:=3 in lockstep:
+    the node's state after 1 s is the offline lockstep loop's (the same
+    swimmer, generator and samples) bit for bit, the swimmer moves along
+    the axis and out of the plane, and the sampled field gives the
+    continuous one's path to 1e-3 of the distance swum."""
+    from lockstep_helpers import run_until, start_rig
+    from mml_field_controller.config import GeneratorConfig
+    from mml_field_controller.loop import LockstepLoop
+    from mml_sim import fields
+    from mml_sim.model.chain3d import simulate3d
+    axis = [1.0, 0.0, 0.5]
+    sw, gen, _, odom = start_rig(ros, t_end=1.0, mode="conical", swimmer={"dims": 3},
+                                 generator={"conical_axis": axis})
+    run_until(ros, sw, 1.0)
+    m = Chain3D(table1())
+    loop = LockstepLoop(m, SwimmerConfig(clock_mode="lockstep", dims=3, publish_rate_hz=50.0),
+                        GeneratorConfig(mode="conical", clock_mode="lockstep",
+                                        conical_axis=axis))
+    loop.run(lambda *a: 0.0, int(1e9))
+    y = loop.sim.stepper.y
+    assert np.array_equal(sw.rig.sim.stepper.y, y)
+    head = m.head_center(y)
+    start = m.head_center(m.straight_state())
+    moved = head - start
+    n = np.array(axis) / np.linalg.norm(axis)
+    assert moved @ n > 5e-6 and abs(head[2]) > 1e-6
+    cont = simulate3d(m, fields.Conical(0.01, 0.01, 8.0, axis), m.straight_state(), (0.0, 1.0),
+                      t_eval=[1.0], rtol=1e-7)
+    assert np.linalg.norm(m.head_center(cont.y[:, -1]) - head) < 1e-3 * np.linalg.norm(moved)
+    last = odometry_3d_to_np(odom[-1])
+    assert last["position"][2] != 0.0

@@ -16,7 +16,7 @@ import numpy as np
 from mml_msgs_py.geometry import clamp_norm
 from mml_sim import fields
 
-MODES = ("off", "constant", "oscillating", "rotating", "turn", "steer")
+MODES = ("off", "constant", "oscillating", "rotating", "turn", "steer", "conical")
 
 
 @dataclass(frozen=True)
@@ -27,10 +27,12 @@ class SourceSettings:
     frequency_hz: float = 8.0
     t_max_s: float = 40.0        # slow period of eqs. 14-15
     heading_rad: float = 0.0     # axis of the constant / oscillating modes
+    axis: tuple = (1.0, 0.0, 0.0)   # the conical mode's axis (a field in space)
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode: one of {MODES}, got {self.mode!r}")
+        fields.Conical(axis=self.axis)          # (checks it: ValueError)
         for name in ("b_par_t", "b_perp_t", "heading_rad"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name}: must be finite")
@@ -41,7 +43,11 @@ class SourceSettings:
 
 
 class FieldSource:
-    """B(t) for the current mode; settings may change at any time t.
+    """B(t) for the current mode; settings may change at any time t.  The
+    values have 2 components (the plane), or 3 in the conical mode
+    (:class:`mml_sim.fields.Conical`: B_axis = b_par_t along ``axis``, a
+    part b_perp_t turning about it at frequency_hz: a field in space, for
+    the swimmer's ``dims`` 3); ``dims`` says which.
 
     The oscillation's phase is accumulated, so a change of frequency keeps
     sin(phase) continuous.  Rotating and turn modes measure their slow time
@@ -132,10 +138,16 @@ class FieldSource:
         if s.mode == "steer":
             return fields.Steered(lambda tau: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, ph,
                                   headings=lambda tau: np.full(np.shape(tau), self.heading))
+        if s.mode == "conical":
+            return fields.Conical(s.b_par_t, s.b_perp_t, s.frequency_hz, s.axis, ph)
         if s.mode == "constant":
             c, sn = math.cos(s.heading_rad), math.sin(s.heading_rad)
             return fields.Constant(s.b_par_t * c - s.b_perp_t * sn, s.b_par_t * sn + s.b_perp_t * c)
         return fields.Constant(0.0, 0.0)
+
+    @property
+    def dims(self) -> int:
+        return 3 if self.s.mode == "conical" else 2
 
     def __call__(self, t: float) -> np.ndarray:
         if self.s.mode == "steer" and not math.isfinite(self.heading):
@@ -178,12 +190,14 @@ class CoilLimits:
     """|B| <= b_max and |dB/dt| <= slew (vector), like real coil drivers.
 
     ``apply(B_cmd, dt)`` returns the field the coils produce and counts how
-    often each limit acted.
+    often each limit acted.  Fields of 2 components (the plane) or 3; the
+    limits act on the vector in space (a planar field has z = 0), and the
+    result has the command's components.
     """
 
     def __init__(self, b_max_t: float = 0.05, slew_t_per_s: float = math.inf):
         self.set(b_max_t, slew_t_per_s)
-        self.B = np.zeros(2)
+        self.B3 = np.zeros(3)           # the field now, in space
         self.clamped = 0
         self.slew_limited = 0
 
@@ -198,35 +212,54 @@ class CoilLimits:
         """Whether :meth:`apply` would pass every row of Bs (K, 2), one every
         dt from the field now, unchanged (``first``: the first row is the
         very first sample, which the slew rate does not limit)."""
-        n = np.hypot(Bs[:, 0], Bs[:, 1])
+        Bs = _space(Bs)
+        n = np.sqrt(np.sum(Bs * Bs, 1))
         if not bool(np.all(n <= self.b_max)):      # (NaN: not within)
             return False
         if not math.isfinite(self.slew):
             return True
-        d = np.diff(np.vstack([self.B.reshape(1, 2), Bs]), axis=0)
-        step = np.hypot(d[:, 0], d[:, 1])
+        d = np.diff(np.vstack([self.B3.reshape(1, 3), Bs]), axis=0)
+        step = np.sqrt(np.sum(d * d, 1))
         if first:
             step = step[1:]
         return bool(np.all(step <= self.slew * dt))
 
+    @property
+    def B(self) -> np.ndarray:
+        """The field now: its in-plane part (the planar modes' view)."""
+        return self.B3[:2]
+
+    @B.setter
+    def B(self, value) -> None:
+        self.B3 = _space(np.asarray(value, dtype=float).reshape(1, -1))[0]
+
     def apply(self, B_cmd, dt: float) -> np.ndarray:
         B = np.array(B_cmd, dtype=float)
+        k = B.size
         # (the common case, a finite field inside the limit, without the
         # general clamp's array work: the same result, it changes nothing)
-        if not (B.shape == (2,) and math.isfinite(n := math.hypot(B[0], B[1]))
-                and n <= self.b_max):
+        if not (k == 2 and math.isfinite(n := math.hypot(B[0], B[1])) and n <= self.b_max):
             B, over = clamp_norm(B_cmd, self.b_max)
             if over:
                 self.clamped += 1
+        B = _space(B.reshape(1, -1))[0]
         if math.isfinite(self.slew) and dt > 0:
-            d = B - self.B
-            step = float(np.hypot(*d))
+            d = B - self.B3
+            step = float(np.sqrt(d @ d))
             lim = self.slew * dt
             if step > lim:
-                B = self.B + d * (lim / step)
+                B = self.B3 + d * (lim / step)
                 self.slew_limited += 1
-        self.B = B
-        return B.copy()
+        self.B3 = B
+        return B[:k].copy()
+
+
+def _space(Bs) -> np.ndarray:
+    """Rows of 2 (the plane, z = 0) or 3 components as rows in space (K, 3)."""
+    Bs = np.asarray(Bs, dtype=float)
+    if Bs.shape[1] == 3:
+        return Bs
+    return np.hstack([Bs, np.zeros((len(Bs), 3 - Bs.shape[1]))])
 
 
 def _same(a: float, b: float) -> bool:
@@ -293,12 +326,13 @@ class SampleEmitter:
 
     def zero_batch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One batch of zero field after the newest sample sent (the field
-        off, e.g. on a fault): (times ns, B (K, 2), dB (K, 2))."""
+        off, e.g. on a fault): (times ns, B (K, 3), dB (K, 3)) -- zero in
+        space, whatever the mode."""
         k0 = self.sent_ns // self.period + 1 if self.sent_ns >= 0 else 0
         n = max(1, self.batch // self.period)
         times = np.arange(k0, k0 + n, dtype=np.int64) * self.period
         self.sent_ns = int(times[-1])
-        return times, np.zeros((times.size, 2)), np.zeros((times.size, 2))
+        return times, np.zeros((times.size, 3)), np.zeros((times.size, 3))
 
     def position(self, stamp_ns: int, head_xy) -> None:
         """The head position (m) of the odometry stamped ``stamp_ns`` (for a
@@ -322,7 +356,8 @@ class SampleEmitter:
         return self.answered_ns >= odom_stamp_ns
 
     def on_frame(self, t_ns: int, odom_stamp_ns: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """The batches (times ns, B (K, 2), dB (K, 2)) to send on a frame."""
+        """The batches (times ns, B (K, k), dB (K, k)) to send on a frame (k:
+        the source's components, 2 or 3)."""
         if self.wants_position and odom_stamp_ns in self._positions:
             x, y = self._positions[odom_stamp_ns]
             self.coils.set_point((x, y, 0.0))
@@ -340,8 +375,9 @@ class SampleEmitter:
         if k1 < k0:
             return []
         times = np.arange(k0, k1 + 1, dtype=np.int64) * self.period
-        B = np.empty((times.size, 2))
-        dB = np.empty((times.size, 2))
+        k = self.source.dims
+        B = np.empty((times.size, k))
+        dB = np.empty((times.size, k))
         dt = self.period * 1e-9
         # the common case in one evaluation: ideal coils, and neither limit
         # acts on any sample of the batch (|B| <= b_max, each change within
@@ -355,7 +391,7 @@ class SampleEmitter:
         for i, tn in enumerate(times_loop):
             t = tn * 1e-9
             want = self.source(t)
-            before = self.coils.B.copy()
+            before = self.coils.B3[:k].copy()
             got = self.coils.apply(want, 0.0 if self.sent_ns < 0 and i == 0 else dt)
             B[i] = got
             # the waveform's own rate where the coils follow it; where a

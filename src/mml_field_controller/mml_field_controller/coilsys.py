@@ -110,12 +110,13 @@ class CoilDriver:
         return float(np.sum(self.i ** 2 * self.resistance))
 
     def setpoint(self, B_cmd, lim=None) -> None:
-        """Currents for a wanted in-plane field (Bx, By) at the point: the
-        least-power currents (pseudo-inverse) when they are within the
-        limits (``lim``, default the present current limit), else the
-        bounded least squares of the backward model."""
+        """Currents for a wanted field at the point -- in-plane (Bx, By), z
+        wanted zero, or in space (Bx, By, Bz): the least-power currents
+        (pseudo-inverse) when they are within the limits (``lim``, default
+        the present current limit), else the bounded least squares of the
+        backward model."""
         b = np.asarray(B_cmd, dtype=float).reshape(-1)
-        want = np.array([b[0], b[1], 0.0])
+        want = np.array([b[0], b[1], b[2] if b.size > 2 else 0.0])
         if lim is None:
             lim = self.current_limit()
         if self._pinv is None:
@@ -270,7 +271,7 @@ class CoilDriver:
             self.B3 = self.A @ self.i
             self.B = self.B3[:2].copy()
         self.setpoint(B_cmd, lim)
-        return self.B.copy()
+        return self.B3[:np.size(B_cmd)].copy()
 
     def reset(self) -> None:
         self.i[:] = 0.0

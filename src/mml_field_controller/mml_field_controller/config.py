@@ -5,6 +5,7 @@ lists (:mod:`mml_msgs_py.config`)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from mml_msgs_py.clock import period_ns, seconds_to_ns
@@ -26,11 +27,24 @@ def _check_coil_model(v) -> str | None:
     return None
 
 
+def _check_axis(v) -> str | None:
+    try:
+        x = [float(c) for c in v]
+    except (TypeError, ValueError):
+        return "expected [x, y, z]"
+    if len(x) != 3 or any(isinstance(c, (bool, str)) for c in v):
+        return f"expected [x, y, z], got {list(v)!r}"
+    if not all(math.isfinite(c) for c in x) or not any(x):
+        return "finite components, not all zero"
+    return None
+
+
 @dataclass(frozen=True)
 class GeneratorConfig:
     mode: str = param("oscillating", "off | constant | oscillating (eq. 11) | rotating "
-                      "(eqs. 13-14) | turn (eqs. 13, 15) | steer (axis from the controller)",
-                      choices=MODES)
+                      "(eqs. 13-14) | turn (eqs. 13, 15) | steer (axis from the controller) | "
+                      "conical (a field in space, for the swimmer's dims 3: b_par_t along "
+                      "conical_axis, b_perp_t turning about it at frequency_hz)", choices=MODES)
     clock_mode: str = param("wall", "wall: mml/field at output_rate_hz of wall time, the "
                             "waveform at ROS time; lockstep: stamped samples answering the "
                             "swimmer's frames", read_only=True, choices=("wall", "lockstep"))
@@ -42,6 +56,8 @@ class GeneratorConfig:
     t_max_s: float = param(40.0, "slow period T_max of eqs. 14-15 (s)", 0.01, 1e6)
     heading_rad: float = param(0.0, "mean axis of the constant / oscillating modes (rad)",
                                -10.0, 10.0)
+    conical_axis: list = param([1.0, 0.0, 0.0], "the conical mode's axis [x, y, z] (any "
+                               "length but zero)", check=_check_axis)
     output_rate_hz: float = param(500.0, "wall mode: output rate (Hz of wall time, a steady "
                                   "timer whatever use_sim_time says)", 1.0, 10000.0)
     sample_rate_hz: float = param(100.0, "lockstep: sample rate in simulated time (Hz); the "

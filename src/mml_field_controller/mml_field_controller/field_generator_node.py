@@ -152,7 +152,8 @@ class FieldGeneratorNode(Node):
         for ev in events:
             if ev[0] == "field":
                 B = ev[1]
-                self.pub.publish(Vector3(x=float(B[0]), y=float(B[1]), z=0.0))
+                self.pub.publish(Vector3(x=float(B[0]), y=float(B[1]),
+                                         z=float(B[2]) if len(B) > 2 else 0.0))
             elif ev[0] == "samples":
                 self.pub_samples.publish(samples_msg(*ev[1:]))
             elif ev[0] == "coils":

@@ -41,7 +41,7 @@ def make_coils(cfg: GeneratorConfig):
 
 def source_settings(cfg: GeneratorConfig) -> SourceSettings:
     return SourceSettings(cfg.mode, cfg.b_par_t, cfg.b_perp_t, cfg.frequency_hz, cfg.t_max_s,
-                          cfg.heading_rad)
+                          cfg.heading_rad, tuple(float(c) for c in cfg.conical_axis))
 
 
 def make_emitter(cfg: GeneratorConfig, coils) -> SampleEmitter:

@@ -110,7 +110,8 @@ class LockstepLoop:
             self.answer(od[0], controller(*od))
 
     def result(self) -> dict:
-        return {"t": np.array(self.t), "xy": np.array(self.xy).reshape(-1, 2), "odom": self.odom,
+        return {"t": np.array(self.t), "xy": np.array(self.xy).reshape(len(self.t), -1),
+                "odom": self.odom,
                 "sim": self.sim, "coils": self.coils}
 
 

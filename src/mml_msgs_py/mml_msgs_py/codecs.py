@@ -53,8 +53,8 @@ def samples_msg(times_ns, B, dB) -> JointTrajectory:
     for tn, b, d in zip(times_ns, B, dB):
         off = int(tn) - t0
         msg.points.append(JointTrajectoryPoint(
-            positions=[float(b[0]), float(b[1]), 0.0],
-            velocities=[float(d[0]), float(d[1]), 0.0],
+            positions=[float(b[0]), float(b[1]), float(b[2]) if len(b) > 2 else 0.0],
+            velocities=[float(d[0]), float(d[1]), float(d[2]) if len(d) > 2 else 0.0],
             time_from_start=Duration(sec=off // NS_PER_S, nanosec=off % NS_PER_S)))
     return msg
 

@@ -12,7 +12,7 @@ from std_srvs.srv import Trigger
 
 from lockstep_helpers import call, params
 from mml_msgs_py import names, qos
-from mml_msgs_py.convert import make_odometry_3d, odometry_3d_to_np, odometry_to_np
+from mml_msgs_py.convert import make_odometry_3d, odometry_3d_to_np
 from mml_sim import rig
 from mml_sim.model.chain3d import Chain3D
 from mml_sim.model.params import table1
@@ -80,16 +80,21 @@ def test_the_node_in_space_takes_the_fields_z_and_publishes_3d(ros):
     assert any(abs(p.orientation.x) + abs(p.orientation.y) > 1e-3 for p in poses)
 
 
-def test_in_the_plane_the_node_in_space_swims_as_the_planar_node(ros):
-    """A field in the plane: dims:=3 and the planar node reach the same head
-    position (the 3D core against the planar one, both at rtol 1e-4: within
-    1e-4 of the distance swum), with the 3D pose in the plane."""
+def test_in_the_plane_the_node_in_space_swims_as_the_planar_model(ros):
+    """A field in the plane: dims:=3 reaches the head position of the planar
+    model fed the same command through the same rig (the 3D core against the
+    planar one, both at rtol 1e-4: within 1e-4 of the distance swum), with
+    the pose in the plane."""
+    from mml_sim.model import ChainModel
     B = (0.01, 0.005, 0.0)
-    s3, o3, _, _ = _stepped(ros, B, dims=3)
-    s2, o2, _, _ = _stepped(ros, B, dims=2)
+    s3, o3, _, t = _stepped(ros, B, dims=3)
+    ref = rig.SwimmerSim(ChainModel(table1()), publish_period_ns=10_000_000)
+    ref.command(0, list(B[:2]))
+    for k in (1, 2, 3):
+        ref.advance(k * t // 3)
+    p2 = ChainModel(table1()).head_center(ref.stepper.y)
     p3 = odometry_3d_to_np(o3[-1])["position"]
-    p2 = odometry_to_np(o2[-1])["xy"]
-    moved = np.linalg.norm(p2 - odometry_to_np(o2[0])["xy"])
+    moved = np.linalg.norm(p2 - ChainModel(table1()).head_center(ref.y0))
     assert moved > 1e-6
     assert np.linalg.norm(p3[:2] - p2) < 1e-4 * moved
     assert p3[2] == 0.0
@@ -153,3 +158,63 @@ def test_a_conical_field_in_lockstep_moves_the_swimmer_in_space_as_offline(ros):
     assert np.linalg.norm(m.head_center(cont.y[:, -1]) - head) < 1e-3 * np.linalg.norm(moved)
     last = odometry_3d_to_np(odom[-1])
     assert last["position"][2] != 0.0
+
+
+CLIMB_UM = np.array([[105, 0, 20], [105, 100, 40], [5, 100, 20], [5, 0, 10]], dtype=float)
+
+
+def _closest_3d(t, heads, waypoints, period=0.125):
+    """The period-averaged head's closest approach to each waypoint (m) and
+    when, in the order they come."""
+    from mml_sim.model.averages import sliding_means
+    ta, avg = sliding_means(t, heads, period)
+    out = []
+    for w in waypoints:
+        d = np.linalg.norm(avg - w, axis=1)
+        k = int(np.argmin(d))
+        out.append((float(d[k]), float(ta[k])))
+    return out
+
+
+def test_the_swimmer_in_space_is_steered_to_waypoints_in_space_offline():
+    """Steering in space (mml_field_controller.elevation): the planar corner
+    law on x-y and the elevation law on the height take the 3D swimmer round
+    a square that climbs 20 um per 100 um leg and comes down again: every
+    waypoint in order, the period-averaged head within the 5 um tolerance of
+    each in space (measured 4.6, 2.8, 2.7, 4.4 um), and the same square
+    mirrored below the plane mirrors the path (the model's symmetry; to
+    1e-8 m, measured 1.7e-9)."""
+    from mml_field_controller.loop import simulate
+    m = Chain3D(table1())
+    r = simulate(m, CLIMB_UM * 1e-6, t_end=120.0)
+    assert [i for i, _, _ in r["reached"]] == [0, 1, 2, 3] and not r["skipped"]
+    close = _closest_3d(r["t"], r["xy"], CLIMB_UM * 1e-6)
+    assert all(d < 5e-6 for d, _ in close)
+    assert [t for _, t in close] == sorted(t for _, t in close)
+    assert r["xy"][:, 2].max() > 35e-6
+    down = simulate(m, CLIMB_UM * [1, 1, -1] * 1e-6, t_end=120.0)
+    n = min(len(r["xy"]), len(down["xy"]))
+    # (to 1e-8 m: mirrored states round apart, and the adaptive steps follow)
+    assert np.abs(down["xy"][:n, 2] + r["xy"][:n, 2]).max() < 1e-8
+    assert np.abs(down["xy"][:n, :2] - r["xy"][:n, :2]).max() < 1e-8
+
+
+def test_steering_in_space_through_the_rig_equals_the_offline_loop(ros):
+    """The lockstep rig in space (swimmer, generator and controller dims:=3,
+    waypoints with z): the node's path is the offline loop's, bit for bit,
+    and reaches both waypoints of a climb and a turn in order."""
+    from lockstep_helpers import run_until, start_rig
+    from mml_field_controller.loop import simulate
+    wp = np.array([[105, 0, 20], [105, 100, 40]]) * 1e-6
+    m = Chain3D(table1())
+    off = simulate(m, wp, t_end=40.0)
+    assert [i for i, _, _ in off["reached"]] == [0, 1]
+    t_end = float(off["t"][-1])
+    sw, gen, ctl, odom = start_rig(ros, t_end=t_end, mode="steer", waypoints=wp,
+                                   swimmer={"dims": 3}, generator={"dims": 3},
+                                   controller_params={"dims": 3})
+    run_until(ros, sw, t_end)
+    assert ros.spin_until(lambda: ctl.core.state == "done", 30)
+    assert [i for i, _, _ in ctl.core.guidance.reached] == [0, 1]
+    ref = off["sim"].stepper.y
+    assert np.array_equal(sw.rig.sim.stepper.y, ref)

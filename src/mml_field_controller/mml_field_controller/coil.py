@@ -28,10 +28,14 @@ class SourceSettings:
     t_max_s: float = 40.0        # slow period of eqs. 14-15
     heading_rad: float = 0.0     # axis of the constant / oscillating modes
     axis: tuple = (1.0, 0.0, 0.0)   # the conical mode's axis (a field in space)
+    dims: int = 2                # 3: every mode's field in space (z = 0 in the planar
+    #                              ones), and steer mode takes an elevation too
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode: one of {MODES}, got {self.mode!r}")
+        if self.dims not in (2, 3):
+            raise ValueError(f"dims: 2 or 3, got {self.dims!r}")
         fields.Conical(axis=self.axis)          # (checks it: ValueError)
         for name in ("b_par_t", "b_perp_t", "heading_rad"):
             if not math.isfinite(getattr(self, name)):
@@ -71,6 +75,7 @@ class FieldSource:
         self._t_phase = t0
         self._t_mode = t0
         self.heading = math.nan
+        self.elevation = 0.0           # steer mode in space: the axis' angle above the plane
         self.stop_ramp_s = float(stop_ramp_s)
         self._stop = None              # (time the fade began, the field it fades from)
         self._wave = self._build()
@@ -87,22 +92,31 @@ class FieldSource:
         self.s = settings
         self._wave = self._build()
         if self._stop is not None:           # a fade under way: from the new settings
-            self._stop = (self._stop[0], self._fade_wave(self._stop[1].heading(0.0)))
+            old = self._stop[1]
+            h = old.heading() if isinstance(old, fields.Steered3D) else old.heading(0.0)
+            e = old.elevation() if isinstance(old, fields.Steered3D) else 0.0
+            self._stop = (self._stop[0], self._fade_wave(h, e))
 
-    def set_heading(self, theta: float, t: float | None = None) -> None:
-        """The steer axis (rad); NaN = off: faded out over ``stop_ramp_s``
-        from ``t`` when given, at once otherwise."""
+    def set_heading(self, theta: float, t: float | None = None, elevation: float = 0.0) -> None:
+        """The steer axis (rad; with ``dims`` 3 also its elevation above the
+        plane, rad); NaN = off: faded out over ``stop_ramp_s`` from ``t``
+        when given, at once otherwise."""
         theta = float(theta)
         if not math.isfinite(theta) and math.isfinite(self.heading) and \
                 self.stop_ramp_s > 0 and t is not None:
-            self._stop = (float(t), self._fade_wave(self.heading))
+            self._stop = (float(t), self._fade_wave(self.heading, self.elevation))
         elif math.isfinite(theta) or t is None:
             self._stop = None
         self.heading = theta
+        if math.isfinite(theta):
+            self.elevation = float(elevation) if math.isfinite(elevation) else 0.0
 
-    def _fade_wave(self, axis: float):
+    def _fade_wave(self, axis: float, elevation: float = 0.0):
         """The steered field along a fixed axis, the one a stop fades from."""
         s = self.s
+        if s.dims == 3:
+            return fields.Steered3D(lambda: axis, lambda: elevation, s.b_par_t, s.b_perp_t,
+                                    s.frequency_hz, self._phase0)
         return fields.Steered(lambda tau: axis, s.b_par_t, s.b_perp_t, s.frequency_hz,
                               self._phase0)
 
@@ -135,6 +149,9 @@ class FieldSource:
         if s.mode == "turn":
             return fields.Steered(lambda tau: fields.turn_heading(tau + since_mode, s.t_max_s),
                                   s.b_par_t, s.b_perp_t, s.frequency_hz, ph)
+        if s.mode == "steer" and s.dims == 3:
+            return fields.Steered3D(lambda: self.heading, lambda: self.elevation, s.b_par_t,
+                                    s.b_perp_t, s.frequency_hz, ph)
         if s.mode == "steer":
             return fields.Steered(lambda tau: self.heading, s.b_par_t, s.b_perp_t, s.frequency_hz, ph,
                                   headings=lambda tau: np.full(np.shape(tau), self.heading))
@@ -147,16 +164,24 @@ class FieldSource:
 
     @property
     def dims(self) -> int:
-        return 3 if self.s.mode == "conical" else 2
+        """The field's components: 3 in the conical mode or with ``dims`` 3."""
+        return 3 if self.s.mode == "conical" or self.s.dims == 3 else 2
+
+    def _pad(self, B) -> np.ndarray:
+        B = np.asarray(B, dtype=float)
+        k = self.dims
+        if B.shape[-1] == k:
+            return B
+        return np.concatenate([B, np.zeros(B.shape[:-1] + (k - B.shape[-1],))], -1)
 
     def __call__(self, t: float) -> np.ndarray:
         if self.s.mode == "steer" and not math.isfinite(self.heading):
             f = self._fade(t)
             if f is None:
-                return np.zeros(2)
+                return np.zeros(self.dims)
             r, _, wave = f
-            return r * np.asarray(wave(t - self._t_phase), dtype=float)
-        return np.asarray(self._wave(t - self._t_phase), dtype=float)
+            return self._pad(r * np.asarray(wave(t - self._t_phase), dtype=float))
+        return self._pad(self._wave(t - self._t_phase))
 
     def batch(self, ts):
         """(B (K, 2), dB/dt (K, 2)) at the times ts in one vectorised
@@ -171,19 +196,19 @@ class FieldSource:
         dB = rates(tau)
         if dB is None:
             return None
-        return self._wave.values(tau), dB
+        return self._pad(self._wave.values(tau)), self._pad(dB)
 
     def rate(self, t: float) -> np.ndarray:
         """dB/dt (T/s) of the current mode at t (the heading held)."""
         if self.s.mode == "steer" and not math.isfinite(self.heading):
             f = self._fade(t)
             if f is None:
-                return np.zeros(2)
+                return np.zeros(self.dims)
             r, dr, wave = f
             tau = t - self._t_phase
-            return dr * np.asarray(wave(tau), dtype=float) + r * np.asarray(wave.rate(tau),
-                                                                              dtype=float)
-        return np.asarray(self._wave.rate(t - self._t_phase), dtype=float)
+            return self._pad(dr * np.asarray(wave(tau), dtype=float)
+                             + r * np.asarray(wave.rate(tau), dtype=float))
+        return self._pad(self._wave.rate(t - self._t_phase))
 
 
 class CoilLimits:
@@ -299,7 +324,8 @@ class SampleEmitter:
         self.source, self.coils = source, coils
         self.period, self.lead, self.batch = int(sample_period_ns), int(lead_ns), int(batch_ns)
         self.sent_ns = -1                  # newest sample time sent
-        self._headings: list[tuple[int, float]] = []   # (odometry stamp, heading) not yet used
+        # (odometry stamp, (heading, elevation)) not yet used
+        self._headings: list[tuple[int, tuple[float, float]]] = []
         self.answered_ns = -1             # newest odometry stamp a heading answered
         # a coil model takes the field at the swimmer's head: the head of the
         # odometry each frame names (so which position a sample uses never
@@ -311,13 +337,13 @@ class SampleEmitter:
     def closed_loop(self) -> bool:
         return self.source.s.mode == "steer"
 
-    def heading(self, stamp_ns: int, theta: float) -> None:
-        """The controller's heading (rad; NaN = off) answering the odometry
-        stamped ``stamp_ns``."""
+    def heading(self, stamp_ns: int, theta: float, elevation: float = 0.0) -> None:
+        """The controller's heading (rad; NaN = off; in space with its
+        elevation, rad) answering the odometry stamped ``stamp_ns``."""
         if int(stamp_ns) <= self.answered_ns:
             raise ValueError(f"heading stamped {int(stamp_ns)} ns: not after the newest answer "
                              f"({self.answered_ns} ns)")
-        self._headings.append((int(stamp_ns), float(theta)))
+        self._headings.append((int(stamp_ns), (float(theta), float(elevation))))
         self.answered_ns = int(stamp_ns)
 
     def forget_headings(self) -> None:
@@ -367,7 +393,7 @@ class SampleEmitter:
             if use:
                 # (it applies from the first sample this frame sends)
                 first = (self.sent_ns // self.period + 1) * self.period if self.sent_ns >= 0 else 0
-                self.source.set_heading(use[-1], first * 1e-9)
+                self.source.set_heading(use[-1][0], first * 1e-9, use[-1][1])
             self._headings = [(s, h) for s, h in self._headings if s > odom_stamp_ns]
         end = int(t_ns) + self.lead
         k0 = self.sent_ns // self.period + 1 if self.sent_ns >= 0 else 0

@@ -56,6 +56,9 @@ class GeneratorConfig:
     t_max_s: float = param(40.0, "slow period T_max of eqs. 14-15 (s)", 0.01, 1e6)
     heading_rad: float = param(0.0, "mean axis of the constant / oscillating modes (rad)",
                                -10.0, 10.0)
+    dims: int = param(2, "3: the field in space, for the swimmer's dims 3 -- every mode's "
+                      "samples and commands carry bz (0 in the planar modes), and steer mode "
+                      "takes the stamped axis' elevation as well (its z)", 2, 3, read_only=True)
     conical_axis: list = param([1.0, 0.0, 0.0], "the conical mode's axis [x, y, z] (any "
                                "length but zero)", check=_check_axis)
     output_rate_hz: float = param(500.0, "wall mode: output rate (Hz of wall time, a steady "
@@ -117,8 +120,13 @@ def _minus_one_or(lo: float, what: str):
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    waypoints: list = param([0.0], "flat list x0, y0, x1, y1, ... (m, world frame); [0.0] or "
-                            "an empty list = none (stops: field off, state idle)", dynamic=True)
+    waypoints: list = param([0.0], "flat list x0, y0, x1, y1, ... (m, world frame; with dims 3 "
+                            "x0, y0, z0, x1, ...); [0.0] or an empty list = none (stops: field "
+                            "off, state idle)", dynamic=True)
+    dims: int = param(2, "3: steering in space, with the swimmer and the generator in dims 3 -- "
+                      "waypoints and mml/waypoints poses with z, the planar law on x-y and the "
+                      "elevation law (mml_field_controller.elevation) on the height, sent as "
+                      "the stamped axis' z", 2, 3, read_only=True)
     max_waypoints: int = param(1000, "the most waypoints a path may have (a longer one is "
                                "refused)", 1, 100000)
     workspace_radius_m: float = param(5e-3, "coil workspace: waypoints farther than this from "

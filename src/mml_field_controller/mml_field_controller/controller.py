@@ -24,6 +24,7 @@ from mml_sim.model.rigid import pivot_offset
 from mml_sim.rig.config import SwimmerConfig
 
 from .config import ControllerConfig, GeneratorConfig
+from .elevation import Elevation, ElevationSettings
 from .guidance import LAWS, Guidance, GuidanceSettings, check_waypoints
 from .mpc import MPC, MPCSettings
 from .paths import distance_to_polyline
@@ -46,11 +47,23 @@ def flat_waypoints(v) -> list:
 
 
 def path_problem(points, cfg: ControllerConfig) -> str | None:
-    """Why a controller so configured refuses this path (None: it takes it)."""
+    """Why a controller so configured refuses this path (None: it takes it);
+    points (K, 2), or (K, 3) in space (the height checked too: finite, the
+    workspace a ball)."""
     if len(points) > cfg.max_waypoints:
         return f"{len(points)} waypoints, more than max_waypoints ({cfg.max_waypoints})"
+    pts = np.asarray(points, dtype=float)
     try:
-        check_waypoints(points, cfg.workspace_radius_m, cfg.tolerance_m)
+        if pts.ndim == 2 and pts.shape[1] == 3:
+            if not np.all(np.isfinite(pts)):
+                raise ValueError("waypoints: every coordinate must be finite")
+            far = np.linalg.norm(pts, axis=1) > cfg.workspace_radius_m
+            if np.any(far):
+                k = int(np.argmax(far))
+                raise ValueError(f"waypoint {k} lies outside the workspace (radius "
+                                 f"{cfg.workspace_radius_m:g} m)")
+            pts = pts[:, :2]
+        check_waypoints(pts, cfg.workspace_radius_m, cfg.tolerance_m)
     except ValueError as exc:
         return str(exc)
     return None
@@ -101,6 +114,10 @@ class ControllerCore:
         self.last_odom_t = self.last_odom_wall = None
         self.last_stamp_ns = -1
         self.stale = False
+        # steering in space (dims 3): the path's heights and its elevation law
+        self.climb = None
+        self._climb_points = np.zeros((0, 3))
+        self.elevation = 0.0
 
     # ------------------------------------------------------------ settings
     def settings(self) -> GuidanceSettings:
@@ -197,6 +214,11 @@ class ControllerCore:
 
     # ------------------------------------------------------------ paths
     def follow(self, pts, t, source: str) -> None:
+        pts = np.asarray(pts, dtype=float)
+        self.climb = None
+        if pts.shape[1] == 3:          # in space: the planar law on x-y, the climb apart
+            self._climb_points = pts
+            pts = pts[:, :2]
         self.track = _Track()
         self.guidance.set_waypoints(pts, t)
         self._new_law_path()
@@ -217,10 +239,13 @@ class ControllerCore:
         self.log.warn("path", f"rejected the path: {why}")
 
     # ------------------------------------------------------------ the loop
-    def odometry(self, stamp: int, xy, yaw: float, ros_now: float) -> tuple[bool, float]:
+    def odometry(self, stamp: int, xy, yaw: float, ros_now: float, head=None,
+                 axis=None) -> tuple[bool, float]:
         """One odometry: (taken, heading to send: NaN = off).  Refused
         (counted) when stamped before the newest or far after it; a stamp
-        of 0 after later ones is a new swimmer (its path starts over)."""
+        of 0 after later ones is a new swimmer (its path starts over).  In
+        space (``dims`` 3) also the head's position ``head`` (3,) and body
+        ``axis`` (3,): ``self.elevation`` is then the elevation to send."""
         if stamp <= self.last_stamp_ns:
             if stamp == 0 and self.last_stamp_ns > 0:
                 self._swimmer_restarted()
@@ -247,6 +272,11 @@ class ControllerCore:
             self.track.step(avg, g.waypoints)
         if self.python_law is not None and h is not None:
             h = self._ask_python_law(stamp * 1e-9, xy, yaw)
+        if self.cfg.dims == 3 and head is not None and self.state == "following":
+            if self.climb is None:     # the path's climb starts where the head is now
+                self.climb = Elevation(self._climb_points, head, ElevationSettings(
+                    self._pivot_m(), period_s=self._average_s()))
+            self.elevation = self.climb.update(stamp * 1e-9, head, axis, g.index)
         if h is None and self.state == "following" and g.done:
             self.state = "done"
             self.log.info(f"all waypoints done: reached {len(g.reached)}, skipped "
@@ -293,6 +323,8 @@ class ControllerCore:
         self.swimmer_restarts += 1
         self.last_stamp_ns = -1
         wp = self.guidance.waypoints.copy()
+        if self.cfg.dims == 3 and len(wp) == len(self._climb_points):
+            wp = self._climb_points.copy()          # (in space: with the heights)
         self.guidance = Guidance(self.settings())
         self._planner_key = None
         self._build_planner()

@@ -28,7 +28,7 @@ from std_msgs.msg import Float64, String
 from mml_msgs_py import names, qos
 from mml_msgs_py.announcements import Design, Waveform
 from mml_msgs_py.codecs import heading_msg, time_to_ns
-from mml_msgs_py.convert import odometry_to_np
+from mml_msgs_py.convert import axis_of_quaternion, odometry_3d_to_np, odometry_to_np
 from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, StartupError,
                                     diagnostic, run_node, steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
@@ -52,9 +52,11 @@ def _context_checks(node, specs: dict) -> dict:
             return str(exc)
         if not wp:
             return None
-        if len(wp) % 2:
-            return "needs an even number of values (x0, y0, x1, y1, ...)"
-        return path_problem(np.reshape(wp, (-1, 2)), node.current_config())
+        k = node.current_config().dims
+        if len(wp) % k:
+            return ("needs an even number of values (x0, y0, x1, y1, ...)" if k == 2 else
+                    "needs triples (x0, y0, z0, x1, ...) with dims 3")
+        return path_problem(np.reshape(wp, (-1, k)), node.current_config())
 
     def against_path(name):
         def check(v):
@@ -92,7 +94,7 @@ class ControllerNode(Node):
         self.pub_status = self.create_publisher(DiagnosticStatus, names.STATUS, qos.writer(names.STATUS))
         wp = flat_waypoints(self.cfg.waypoints)
         if wp:
-            self.core.follow(np.reshape(wp, (-1, 2)), None, "parameter")
+            self.core.follow(np.reshape(wp, (-1, self.cfg.dims)), None, "parameter")
         self.create_subscription(Odometry, names.HEAD_ODOM, self._on_odom, qos.STATE)
         self.create_subscription(Path, names.WAYPOINTS, self._on_path, qos.READER)
         self.create_subscription(String, names.DESIGN, self._on_design, qos.LATCHED)
@@ -116,7 +118,7 @@ class ControllerNode(Node):
         if "waypoints" in changed:
             wp = flat_waypoints(changed["waypoints"])
             if wp:
-                self.core.follow(np.reshape(wp, (-1, 2)), self._now(), "parameter")
+                self.core.follow(np.reshape(wp, (-1, self.cfg.dims)), self._now(), "parameter")
                 self._status()
             else:
                 self._stop("empty waypoints parameter")
@@ -150,7 +152,8 @@ class ControllerNode(Node):
         elif len(msg.poses) > self.cfg.max_waypoints:
             why = f"{len(msg.poses)} waypoints, more than max_waypoints ({self.cfg.max_waypoints})"
         else:
-            pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
+            pts = [(p.pose.position.x, p.pose.position.y, p.pose.position.z)[:self.cfg.dims]
+                   for p in msg.poses]
             why = path_problem(pts, self.cfg)
             if why is None:
                 self.core.follow(pts, self._now(), "topic")
@@ -165,9 +168,17 @@ class ControllerNode(Node):
         if not (np.all(np.isfinite(o["xy"])) and math.isfinite(o["yaw"])):
             self.core.log.warn("odom", "non-finite odometry ignored")
             return
+        head = axis = None
+        if self.cfg.dims == 3:                 # in space: the height and the body's axis
+            o3 = odometry_3d_to_np(msg)
+            if not (np.all(np.isfinite(o3["position"])) and np.all(np.isfinite(o3["q"]))):
+                self.core.log.warn("odom", "non-finite odometry ignored")
+                return
+            head, axis = o3["position"], axis_of_quaternion(o3["q"])
         c = self.core
         before = (c.guidance.index, c.state, c.law_error)
-        taken, h = c.odometry(time_to_ns(msg.header.stamp), o["xy"], o["yaw"], self._now())
+        taken, h = c.odometry(time_to_ns(msg.header.stamp), o["xy"], o["yaw"], self._now(),
+                              head, axis)
         if not taken:
             return
         self._last_stamp = msg.header.stamp
@@ -178,7 +189,8 @@ class ControllerNode(Node):
     def _command(self, heading: float, stamp) -> None:
         """The heading on both topics (NaN / zero axis = off)."""
         self.pub.publish(Float64(data=heading))
-        self._last_answer = heading_msg(heading, stamp)
+        self._last_answer = heading_msg(heading, stamp,
+                                        self.core.elevation if self.cfg.dims == 3 else 0.0)
         self.pub_stamped.publish(self._last_answer)
 
     def _check(self):

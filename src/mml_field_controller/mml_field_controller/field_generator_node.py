@@ -34,7 +34,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from mml_msgs_py import names, qos
 from mml_msgs_py.announcements import Waveform
-from mml_msgs_py.codecs import frame_of, heading_of, ns_to_time, samples_msg, time_to_ns
+from mml_msgs_py.codecs import frame_of, heading3_of, ns_to_time, samples_msg, time_to_ns
 from mml_msgs_py.node_utils import (NodeLog, Parameters, PeerWatch, diagnostic, run_node,
                                     steady_clock)
 from mml_msgs_py.status import STATUS_HZ, make_status, new_instance
@@ -116,11 +116,11 @@ class FieldGeneratorNode(Node):
 
     def _on_heading_stamped(self, msg: Vector3Stamped):
         try:
-            stamp, th = heading_of(msg)
+            stamp, th, el = heading3_of(msg)
         except ValueError as exc:
             self.core._refuse("not_finite", str(exc))
             return
-        if self.core.stamped_heading(stamp, th):
+        if self.core.stamped_heading(stamp, th, el):
             self._send(self.core.serve(self._has_reader()))
 
     def _on_odom(self, msg: Odometry) -> None:

@@ -41,7 +41,7 @@ def make_coils(cfg: GeneratorConfig):
 
 def source_settings(cfg: GeneratorConfig) -> SourceSettings:
     return SourceSettings(cfg.mode, cfg.b_par_t, cfg.b_perp_t, cfg.frequency_hz, cfg.t_max_s,
-                          cfg.heading_rad, tuple(float(c) for c in cfg.conical_axis))
+                          cfg.heading_rad, tuple(float(c) for c in cfg.conical_axis), cfg.dims)
 
 
 def make_emitter(cfg: GeneratorConfig, coils) -> SampleEmitter:
@@ -140,9 +140,10 @@ class GeneratorCore:
         # heading when the fault clears)
         self.source.set_heading(theta, self.ros_now())
 
-    def stamped_heading(self, stamp: int, theta: float) -> bool:
-        """mml/heading/stamped: the answer to the odometry stamped ``stamp``;
-        True when it may let waiting frames go (lockstep: :meth:`serve`)."""
+    def stamped_heading(self, stamp: int, theta: float, elevation: float = 0.0) -> bool:
+        """mml/heading/stamped: the answer to the odometry stamped ``stamp``
+        (its axis' heading and, used with ``dims`` 3, elevation); True when
+        it may let waiting frames go (lockstep: :meth:`serve`)."""
         if self.cfg.lockstep:
             em = self.emitter
             # an answer can only be to odometry the swimmer has published,
@@ -158,7 +159,7 @@ class GeneratorCore:
             self.heading_dog.feed(time.monotonic())
             if stamp == em.answered_ns:
                 return False                # the controller's repeat for a late reader
-            em.heading(stamp, theta)
+            em.heading(stamp, theta, elevation)
             if self.answer_late:
                 self.answer_late = ""
                 self._say("info", "the controller answers again")
@@ -172,7 +173,7 @@ class GeneratorCore:
             self._refuse("future", f"stamped {stamp * 1e-9:.3f} s, ahead of the swimmer's clock")
             return False
         self.heading_dog.feed(time.monotonic())
-        self.source.set_heading(theta, self.ros_now())
+        self.source.set_heading(theta, self.ros_now(), elevation)
         return False
 
     def odometry(self, stamp_ns: int, x: float, y: float) -> None:
@@ -267,7 +268,7 @@ class GeneratorCore:
         t = t_ns * 1e-9
         dt = 0.0 if self.last_t is None else max(0.0, t - self.last_t)
         self.last_t = t
-        want = np.zeros(2) if self.faults else self.source(t)
+        want = np.zeros(self.source.dims) if self.faults else self.source(t)
         B = self.coils.apply(want, dt)
         self.published += 1
         out = [("field", B)]
@@ -351,7 +352,7 @@ class GeneratorCore:
         dt = now - (self._safe_wall or now)
         self._safe_wall = now
         self._safe_stamp_ns += int(dt * 1e9)
-        self.coils.apply(np.zeros(2), dt)
+        self.coils.apply(np.zeros(3), dt)
         return [("coils", self._safe_stamp_ns)] if self.driver else []
 
     def stop(self, has_reader: bool) -> list:
@@ -363,7 +364,7 @@ class GeneratorCore:
             if has_reader:
                 out.append(("samples", *self.emitter.zero_batch()))
         else:
-            out.append(("field", np.zeros(2)))
+            out.append(("field", np.zeros(self.source.dims)))
         if self.driver:
             self.coils.reset()
             out.append(("coils", self.ros_now_ns() if not self.cfg.lockstep

@@ -26,12 +26,15 @@ import numpy as np
 
 from mml_msgs_py.clock import seconds_to_ns
 from mml_msgs_py.config import build
-from mml_msgs_py.geometry import axis_of_heading, heading_of_axis, yaw_through_message
+from mml_msgs_py.convert import axis_of_quaternion
+from mml_msgs_py.geometry import (axis3_of_heading, heading3_of_axis, quaternion_to_yaw,
+                                  yaw_through_message)
 from mml_sim import rig
 from mml_sim.rig.config import SwimmerConfig
 
 from .config import GeneratorConfig
 from .generator import make_coils, make_emitter
+from .elevation import Elevation, ElevationSettings
 from .guidance import Guidance, GuidanceSettings, check_waypoints
 
 # the offline loop's rig: the nodes' defaults, in lockstep and steering
@@ -56,6 +59,7 @@ class LockstepLoop:
         self._frames: collections.deque = collections.deque()
         self._pending: collections.deque = collections.deque()
         self.t, self.xy, self.odom = [], [], []
+        self.axes: dict = {}       # in space: each odometry's head axis, by stamp
         self._consume(self.sim.outputs(force=True))
         self._consume([self.sim.frame()])
 
@@ -65,23 +69,28 @@ class LockstepLoop:
                 self.t.append(o.t_ns * 1e-9)
                 self.xy.append(o.head)
                 if o.odometry:
-                    self._odometry(o.t_ns, o.head, o.yaw)
+                    if o.head_q is not None:          # in space: the head's axis too
+                        self.axes[o.t_ns] = axis_of_quaternion(o.head_q)
+                    self._odometry(o.t_ns, o.head, o.yaw, o.head_q)
             elif isinstance(o, rig.Odometry):
                 self._odometry(o.stamp_ns, o.head, o.yaw)
             elif isinstance(o, rig.Frame):
                 self._frames.append(o)
 
-    def _odometry(self, stamp_ns: int, head, yaw: float) -> None:
-        # (the yaw as the controller reads it from the message's quaternion)
-        od = (stamp_ns, np.array(head, dtype=float), yaw_through_message(yaw))
+    def _odometry(self, stamp_ns: int, head, yaw: float, q=None) -> None:
+        # (the yaw as the controller reads it from the message's quaternion:
+        # about z in the plane, the head's full orientation in space)
+        read = yaw_through_message(yaw) if q is None else quaternion_to_yaw(*(float(c) for c in q))
+        od = (stamp_ns, np.array(head, dtype=float), read)
         self.odom.append(od)
         self._pending.append(od)
         self.emitter.position(stamp_ns, head)   # (a coil model's generator reads it too)
 
-    def answer(self, stamp_ns: int, heading: float) -> None:
-        """The controller's heading (rad; NaN = off) answering the odometry
-        stamped ``stamp_ns``, through the stamped heading's unit axis."""
-        self.emitter.heading(stamp_ns, heading_of_axis(*axis_of_heading(heading)))
+    def answer(self, stamp_ns: int, heading: float, elevation: float = 0.0) -> None:
+        """The controller's heading (rad; NaN = off; in space with its
+        elevation) answering the odometry stamped ``stamp_ns``, through the
+        stamped heading's unit axis."""
+        self.emitter.heading(stamp_ns, *heading3_of_axis(*axis3_of_heading(heading, elevation)))
 
     def next_odometry(self, end_ns: int | None = None):
         """Run until an odometry is out to be answered (serving every frame
@@ -102,12 +111,17 @@ class LockstepLoop:
 
     def run(self, controller, end_ns: int, stop=lambda: False) -> None:
         """Answer every odometry with ``controller(stamp_ns, head, yaw) ->
-        heading`` until ``end_ns`` or ``stop()``."""
+        heading`` (or (heading, elevation) in space) until ``end_ns`` or
+        ``stop()``."""
         while not stop():
             od = self.next_odometry(end_ns)
             if od is None:
                 return
-            self.answer(od[0], controller(*od))
+            h = controller(*od)
+            if isinstance(h, tuple):                  # (heading, elevation): in space
+                self.answer(od[0], *h)
+            else:
+                self.answer(od[0], h)
 
     def result(self) -> dict:
         return {"t": np.array(self.t), "xy": np.array(self.xy).reshape(len(self.t), -1),
@@ -149,11 +163,25 @@ def closed_loop(model, waypoints, guidance: GuidanceSettings | None = None,
     g = Guidance(guidance)
     if guidance.law == "mpc":
         g.planner = make_planner(belief, generator, guidance, mpc)
-    g.set_waypoints(waypoints)
+    wp = np.asarray(waypoints, dtype=float)
+    climb = None
+    if wp.ndim == 2 and wp.shape[1] == 3:       # in space: the planar law + the climb
+        if getattr(model, "dims", 2) != 3 or generator.dims != 3:
+            raise ValueError("waypoints in space need the swimmer and the generator in space "
+                             "(a 3D chain model, generator dims 3)")
+        climb = Elevation(wp, loop.sim.body.head_center(loop.sim.stepper.y),
+                          ElevationSettings(guidance.pivot_offset_m,
+                                            period_s=1.0 / generator.frequency_hz))
+        wp = wp[:, :2]
+    g.set_waypoints(wp)
 
     def controller(stamp_ns, head, yaw):
-        h = g.update(stamp_ns * 1e-9, head, yaw)
-        return math.nan if h is None else h
+        t = stamp_ns * 1e-9
+        h = g.update(t, np.asarray(head)[:2], yaw)
+        h = math.nan if h is None else h
+        if climb is None:
+            return h
+        return h, climb.update(t, head, loop.axes.pop(stamp_ns), g.index)
     def stop():
         return stop_when_done and g.done and loop.sim.t_ns * 1e-9 >= g.done_t + hold_s
     loop.run(controller, seconds_to_ns(t_end), stop=stop)
@@ -194,8 +222,15 @@ def simulate(model, waypoints, guidance: GuidanceSettings | None = None, *,
     ``mml_sim.model.tracking.Camera``; further keyword arguments are
     :class:`.config.GeneratorConfig` fields (sample_rate_hz, lead_s,
     batch_s, b_max_t, slew_rate_t_per_s, coil_model, stop_ramp_s).
+    Waypoints (K, 3) steer in space (:mod:`.elevation`): ``model`` a 3D
+    chain, the swimmer and the generator in space (``dims`` 3).
     """
+    space = np.ndim(waypoints) == 2 and np.shape(waypoints)[1] == 3
+    if space:
+        generator.setdefault("dims", 3)
     sw, gen = rig_configs(frequency_hz, b_par, b_perp, feedback_rate_hz, rtol, **generator)
+    if space:
+        sw = build(SwimmerConfig, {**_fields(sw), "dims": 3})
     return closed_loop(model, waypoints, guidance, sw, gen, t_end=t_end, camera=camera,
                        stop_when_done=stop_when_done, y0=y0, hold_s=hold_s, told=told)
 

@@ -30,7 +30,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from . import names
 from .clock import NS_PER_S
 from .convert import make_pose
-from .geometry import axis_of_heading, heading_of_axis
+from .geometry import axis3_of_heading, heading3_of_axis
 
 
 # ------------------------------------------------------------------ stamps
@@ -103,23 +103,31 @@ def frame_of(msg: TimeReference) -> tuple[int, int]:
 
 
 # ------------------------------------------------------------------ headings
-def heading_msg(theta: float, stamp=None) -> Vector3Stamped:
+def heading_msg(theta: float, stamp=None, elevation: float = 0.0) -> Vector3Stamped:
     """The controller's heading as the unit axis (zero = off), stamped with
-    the odometry it answers."""
+    the odometry it answers; in space tilted by ``elevation`` (rad) above
+    the x-y plane."""
     m = Vector3Stamped()
     if stamp is not None:
         m.header.stamp = stamp
     m.header.frame_id = names.WORLD_FRAME
-    m.vector.x, m.vector.y = axis_of_heading(theta)
+    m.vector.x, m.vector.y, m.vector.z = axis3_of_heading(theta, elevation)
     return m
 
 
 def heading_of(msg: Vector3Stamped) -> tuple[int, float]:
     """(stamp_ns, heading rad; NaN = off), or ValueError for a non-finite axis."""
-    x, y = msg.vector.x, msg.vector.y
-    if not (math.isfinite(x) and math.isfinite(y)):
+    return heading3_of(msg)[:2]
+
+
+def heading3_of(msg: Vector3Stamped) -> tuple[int, float, float]:
+    """(stamp_ns, heading rad (NaN = off), elevation rad: the axis' angle
+    above the x-y plane), or ValueError for a non-finite axis.  A vertical
+    axis has no heading: ValueError too."""
+    x, y, z = msg.vector.x, msg.vector.y, msg.vector.z
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise ValueError("a non-finite axis")
-    return time_to_ns(msg.header.stamp), heading_of_axis(x, y)
+    return (time_to_ns(msg.header.stamp), *heading3_of_axis(x, y, z))
 
 
 # ------------------------------------------------------------------ markers

@@ -116,6 +116,11 @@ def _rotate(q, v, inverse: bool = False) -> np.ndarray:
     return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
 
 
+def axis_of_quaternion(q) -> np.ndarray:
+    """The body x axis (3,) of a unit quaternion (x, y, z, w)."""
+    return _rotate(q, [1.0, 0.0, 0.0])
+
+
 def make_odometry_3d(position, q, v_world, w_world, stamp=None,
                      frame_id: str = names.WORLD_FRAME,
                      child_frame_id: str = names.HEAD_FRAME) -> Odometry:

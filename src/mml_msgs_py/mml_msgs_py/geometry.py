@@ -38,6 +38,26 @@ def heading_of_axis(x: float, y: float) -> float:
     return math.atan2(y, x)
 
 
+def axis3_of_heading(theta: float, elevation: float = 0.0) -> tuple[float, float, float]:
+    """The unit field axis in space of a heading and an elevation above the
+    x-y plane (rad); NaN heading (field off) -> (0, 0, 0)."""
+    x, y = axis_of_heading(theta)
+    if not (x or y) or not elevation:
+        return x, y, 0.0
+    c = math.cos(elevation)
+    return x * c, y * c, math.sin(elevation)
+
+
+def heading3_of_axis(x: float, y: float, z: float) -> tuple[float, float]:
+    """(heading, elevation) of a field axis in space; the zero vector -> (NaN,
+    0) (off); ValueError for a vertical axis (it has no heading)."""
+    if x == 0.0 and y == 0.0:
+        if z != 0.0:
+            raise ValueError("a vertical axis (it has no heading)")
+        return math.nan, 0.0
+    return math.atan2(y, x), math.atan2(z, math.hypot(x, y))
+
+
 def clamp_factors(rows, limit: float):
     """(factor (K,), over (K,)) for rows (K, n): the factor that brings each
     row longer than ``limit`` to that length (1 elsewhere).  Overflow-safe:

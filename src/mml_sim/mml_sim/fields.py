@@ -18,7 +18,8 @@ import numpy as np
 
 __all__ = ["Waveform", "Constant", "Oscillating", "RotatingAxis", "AbruptTurn", "Conical",
            "Steered", "UserField", "SampledHold", "SampleTrack", "circle_heading",
-           "turn_heading", "SpatialField", "LinearGradient", "Oscillating3D", "axis_and_normal"]
+           "turn_heading", "SpatialField", "LinearGradient", "Oscillating3D", "Steered3D",
+           "axis_and_normal"]
 
 
 def _finite(name: str, v) -> float:
@@ -286,6 +287,38 @@ class Oscillating3D(Waveform):
 
     def rate(self, t):
         return (self.By * self.omega * math.cos(self.omega * t + self.phase)) * self.n
+
+
+class Steered3D(Waveform):
+    """Eq. 13 tilted out of the plane: B = B_par a + B_perp sin(omega t) n with
+    the axis a = (cos e cos th, cos e sin th, sin e) at heading th and
+    elevation e, and n = (-sin th, cos th, 0) horizontal, so that the stroke
+    stays in the plane of a and n (at e = 0 it is :class:`Steered` with
+    Bz = 0).  ``heading()`` and ``elevation()`` are read at each value
+    (held values: the generator's steer mode in space)."""
+
+    def __init__(self, heading: Callable[[], float], elevation: Callable[[], float],
+                 B_par: float = 0.01, B_perp: float = 0.01, frequency_hz: float = 8.0,
+                 phase: float = 0.0):
+        self.heading, self.elevation = heading, elevation
+        self.B_par = _finite("B_par", B_par)
+        self.B_perp = _finite("B_perp", B_perp)
+        self.f = _positive("frequency_hz", frequency_hz)
+        self.omega = 2 * math.pi * self.f
+        self.phase = _finite("phase", phase)
+
+    def _frame(self):
+        th, e = self.heading(), self.elevation()
+        c, s, ce = math.cos(th), math.sin(th), math.cos(e)
+        return np.array([ce * c, ce * s, math.sin(e)]), np.array([-s, c, 0.0])
+
+    def value(self, t):
+        a, n = self._frame()
+        return self.B_par * a + (self.B_perp * math.sin(self.omega * t + self.phase)) * n
+
+    def rate(self, t):
+        _, n = self._frame()
+        return (self.B_perp * self.omega * math.cos(self.omega * t + self.phase)) * n
 
 
 def axis_and_normal(axis, normal):

@@ -77,3 +77,38 @@ def test_demo_lockstep_recording_is_the_offline_loop(ros, tmp_path):
     assert abs(bi.duration_s - T) < 0.5 and bi.start_ns < 10**9
     md = mcap_io.bag_metadata(summary["recording"])
     assert md["ros_distro"] == "jazzy" and md["message_count"] == bi.messages
+
+
+def test_demo_in_space_reaches_waypoints_in_space_as_offline(ros, tmp_path):
+    """mml-demo --lockstep --space: the four processes with the swimmer,
+    generator and controller in space steer the 3D swimmer round the square
+    that climbs to 40 um and comes down (demo.CLIMB_UM); the recording's
+    odometry, in space, is the offline loop's (to 1e-8 m: measured 2.6e-9,
+    growing from 3e-17 m at the first odometry -- the in-process rig is bit
+    for bit, test_rig3d; where the separate processes differ is not found
+    yet), and every waypoint is reached in order with the averaged head
+    within the 5 um tolerance of each in space."""
+    from mml_sim.model.chain3d import Chain3D
+    T = 60.0
+    p = subprocess.Popen([sys.executable, "-m", "mml_field_controller.demo", "--lockstep",
+                          "--space", "--sim-time", str(T), "--out", str(tmp_path)], env=ros.env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out, _ = p.communicate(timeout=400)
+    assert p.returncode == 0, out
+    summary = json.loads((tmp_path / "demo_summary.json").read_text())
+    assert summary["in_space"] and summary["tracking"]["reached_in_order"]
+    assert all(d < 5.0 for d in summary["closest_approach_um"]), summary["closest_approach_um"]
+    rec = {time_to_ns(m.ros_msg.header.stamp): (m.ros_msg.pose.pose.position.x,
+                                                 m.ros_msg.pose.pose.position.y,
+                                                 m.ros_msg.pose.pose.position.z)
+           for m in read_ros2_messages(summary["recording"], topics=[names.resolve(names.HEAD_ODOM)])}
+    assert max(abs(v[2]) for v in rec.values()) > 30e-6
+    model = Chain3D(table1())
+    y0 = model.straight_state(demo.START_UM[0] * 1e-6, demo.START_UM[1] * 1e-6, 0.0)
+    rate = demo.LOCKSTEP_SWIMMER["publish_rate_hz"]
+    off = simulate(model, np.reshape(demo.CLIMB_UM, (-1, 3)) * 1e-6, t_end=T,
+                   stop_when_done=False, feedback_rate_hz=rate, y0=y0, **demo.LOCKSTEP_GENERATOR)
+    offline = {s: tuple(x) for s, x, _ in off["odom"]}
+    both = sorted(set(offline) & set(rec))
+    assert len(both) >= T * rate - 2
+    assert max(np.linalg.norm(np.subtract(rec[k], offline[k])) for k in both) <= 1e-8

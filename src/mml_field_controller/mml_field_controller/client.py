@@ -172,7 +172,7 @@ class RigNavigator:
 
     def follow_waypoints(self, points, frame_id: str = names.WORLD_FRAME,
                          timeout_s: float = 30.0) -> None:
-        """Send the path ((x, y) in metres) and wait until the controller has
+        """Send the path ((x, y) or, in space, (x, y, z) in metres) and wait until the controller has
         taken it; ValueError with the controller's reason if it refused."""
         self.wait_until_ready(timeout_s)
         self._canceled = False
@@ -189,10 +189,12 @@ class RigNavigator:
         rejected = int(self._status["rejected_paths"])
         msg = Path()
         msg.header.frame_id = frame_id
-        for x, y in points:
+        for pt in points:
             ps = PoseStamped()
             ps.header.frame_id = frame_id
-            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+            ps.pose.position.x, ps.pose.position.y = float(pt[0]), float(pt[1])
+            if len(pt) > 2:                      # in space (the controller's dims 3)
+                ps.pose.position.z = float(pt[2])
             ps.pose.orientation.w = 1.0
             msg.poses.append(ps)
         self.pub.publish(msg)

@@ -1,7 +1,7 @@
 """The main demo: the whole rig, closed loop, as separate processes.
 
     mml-demo [--lockstep] [--sim-time 90] [--rtf 3] [--out out/] [--law corner|lookahead|mpc]
-             [--waypoints x0 y0 ...] [--flow VX VY]
+             [--waypoints x0 y0 ...] [--flow VX VY] [--space]
 
 Starts the four executables the way ``ros2 run`` finds them
 (<prefix>/lib/<pkg>/<exe> via the ament index): swimmer, field_generator
@@ -15,6 +15,11 @@ back and writes a PNG of the head path against the waypoints and a summary.
 ``--lockstep`` (or MML_LOCKSTEP=1) runs the rig in lockstep: as fast as the
 loop goes (``--rtf`` is then the most allowed, default 1000), and the same
 numbers on every run and every machine.
+
+``--space``: the swimmer in space (the 3D chain; swimmer, generator and
+controller in ``dims`` 3), waypoints x y z (default: the square climbing 20
+um per leg and coming back down, :data:`CLIMB_UM`); the summary adds the
+closest approach in space and the plot the height.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 SQUARE_UM = [105, 0, 105, 100, 5, 100, 5, 0]
+CLIMB_UM = [105, 0, 20, 105, 100, 40, 5, 100, 20, 5, 0, 10]     # --space
 # where the swimmer starts (head free end, um): not on a waypoint, so that
 # reaching the last one (5, 0) means coming back, not starting there
 START_UM = (-20.0, 0.0)
@@ -178,29 +184,46 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
     from mml_sim.model.averages import period_means
     od = bag.to_numpy(bag_path, "/mml/head/odom")
     x, y = od["pose.pose.position.x"], od["pose.pose.position.y"]
+    z = od["pose.pose.position.z"]
     # simulated time (the stamps), not when the messages happened to be sent
     t = od["header.stamp.sec"] + od["header.stamp.nanosec"] * 1e-9
     order = np.argsort(t, kind="stable")
-    t, x, y = t[order], x[order], y[order]
+    t, x, y, z = t[order], x[order], y[order], z[order]
     xy = np.stack([x, y], 1)
+    space = waypoints.shape[1] == 3
     # cycle-averaged path (time average over each 8 Hz period) and the
-    # closest approach per waypoint
+    # closest approach per waypoint (in space with the height)
     _, avg = period_means(t, xy, 0.125)
-    misses = [float(np.min(np.hypot(*(avg - w).T))) for w in waypoints]
-    # how well the path was followed, from the recorded odometry alone
+    t3, avg3 = period_means(t, np.stack([x, y, z], 1), 0.125)
+    misses = [float(np.min(np.linalg.norm((avg3 if space else avg) - w, axis=1)))
+              for w in waypoints]
+    # how well the path was followed, from the recorded odometry alone (in
+    # space: its x-y part, which the planar law steers)
     from .tracking import measure
-    track = measure(t, xy, waypoints, period=0.125, tolerance_m=TOLERANCE_M)
-    fig, ax = plt.subplots(figsize=(6.5, 6))
+    track = measure(t, xy, waypoints[:, :2], period=0.125, tolerance_m=TOLERANCE_M)
+    if space:                           # x-y above, the height below
+        fig, (ax, az) = plt.subplots(2, 1, figsize=(6.5, 8.2), height_ratios=[3, 1])
+    else:
+        fig, ax = plt.subplots(figsize=(6.5, 6))
     ax.plot(x * 1e6, y * 1e6, lw=0.5, color="0.6", label="head (/mml/head/odom)")
     ax.plot(avg[:, 0] * 1e6, avg[:, 1] * 1e6, lw=1.5, color="C0", label="cycle average")
     ax.plot(waypoints[:, 0] * 1e6, waypoints[:, 1] * 1e6, "s", ms=9, mfc="none", mec="C3",
             label="waypoints")
     for i, w in enumerate(waypoints):
-        ax.annotate(f"{i + 1}", w * 1e6, textcoords="offset points", xytext=(6, 6), color="C3")
+        ax.annotate(f"{i + 1}", w[:2] * 1e6, textcoords="offset points", xytext=(6, 6),
+                    color="C3")
     ax.set(xlabel="x (um)", ylabel="y (um)", aspect="equal",
            title=f"mml rig, closed loop ({clock_mode}): {sim_s:.0f} s simulated in "
                  f"{run_wall_s or wall_s:.0f} s")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=3, fontsize=8)
+    if space:
+        az.plot(t, z * 1e6, lw=0.5, color="0.6")
+        az.plot(t3, avg3[:, 2] * 1e6, lw=1.5, color="C0")
+        for i, w in enumerate(waypoints):
+            az.axhline(w[2] * 1e6, lw=0.4, ls=":", color="C3")
+            az.annotate(f"{i + 1}", (t[-1], w[2] * 1e6), textcoords="offset points",
+                        xytext=(3, 0), color="C3", fontsize=7)
+        az.set(xlabel="t (s)", ylabel="z (um)")
     fig.tight_layout()
     fig.savefig(png, dpi=130)
     plt.close(fig)
@@ -212,6 +235,7 @@ def summarise(bag_path: Path, waypoints: np.ndarray, png: Path, wall_s: float, s
             "real_time_factor": sim_s / run, "real_time_factor_with_startup": sim_s / wall_s,
             "messages": info.messages, "topics": {k: v["count"] for k, v in info.topics.items()},
             "closest_approach_um": [round(m * 1e6, 2) for m in misses],
+            "in_space": bool(space),
             "tracking": track.as_dict(),
             "path_length_um": round(dist * 1e6, 1),
             "mean_speed_um_s": round(dist / max(sim_s, 1e-9) * 1e6, 2)}
@@ -229,7 +253,11 @@ def _parser() -> argparse.ArgumentParser:
                          "1000)")
     ap.add_argument("--out", default="out", help="folder for the MCAP, PNG and summary")
     ap.add_argument("--waypoints", type=float, nargs="*", default=None,
-                    help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square)")
+                    help="x0 y0 x1 y1 ... in micrometres (default: a 100 um square); with "
+                         "--space x0 y0 z0 x1 ...")
+    ap.add_argument("--space", action="store_true",
+                    help="the swimmer in space (dims 3): waypoints with z (default: a square "
+                         "that climbs 20 um per leg and comes down)")
     ap.add_argument("--law", default="corner",
                     help="the controller's guidance law (corner, lookahead, mpc, "
                          "python:module.function)")
@@ -253,6 +281,8 @@ def _check_args(a) -> str | None:
         if a.flow is not None:
             for v in a.flow:
                 check_range("--flow", v, -1e3, 1e3)
+            if a.space:
+                raise ValueError("--flow: not with --space (the swimmer in space has no flow)")
         for pkg, exe in (("mml_sim", "swimmer"), ("mml_sim", "recorder"),
                          ("mml_field_controller", "field_generator"),
                          ("mml_field_controller", "controller")):
@@ -280,14 +310,16 @@ def _start_rig(a, mode: str, rtf: float, bag_path: Path, out: Path, env: dict,
     # (lockstep: a delayed DDS message must not trip the controller's
     # wall-clock safety mid-run; a stopped swimmer stops the loop anyway;
     # no waypoints yet: the demo sends them with the scripting client)
+    space = {"dims": 3} if a.space else {}
     procs["controller"] = start("mml_field_controller", "controller", {
-        "law": a.law, **(LOCKSTEP_CONTROLLER if a.lockstep else sim)},
+        "law": a.law, **space, **(LOCKSTEP_CONTROLLER if a.lockstep else sim)},
         out / "controller.log", env)
     procs["field_generator"] = start("mml_field_controller", "field_generator", {
-        "mode": "steer", "clock_mode": mode, **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
+        "mode": "steer", "clock_mode": mode, **space,
+        **(LOCKSTEP_GENERATOR if a.lockstep else sim)},
         out / "field_generator.log", env)
     procs["swimmer"] = start("mml_sim", "swimmer", {
-        "clock_mode": mode, "real_time_factor": rtf, "start_paused": True,
+        "clock_mode": mode, "real_time_factor": rtf, "start_paused": True, **space,
         "initial_x_m": START_UM[0] * 1e-6, "initial_y_m": START_UM[1] * 1e-6,
         "run_until_s": a.sim_time,
         **({"flow_m_s": [v * 1e-6 for v in a.flow]} if a.flow else {}),
@@ -321,14 +353,16 @@ def _print_summary(s: dict) -> None:
 def main(argv=None):
     ap = _parser()
     a = ap.parse_args(argv)
-    wp_um = a.waypoints if a.waypoints else SQUARE_UM
-    if len(wp_um) % 2 or not all(np.isfinite(wp_um)):
-        ap.error("--waypoints needs finite x y pairs")
+    k = 3 if a.space else 2
+    wp_um = a.waypoints if a.waypoints else (CLIMB_UM if a.space else SQUARE_UM)
+    if len(wp_um) % k or not all(np.isfinite(wp_um)):
+        ap.error("--waypoints needs finite x y z triples (--space)" if a.space else
+                 "--waypoints needs finite x y pairs")
     why = _check_args(a)
     if why is not None:
         print(f"mml-demo: {why}", file=sys.stderr)
         return 2
-    waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, 2))
+    waypoints = np.reshape(np.array(wp_um, dtype=float) * 1e-6, (-1, k))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     bag_path = out / f"demo_{time.strftime('%Y%m%d_%H%M%S')}.mcap"

@@ -241,3 +241,17 @@ def test_paths_and_run_time_changes_are_checked(ros):
     assert ros.spin_until(lambda: ctl.core.last_stamp_ns == 50_000_000, 5)
     po.publish(_odom(40_000_000))
     assert ros.spin_until(lambda: ctl.core.refused_odometry == 1, 5)
+
+
+def test_a_lockstep_run_that_loses_nothing_reports_nothing_lost(ros):
+    """The swimmer counts sample batches that never arrived from the
+    writer's sequence numbers; batches the executor delivers and those the
+    tick drains must both carry theirs, or the drained ones after an
+    executor-delivered batch look lost (it reported ~1 in 20 batches lost
+    on a loop that lost none, which stops on a real loss).  A 25 s steered
+    loop: nothing lost, and none reported."""
+    from lockstep_helpers import run_until, start_rig
+    sw, gen, _, _ = start_rig(ros, t_end=25.0, mode="steer")
+    run_until(ros, sw, 25.0)
+    assert not sw.rig.broken and gen.core.published > 2000
+    assert sw.rig.stats["lost_batches"] == 0

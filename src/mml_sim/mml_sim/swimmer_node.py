@@ -73,8 +73,11 @@ class SwimmerNode(Node):
         # executor took it)
         self.sub = self.create_subscription(Vector3, names.FIELD,
                                             lambda m, i: self._on_field(m, i), qos.FIELD_IN)
+        # (the same for the samples: a batch the executor delivers must carry
+        # its sequence number too, or the drained ones after it look lost)
         self.sub_samples = self.create_subscription(JointTrajectory, names.FIELD_SAMPLES,
-                                                    self._on_samples_now, qos.LOCKSTEP_IN)
+                                                    lambda m, i: self._on_samples_now(m, i),
+                                                    qos.LOCKSTEP_IN)
         self.pubs = {"": self._state_publishers("")}
         self.pub_odom = self.pubs[""]["odom"]
         self.pub_clock = self.create_publisher(Clock, names.CLOCK, qos.writer(names.CLOCK)) \

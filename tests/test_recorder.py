@@ -245,7 +245,9 @@ def test_a_loss_is_counted_and_reported(ros, tmp_path):
     recorder says how many (summary, /diagnostics): recorded + lost = sent."""
     out = tmp_path / "lossy.mcap"
     p = start_recorder(ros, out)
-    talker = subprocess.Popen([sys.executable, "-c", TALKER, "5.0", "1000"], env=ros.env,
+    # (the talker waits up to 20 s for its last messages' acknowledgements:
+    # a loss at the very end has nothing after it to show its hole)
+    talker = subprocess.Popen([sys.executable, "-c", TALKER, "5.0", "1000", "20"], env=ros.env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()

@@ -35,10 +35,12 @@ angular velocity is along z and the velocities are the planar model's
 (tested to rounding), so the 3D model reproduces the planar results.
 
 The velocities and the Newton Jacobian are compiled (``_kernel.chain3d``,
-one call per evaluation; the numpy methods stay the reference the tests
-hold it to); the integrator is scipy's Radau IIA.  Left for later (the
-issue): the banded Newton structure and a compiled Radau step, field
-gradients and the further loads in 3D.
+and in a step's chart ``_kernel.chain3d_chart``; one call per evaluation,
+the numpy methods stay the reference the tests hold it to); the
+integrator is Radau IIA in each step's body chart (:func:`simulate3d`,
+radau.RadauODECore), or scipy's Radau on the quaternions.  Left for later
+(the issue): a compiled Radau step, field gradients and the further loads
+in 3D.
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .forces import axis_tensor_3d, cross, magnetic_torque_3d, spring_torques_3d, _hat
+from .forces import (axis_tensor_3d, cross, magnetic_torque_3d, spring_torques_3d, _hat,
+                     _inv_right_jacobian)
 from .params import TABLE1, SwimmerParams
 from .compiled import kernel as _kernel   # the compiled velocities (_kernel.c), or None
 
@@ -312,9 +315,6 @@ class Chain3D:
     def fun_internal(self, t: float, y, field) -> np.ndarray:
         return self.fun(t, y, field)
 
-    def newton_jacobian(self, t: float, y, field) -> np.ndarray:
-        return newton_jacobian(self, t, y, field)
-
     def error_scale(self, rtol: float, atol: float = 0.0) -> np.ndarray:
         """The integrators' error scale: rtol times the swimmer's length on
         x_1 (m) and rtol on the quaternions, plus atol (the same units)."""
@@ -330,12 +330,7 @@ class Chain3D:
     def fun_numpy(self, t: float, y, field, frame=None) -> np.ndarray:
         """:meth:`fun` in numpy (the reference of the compiled kernel)."""
         y = np.asarray(y, dtype=float)
-        B = np.zeros(3)
-        b = np.asarray(field(t), dtype=float).reshape(-1)
-        B[:b.size] = b
-        if frame is not None:
-            B = Rotation.from_rotvec(np.asarray(frame) * t).inv().apply(B)
-        v = self.velocities(y, B)
+        v = self.velocities(y, _field3(field, t, frame))
         q = y[3:].reshape(self.n_bodies, 4)
         w = v[3:].reshape(self.n_bodies, 3)
         dx = v[:3]
@@ -460,14 +455,7 @@ class _BodyChart:
         qc = q * np.array([-1.0, -1.0, -1.0, 1.0])
         wb = 2.0 * _qmul(qc, dy[3:].reshape(nb, 4))[:, :3]        # body-frame w
         phi = z[3:].reshape(nb, 3)
-        # phi' = J_r(phi)^-1 w = w + phi x w / 2 + c phi x (phi x w)
-        th = np.sqrt(np.sum(phi * phi, -1))
-        small = th < 1e-4
-        ts = np.where(small, 1.0, th)
-        c = np.where(small, 1.0 / 12.0 + th * th / 720.0,
-                     1.0 / ts ** 2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(ts)))
-        a = cross(phi, wb)
-        dphi = wb + 0.5 * a + c[:, None] * cross(phi, a)
+        dphi = np.einsum("bij,bj->bi", _inv_right_jacobian(phi), wb)    # J_r(phi)^-1 w
         return np.r_[dy[:3], dphi.reshape(-1)]
 
     def jacobian(self, t, z, field):
@@ -619,8 +607,7 @@ def simulate3d(model: Chain3D, field, y0, t_span, t_eval=None, rtol: float = 1e-
     else:
         from scipy.integrate import solve_ivp
         if atol is None:
-            atol = np.r_[np.full(3, rtol * float(model.params.lengths.sum())),
-                         np.full(4 * model.n_bodies, rtol)]
+            atol = model.error_scale(rtol)
         t0 = float(t_span[0])
         if frame is not None and t0 != 0.0:      # the state at t0, seen from the turning frame
             y0 = _turn(model, y0, Rotation.from_rotvec(frame * t0).inv())

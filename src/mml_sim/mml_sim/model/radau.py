@@ -571,30 +571,31 @@ class _Dense:
 
 
 class RadauODECore:
-    """Radau IIA on an explicit system y' = f(t, y) with a dense Jacobian:
-    the RadauCore's method and step control (the Newton matrix at the
-    predicted midpoint, the filtered embedded estimate, Gustafsson's
-    controller steered towards ~4 Newton iterations) for a model that
-    offers ``fun_internal(t, y, field)`` and ``newton_jacobian(t, y,
-    field)``; the core contract of :mod:`.cores`.
+    """Radau IIA on an explicit system y' = f(t, y) with a dense Jacobian,
+    each step taken in local coordinates: the RadauCore's method and step
+    control (the Newton matrix at the predicted midpoint, the filtered
+    embedded estimate, Gustafsson's controller steered towards ~4 Newton
+    iterations); the core contract of :mod:`.cores`.
 
     With R = I and C = -J the planar core's equations are this one's:
     stage residuals K_i - f(t + c_i h, Q_i), Newton systems
     (I - h lambda_k J) dz_k = -(T^-1 r)_k, the error filter
     (I - h gamma0 J)^-1.
 
-    A model may offer ``chart(y)``: local coordinates z about y in which
-    each step is taken (``chart.z0``, ``chart.rhs(t, z, field)``,
+    The model offers ``fun_internal(t, y, field)`` and ``chart(y, sc)``:
+    local coordinates z about y in which each step is taken (``chart.z0``,
+    ``chart.rhs(t, z, field)``, ``chart.rhs_many(ts, Z, field)``,
     ``chart.jacobian(t, z, field)``, ``chart.states(Z)`` back to states,
-    ``chart.coords(Y)`` from them, ``chart.scale`` the error scale of z).
-    The 3D chain's is each body's rotation from its orientation at the
-    step's start as a rotation vector (:meth:`.chain3d.Chain3D.chart`, a
-    Munthe-Kaas step): in quaternion coordinates the stiff directions (the
-    bend and twist of each joint) turn with the bodies within a step and
-    the frozen Newton matrix soon fails (scipy's Radau, or this core on the
-    quaternions, take 60-125 steps per period of Table 1's stroke at any
-    tolerance); in the chart they stay put, and in the plane the chart's
-    coordinates are the planar model's angles."""
+    ``chart.coords(Y)`` from them, ``chart.scale`` the error scale of z),
+    and ``error_scale(rtol)`` (the default ``sc``).  The 3D chain's chart
+    is each body's rotation from its orientation at the step's start as a
+    rotation vector (:meth:`.chain3d.Chain3D.chart`, a Munthe-Kaas step):
+    in quaternion coordinates the stiff directions (the bend and twist of
+    each joint) turn with the bodies within a step and the frozen Newton
+    matrix soon fails (scipy's Radau, or this core on the quaternions, take
+    60-125 steps per period of Table 1's stroke at any tolerance); in the
+    chart they stay put, and in the plane the chart's coordinates are the
+    planar model's angles."""
 
     KAPPA = RadauCore.KAPPA
     MAX_NEWTON = RadauCore.MAX_NEWTON
@@ -607,8 +608,7 @@ class RadauODECore:
         self.M = radau_iia(stages)
         self.rtol, self.max_step = rtol, max_step
         self.h = first_step
-        self.sc = np.asarray(sc, dtype=float) if sc is not None else error_scale(model, rtol,
-                                                                                 atol)
+        self.sc = np.asarray(model.error_scale(rtol) if sc is None else sc, dtype=float)
         self.kappa = max(self.KAPPA, 10 * np.finfo(float).eps / rtol)
         self.nsteps = self.nrejected = self.nnewton = self.njac = 0
         self._eta = 1.0
@@ -621,8 +621,7 @@ class RadauODECore:
     _poly = RadauCore._poly
 
     def _chart(self, y):
-        ch = getattr(self.m, "chart", None)
-        return _Identity(self.m, y, self.sc) if ch is None else ch(y, self.sc)
+        return self.m.chart(y, self.sc)
 
     def step_to(self, t: float, y: np.ndarray, t_end: float, field,
                 g: np.ndarray | None = None, on_step=None, *, jump: bool | None = None,
@@ -755,25 +754,3 @@ class RadauODECore:
                     self._eta = eta
                 return verdict, K, Q
         return False, K, Q
-
-
-class _Identity:
-    """The trivial chart: the state itself."""
-
-    def __init__(self, m, y, sc):
-        self.m, self.z0, self.scale = m, y, sc
-
-    def rhs(self, t, z, field):
-        return self.m.fun_internal(t, z, field)
-
-    def jacobian(self, t, z, field):
-        return self.m.newton_jacobian(t, z, field)
-
-    def rhs_many(self, ts, Z, field):
-        return np.array([self.m.fun_internal(t, z, field) for t, z in zip(ts, Z)])
-
-    def states(self, Z):
-        return Z
-
-    def coords(self, Y):
-        return Y

@@ -77,7 +77,8 @@ class FieldSource:
         self.heading = math.nan
         self.elevation = 0.0           # steer mode in space: the axis' angle above the plane
         self.stop_ramp_s = float(stop_ramp_s)
-        self._stop = None              # (time the fade began, the field it fades from)
+        # (time the fade began, its axis (heading, elevation), the field it fades from)
+        self._stop = None
         self._wave = self._build()
 
     def _phase(self, t: float) -> float:
@@ -92,10 +93,8 @@ class FieldSource:
         self.s = settings
         self._wave = self._build()
         if self._stop is not None:           # a fade under way: from the new settings
-            old = self._stop[1]
-            h = old.heading() if isinstance(old, fields.Steered3D) else old.heading(0.0)
-            e = old.elevation() if isinstance(old, fields.Steered3D) else 0.0
-            self._stop = (self._stop[0], self._fade_wave(h, e))
+            t0, axis, _ = self._stop
+            self._stop = (t0, axis, self._fade_wave(*axis))
 
     def set_heading(self, theta: float, t: float | None = None, elevation: float = 0.0) -> None:
         """The steer axis (rad; with ``dims`` 3 also its elevation above the
@@ -104,7 +103,8 @@ class FieldSource:
         theta = float(theta)
         if not math.isfinite(theta) and math.isfinite(self.heading) and \
                 self.stop_ramp_s > 0 and t is not None:
-            self._stop = (float(t), self._fade_wave(self.heading, self.elevation))
+            axis = (self.heading, self.elevation)
+            self._stop = (float(t), axis, self._fade_wave(*axis))
         elif math.isfinite(theta) or t is None:
             self._stop = None
         self.heading = theta
@@ -125,7 +125,7 @@ class FieldSource:
         stop fades the field, else None."""
         if self._stop is None or self.s.mode != "steer":
             return None
-        t0, wave = self._stop
+        t0, _, wave = self._stop
         x = (t - t0) / self.stop_ramp_s
         if not (0.0 <= x < 1.0):
             return None
